@@ -1,0 +1,480 @@
+"""
+The Triple-QA update rule over plain arrays: the single source of truth.
+
+Wei, Liu and Ying, "A Provably-Efficient Model-Free Algorithm for Infinite-Horizon Average-Reward
+Constrained Markov Decision Processes", AAAI 2022: Algorithm 1 and the supplement's Algorithm 2
+(paper and supplement: https://github.com/honghaow/Triple-Q, ``average_cmdp.pdf``).
+
+Every driver (the per-step SB3 ``learn()`` loop and the compiled loop) calls the functions below;
+nothing else in the package updates the tables.
+
+The tables are padded arrays with a leading agent axis, so that one rule serves the single agent
+(``n_agents = 1``) and the per-agent (CTDE) learner alike:
+
+=================  ======================  ==================================================
+array              shape                   paper symbol
+=================  ======================  ==================================================
+``q``              (N, S, A)               Q, the optimistic reward Q-function
+``q_hat``          (N, S, A)               Q̂, the accepted (greedy) reward Q-function
+``v_hat``          (N, S)                  V̂
+``g``              (N, m, S, A)            C, the utility Q-function of each constraint
+``g_hat``          (N, m, S, A)            Ĉ
+``w_hat``          (N, m, S)               Ŵ
+``counts``         (N, S, A) int64         n(s, a), visits in the current frame
+``virtual_queue``  (m,)                    Z, one queue per constraint
+``frame_acc``      (m,)                    C̄, the frame's accumulated (1 - γ) Ĉ(s_k, a_k)
+=================  ======================  ==================================================
+
+The paper states the constraint as a utility lower bound ``J_g >= rho`` with ``g`` in [0, 1]. Users
+state a cost limit; the drivers pass the normalized utility ``g = 1 - (c - c_low) / (c_high - c_low)``
+and ``rho = 1 - (limit - c_low) / (c_high - c_low)`` (see :func:`normalize`), so the rule below is
+the paper's, signs included.
+
+Randomness is passed in as uniforms drawn by the caller (two per agent and step: exploration, then
+tie-break), so that every driver consumes the same stream of a ``numpy.random.Generator``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+#: Acceptance rules. ``ACCEPT_COMBINED``: accept when Q + (Z/η)·C ≤ Q̂ + (Z/η)·Ĉ (the rule used in the
+#: proof, Lemma 4). ``ACCEPT_BOTH``: accept only when Q ≤ Q̂ and C ≤ Ĉ (the rule printed in Algorithm 1).
+ACCEPT_COMBINED = 0
+ACCEPT_BOTH = 1
+ACCEPTANCE_RULES = {"combined": ACCEPT_COMBINED, "both": ACCEPT_BOTH}
+
+#: Frame-end treatments. ``FRAME_RESET``: Algorithm 1, every table back to H. ``FRAME_BONUS``:
+#: Algorithm 2 of the supplement, add ``frame_bonus * H / η`` to Q̂ and Q and reset only the entries
+#: that exceed H. ``FRAME_NONE``: only the virtual queue is updated (not in the paper).
+FRAME_RESET = 0
+FRAME_BONUS = 1
+FRAME_NONE = 2
+FRAME_END_MODES = {"reset": FRAME_RESET, "bonus": FRAME_BONUS, "none": FRAME_NONE}
+
+#: Credit settings of the per-agent learner: each agent learns from its own signals, or from the
+#: team's mean.
+CREDIT_LOCAL = 0
+CREDIT_TEAM = 1
+CREDIT_MODES = {"local": CREDIT_LOCAL, "team": CREDIT_TEAM}
+
+# Layout of the hyperparameter vector ``hp`` (float64).
+HP_HORIZON = 0  # H, also the initial value of every table
+HP_GAMMA = 1  # γ = 1 - 1/H
+HP_CHI = 2  # χ, learning-rate offset
+HP_IOTA = 3  # ι, log factor of the bonus
+HP_BONUS_SCALE = 4  # κ, scale of the bonus b_τ
+HP_ETA = 5  # η, Z/η estimates the Lagrange multiplier
+HP_FRAME_LENGTH = 6  # K^β
+HP_TIGHTNESS = 7  # ε of the virtual-queue update
+HP_EXPLORE = 8  # probability of a uniformly random action
+HP_FRAME_BONUS = 9  # Algorithm 2: multiple of H/η added at a frame end
+HP_ACCEPT = 10  # acceptance rule (ACCEPT_*)
+HP_FRAME_MODE = 11  # frame-end treatment (FRAME_*)
+HP_CREDIT = 12  # credit setting (CREDIT_*)
+HP_SIZE = 13
+
+# Layout of the integer counters.
+CNT_STEPS = 0  # transitions processed since the first learn()
+CNT_FRAME_STEP = 1  # transitions into the current frame
+CNT_FRAME_INDEX = 2  # completed frames
+CNT_SIZE = 3
+
+# Rows of the statistics array ``stats`` of shape (STATS_AGENT0 + N, 1 + m); column 0 is reward, then
+# one column per constraint's cost, all in the user's units (team sums for several agents).
+STATS_TOTAL = 0  # sums since the first learn()
+STATS_FRAME = 1  # sums in the current frame
+STATS_LAST_FRAME = 2  # averages over the last complete frame
+STATS_AGENT0 = 3  # per-agent sums since the first learn(), one row per agent
+
+#: Error codes returned by :func:`process_transitions` (0 or more means success).
+ERR_REWARD = -1
+ERR_COST = -2
+ERR_STATE = -3
+
+_BOUND_TOL = 1e-9
+
+
+@numba.njit(cache=True)
+def normalize(value: float, low: float, high: float) -> float:
+    """Map ``value`` from ``[low, high]`` to ``[0, 1]``."""
+    return (value - low) / (high - low)
+
+
+@numba.njit(cache=True)
+def greedy_action(q_hat_s, g_hat_s, z_over_eta, n_actions: int, u_tie: float) -> int:
+    """
+    ``argmax_a Q̂(s, a) + Σ_k (Z_k / η) Ĉ_k(s, a)`` over the first ``n_actions`` actions.
+
+    :param q_hat_s: Q̂(s, ·), shape (A,)
+    :param g_hat_s: Ĉ(s, ·) of every constraint, shape (m, A)
+    :param z_over_eta: Z / η, shape (m,)
+    :param n_actions: number of valid actions
+    :param u_tie: a uniform in [0, 1) to break ties uniformly at random; negative: the first index
+    :return: the action
+    """
+    m = z_over_eta.shape[0]
+    best = -np.inf
+    count = 0
+    for a in range(n_actions):
+        score = q_hat_s[a]
+        for k in range(m):
+            score += z_over_eta[k] * g_hat_s[k, a]
+        if score > best:
+            best = score
+            count = 1
+        elif score == best:
+            count += 1
+    pick = 0
+    if count > 1 and u_tie >= 0.0:
+        pick = min(int(u_tie * count), count - 1)
+    seen = 0
+    for a in range(n_actions):
+        score = q_hat_s[a]
+        for k in range(m):
+            score += z_over_eta[k] * g_hat_s[k, a]
+        if score == best:
+            if seen == pick:
+                return a
+            seen += 1
+    return 0  # only reached when every score is NaN, which process_transitions rules out
+
+
+@numba.njit(cache=True)
+def select_action(
+    q_hat,
+    g_hat,
+    agent: int,
+    state: int,
+    z_over_eta,
+    n_actions: int,
+    explore: float,
+    u_explore: float,
+    u_tie: float,
+) -> int:
+    """
+    The behaviour action of one agent: with probability ``explore`` a uniformly random action,
+    otherwise the combined-greedy action with a random tie-break (Algorithm 1, line 8).
+    """
+    if u_explore < explore:
+        return min(int(u_explore / explore * n_actions), n_actions - 1)
+    return greedy_action(q_hat[agent, state], g_hat[agent, :, state, :], z_over_eta, n_actions, u_tie)
+
+
+@numba.njit(cache=True)
+def update_transition(
+    q,
+    q_hat,
+    v_hat,
+    g,
+    g_hat,
+    w_hat,
+    counts,
+    frame_acc,
+    agent: int,
+    state: int,
+    action: int,
+    reward: float,
+    utility,
+    next_state: int,
+    z_over_eta,
+    n_actions: int,
+    hp,
+    acc_weight: float,
+) -> None:
+    """
+    One Triple-QA update for one agent's transition (Algorithm 1, lines 9-20).
+
+    :param reward: the normalized reward r_k in [0, 1]
+    :param utility: the normalized utilities g_k = 1 - cost, shape (m,)
+    :param acc_weight: weight of this agent's (1 - γ) Ĉ(s_k, a_k) in the frame accumulator C̄
+        (1 for a single agent, 1/N for the team mean of N agents)
+    """
+    m = utility.shape[0]
+    gamma = hp[HP_GAMMA]
+    chi = hp[HP_CHI]
+    counts[agent, state, action] += 1
+    tau = counts[agent, state, action]
+    alpha = (chi + 1.0) / (chi + tau)
+    bonus = hp[HP_BONUS_SCALE] * math.sqrt((chi + 1.0) * hp[HP_IOTA] / (chi + tau))
+
+    q_new = (1.0 - alpha) * q[agent, state, action] + alpha * (
+        reward + gamma * v_hat[agent, next_state] + bonus
+    )
+    q[agent, state, action] = q_new
+    lhs = q_new
+    rhs = q_hat[agent, state, action]
+    accept_both = q_new <= rhs
+    for k in range(m):
+        g_new = (1.0 - alpha) * g[agent, k, state, action] + alpha * (
+            utility[k] + gamma * w_hat[agent, k, next_state] + bonus
+        )
+        g[agent, k, state, action] = g_new
+        g_old = g_hat[agent, k, state, action]
+        # C̄ accumulates the accepted estimate as it was before this step's acceptance.
+        frame_acc[k] += acc_weight * (1.0 - gamma) * g_old
+        lhs += z_over_eta[k] * g_new
+        rhs += z_over_eta[k] * g_old
+        accept_both = accept_both and g_new <= g_old
+
+    if int(hp[HP_ACCEPT]) == ACCEPT_BOTH:
+        accept = accept_both
+    else:
+        accept = lhs <= rhs
+    if accept:
+        q_hat[agent, state, action] = q_new
+        for k in range(m):
+            g_hat[agent, k, state, action] = g[agent, k, state, action]
+
+    # V̂ and Ŵ follow the combined-greedy action, not max_a Q̂ (for a CMDP V* != max Q*).
+    best = greedy_action(q_hat[agent, state], g_hat[agent, :, state, :], z_over_eta, n_actions, -1.0)
+    v_hat[agent, state] = q_hat[agent, state, best]
+    for k in range(m):
+        w_hat[agent, k, state] = g_hat[agent, k, state, best]
+
+
+@numba.njit(cache=True)
+def update_virtual_queue(virtual_queue, frame_acc, rho, hp) -> None:
+    """
+    ``Z ← max(0, Z + ρ + ε − C̄ / K^β)`` (Eq. 14; the pseudocode drops the max) and ``C̄ ← 0``.
+    """
+    frame_length = hp[HP_FRAME_LENGTH]
+    for k in range(virtual_queue.shape[0]):
+        virtual_queue[k] = max(
+            0.0, virtual_queue[k] + rho[k] + hp[HP_TIGHTNESS] - frame_acc[k] / frame_length
+        )
+        frame_acc[k] = 0.0
+
+
+@numba.njit(cache=True)
+def end_frame(
+    q, q_hat, v_hat, g, g_hat, w_hat, counts, virtual_queue, frame_acc, rho, hp, n_states, n_actions
+):
+    """
+    The end of a frame: the virtual-queue update, then the frame-end treatment of the tables
+    (``hp[HP_FRAME_MODE]``: Algorithm 1's full reset, Algorithm 2's bonus, or none). Z is kept.
+    """
+    update_virtual_queue(virtual_queue, frame_acc, rho, hp)
+    mode = int(hp[HP_FRAME_MODE])
+    horizon = hp[HP_HORIZON]
+    if mode == FRAME_RESET:
+        counts[:] = 0
+        q[:] = horizon
+        q_hat[:] = horizon
+        v_hat[:] = horizon
+        g[:] = horizon
+        g_hat[:] = horizon
+        w_hat[:] = horizon
+    elif mode == FRAME_BONUS:
+        counts[:] = 0
+        extra = hp[HP_FRAME_BONUS] * horizon / hp[HP_ETA]
+        m = g.shape[1]
+        for i in range(q.shape[0]):
+            for s in range(n_states[i]):
+                for a in range(n_actions[i]):
+                    q_hat[i, s, a] += extra
+                    q[i, s, a] += extra
+                    over = q_hat[i, s, a] > horizon
+                    for k in range(m):
+                        over = over or g_hat[i, k, s, a] > horizon
+                    if over:
+                        q_hat[i, s, a] = horizon
+                        q[i, s, a] = horizon
+                        v_hat[i, s] = horizon
+                        for k in range(m):
+                            g_hat[i, k, s, a] = horizon
+                            g[i, k, s, a] = horizon
+                            w_hat[i, k, s] = horizon
+
+
+@numba.njit(cache=True)
+def check_states(states, n_states) -> int:
+    """0 when every agent's state is a valid table index, else ``ERR_STATE``."""
+    for e in range(states.shape[0]):
+        for i in range(states.shape[1]):
+            if states[e, i] < 0 or states[e, i] >= n_states[i]:
+                return ERR_STATE
+    return 0
+
+
+@numba.njit(cache=True)
+def select_actions(
+    q_hat, g_hat, n_states, n_actions, virtual_queue, hp, states, uniforms, actions_out
+) -> int:
+    """
+    Behaviour actions for a batch of environments and agents.
+
+    :param states: (E, N) int64
+    :param uniforms: (E, N, 2) uniforms in [0, 1): exploration, then tie-break
+    :param actions_out: (E, N) int64, written
+    :return: 0, or ``ERR_STATE`` (and nothing written) when a state is outside its table
+    """
+    if check_states(states, n_states) < 0:
+        return ERR_STATE
+    z_over_eta = virtual_queue / hp[HP_ETA]
+    explore = hp[HP_EXPLORE]
+    for e in range(states.shape[0]):
+        for i in range(states.shape[1]):
+            actions_out[e, i] = select_action(
+                q_hat,
+                g_hat,
+                i,
+                states[e, i],
+                z_over_eta,
+                n_actions[i],
+                explore,
+                uniforms[e, i, 0],
+                uniforms[e, i, 1],
+            )
+    return 0
+
+
+@numba.njit(cache=True)
+def check_signals(agent_rewards, agent_costs, reward_bounds, cost_bounds) -> int:
+    """0 when every reward and cost is finite and inside its bounds, else ``ERR_REWARD``/``ERR_COST``."""
+    n_envs, n_agents, m = agent_costs.shape
+    for e in range(n_envs):
+        for i in range(n_agents):
+            r = agent_rewards[e, i]
+            span = reward_bounds[1] - reward_bounds[0]
+            if not (r >= reward_bounds[0] - _BOUND_TOL * span and r <= reward_bounds[1] + _BOUND_TOL * span):
+                return ERR_REWARD
+            for k in range(m):
+                c = agent_costs[e, i, k]
+                span = cost_bounds[k, 1] - cost_bounds[k, 0]
+                if not (
+                    c >= cost_bounds[k, 0] - _BOUND_TOL * span and c <= cost_bounds[k, 1] + _BOUND_TOL * span
+                ):
+                    return ERR_COST
+    return 0
+
+
+@numba.njit(cache=True)
+def process_transitions(
+    q,
+    q_hat,
+    v_hat,
+    g,
+    g_hat,
+    w_hat,
+    counts,
+    virtual_queue,
+    frame_acc,
+    counters,
+    stats,
+    rho,
+    hp,
+    n_states,
+    n_actions,
+    reward_bounds,
+    cost_bounds,
+    states,
+    actions,
+    agent_rewards,
+    agent_costs,
+    next_states,
+) -> int:
+    """
+    Learn from one step of E environments with N agents each, in environment order; a frame may end
+    between two environments' transitions.
+
+    Bounds are per agent: ``reward_bounds`` (2,) and ``cost_bounds`` (m, 2). Team figures (stats) are
+    sums over agents; the learning signals are the agent's own (``CREDIT_LOCAL``) or the team mean
+    (``CREDIT_TEAM``), normalized to [0, 1], so H stays an upper bound of every value.
+
+    :param states: (E, N) int64
+    :param actions: (E, N) int64
+    :param agent_rewards: (E, N) raw rewards
+    :param agent_costs: (E, N, m) raw costs
+    :param next_states: (E, N) int64
+    :return: the number of frames that ended (>= 0), or ``ERR_REWARD``/``ERR_COST`` when a signal is
+        not finite or outside its bounds, ``ERR_STATE`` when a state is outside its table; then nothing
+        is changed.
+    """
+    status = check_signals(agent_rewards, agent_costs, reward_bounds, cost_bounds)
+    if status < 0:
+        return status
+    if check_states(states, n_states) < 0 or check_states(next_states, n_states) < 0:
+        return ERR_STATE
+    n_envs, n_agents, m = agent_costs.shape
+    team_credit = int(hp[HP_CREDIT]) == CREDIT_TEAM
+    acc_weight = 1.0 / n_agents
+    frame_length = int(hp[HP_FRAME_LENGTH])
+    utility = np.empty(m)
+    team_cost = np.empty(m)
+    frames_ended = 0
+    for e in range(n_envs):
+        z_over_eta = virtual_queue / hp[HP_ETA]
+        team_reward = 0.0
+        for k in range(m):
+            team_cost[k] = 0.0
+        for i in range(n_agents):
+            team_reward += agent_rewards[e, i]
+            stats[STATS_AGENT0 + i, 0] += agent_rewards[e, i]
+            for k in range(m):
+                team_cost[k] += agent_costs[e, i, k]
+                stats[STATS_AGENT0 + i, 1 + k] += agent_costs[e, i, k]
+        stats[STATS_TOTAL, 0] += team_reward
+        stats[STATS_FRAME, 0] += team_reward
+        for k in range(m):
+            stats[STATS_TOTAL, 1 + k] += team_cost[k]
+            stats[STATS_FRAME, 1 + k] += team_cost[k]
+
+        for i in range(n_agents):
+            if team_credit:
+                r = team_reward / n_agents
+            else:
+                r = agent_rewards[e, i]
+            r = normalize(r, reward_bounds[0], reward_bounds[1])
+            for k in range(m):
+                c = team_cost[k] / n_agents if team_credit else agent_costs[e, i, k]
+                utility[k] = 1.0 - normalize(c, cost_bounds[k, 0], cost_bounds[k, 1])
+            update_transition(
+                q,
+                q_hat,
+                v_hat,
+                g,
+                g_hat,
+                w_hat,
+                counts,
+                frame_acc,
+                i,
+                states[e, i],
+                actions[e, i],
+                r,
+                utility,
+                next_states[e, i],
+                z_over_eta,
+                n_actions[i],
+                hp,
+                acc_weight,
+            )
+
+        counters[CNT_STEPS] += 1
+        counters[CNT_FRAME_STEP] += 1
+        if counters[CNT_FRAME_STEP] >= frame_length:
+            end_frame(
+                q,
+                q_hat,
+                v_hat,
+                g,
+                g_hat,
+                w_hat,
+                counts,
+                virtual_queue,
+                frame_acc,
+                rho,
+                hp,
+                n_states,
+                n_actions,
+            )
+            counters[CNT_FRAME_STEP] = 0
+            counters[CNT_FRAME_INDEX] += 1
+            for col in range(1 + m):
+                stats[STATS_LAST_FRAME, col] = stats[STATS_FRAME, col] / frame_length
+                stats[STATS_FRAME, col] = 0.0
+            frames_ended += 1
+    return frames_ended

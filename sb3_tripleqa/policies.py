@@ -1,0 +1,232 @@
+"""Tabular policies for Triple-QA: the tables live in torch buffers, the hot path sees numpy views."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.utils import is_vectorized_observation
+
+from sb3_tripleqa import core
+
+#: Names of the learner's buffers, in the order :meth:`TabularPolicy.arrays` returns them.
+TABLE_NAMES = (
+    "q_reward",
+    "q_reward_hat",
+    "v_reward_hat",
+    "q_utility",
+    "q_utility_hat",
+    "v_utility_hat",
+    "visit_counts",
+    "virtual_queue",
+    "frame_utility_sum",
+    "counters",
+    "stats",
+    "hyperparameters",
+)
+
+
+def agent_sizes(
+    observation_space: spaces.Space, action_space: spaces.Space, multi_agent: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Per-agent numbers of states and actions of a tabular learner.
+
+    :param observation_space: ``Discrete`` (one agent) or ``MultiDiscrete`` (one entry per agent)
+    :param action_space: of the same kind and length as ``observation_space``
+    :param multi_agent: whether the spaces describe several agents (``MultiDiscrete``)
+    :return: ``(n_states, n_actions)``, int64 arrays of shape (N,)
+    """
+    kind = spaces.MultiDiscrete if multi_agent else spaces.Discrete
+    hint = (
+        "Triple-QA is tabular. Use a Discrete observation and action space (TabularPolicy); for a "
+        "PettingZoo or multi-agent environment, sb3_tripleqa.wrappers.JointSpaceWrapper (one joint table) "
+        "or sb3_tripleqa.wrappers.PerAgentWrapper with 'MultiAgentTabularPolicy' (one table per agent)."
+    )
+    for name, space in (("observation", observation_space), ("action", action_space)):
+        if not isinstance(space, kind) or (isinstance(space, spaces.Discrete) and space.start != 0):
+            if not multi_agent and isinstance(space, spaces.MultiDiscrete):
+                raise ValueError(f"TabularPolicy got a MultiDiscrete {name} space {space}. {hint}")
+            raise ValueError(
+                f"Unsupported {name} space {space} for the {'per-agent ' if multi_agent else ''}tabular policy. {hint}"
+            )
+    if multi_agent:
+        n_states = np.asarray(observation_space.nvec, dtype=np.int64).reshape(-1)
+        n_actions = np.asarray(action_space.nvec, dtype=np.int64).reshape(-1)
+        if n_states.shape != n_actions.shape:
+            raise ValueError(
+                f"The per-agent tabular policy needs one observation and one action entry per agent, got "
+                f"{observation_space} and {action_space}."
+            )
+        if np.any(np.asarray(observation_space.start) != 0) or np.any(np.asarray(action_space.start) != 0):
+            raise ValueError(f"MultiDiscrete spaces must start at 0. {hint}")
+    else:
+        n_states = np.array([observation_space.n], dtype=np.int64)
+        n_actions = np.array([action_space.n], dtype=np.int64)
+    return n_states, n_actions
+
+
+class TabularPolicy(BasePolicy):
+    """
+    Tabular Triple-QA policy for a ``Discrete`` observation and action space.
+
+    Every learner table is a registered buffer, so ``model.save()`` stores it in ``policy.pth`` and
+    ``load()`` restores it; the algorithm works on numpy views of the same memory (:meth:`arrays`).
+    The action is the combined-greedy one, ``argmax_a Q̂(s, a) + Σ_k (Z_k / η) Ĉ_k(s, a)``, at the
+    current virtual queue Z.
+
+    :param observation_space: Observation space (``Discrete``)
+    :param action_space: Action space (``Discrete``)
+    :param n_constraints: Number of cost constraints m (one utility table and one virtual queue each)
+    :param kwargs: Passed to :class:`stable_baselines3.common.policies.BasePolicy`
+    """
+
+    multi_agent = False
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        n_constraints: int = 1,
+        **kwargs: Any,
+    ):
+        super().__init__(observation_space, action_space, **kwargs)
+        if n_constraints < 1:
+            raise ValueError(f"n_constraints must be at least 1, got {n_constraints}")
+        self.n_constraints = n_constraints
+        self.n_states, self.n_actions = agent_sizes(observation_space, action_space, self.multi_agent)
+        n_agents = len(self.n_states)
+        s_max, a_max, m = int(self.n_states.max()), int(self.n_actions.max()), n_constraints
+        f64 = th.float64
+        self.register_buffer("q_reward", th.zeros((n_agents, s_max, a_max), dtype=f64))
+        self.register_buffer("q_reward_hat", th.zeros((n_agents, s_max, a_max), dtype=f64))
+        self.register_buffer("v_reward_hat", th.zeros((n_agents, s_max), dtype=f64))
+        self.register_buffer("q_utility", th.zeros((n_agents, m, s_max, a_max), dtype=f64))
+        self.register_buffer("q_utility_hat", th.zeros((n_agents, m, s_max, a_max), dtype=f64))
+        self.register_buffer("v_utility_hat", th.zeros((n_agents, m, s_max), dtype=f64))
+        self.register_buffer("visit_counts", th.zeros((n_agents, s_max, a_max), dtype=th.int64))
+        self.register_buffer("virtual_queue", th.zeros(m, dtype=f64))
+        self.register_buffer("frame_utility_sum", th.zeros(m, dtype=f64))
+        self.register_buffer("counters", th.zeros(core.CNT_SIZE, dtype=th.int64))
+        self.register_buffer("stats", th.zeros((core.STATS_AGENT0 + n_agents, 1 + m), dtype=f64))
+        self.register_buffer("hyperparameters", th.zeros(core.HP_SIZE, dtype=f64))
+        self.hyperparameters[core.HP_ETA] = 1.0
+
+    @property
+    def n_agents(self) -> int:
+        """Number of agents (tables); 1 for :class:`TabularPolicy`."""
+        return len(self.n_states)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(n_constraints=self.n_constraints)
+        return data
+
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """
+        Numpy views (shared memory) of the buffers, in the order of :data:`TABLE_NAMES`.
+
+        The views stay valid across ``load_state_dict`` (it copies in place); the tables must stay on
+        the CPU.
+        """
+        views = []
+        for name in TABLE_NAMES:
+            tensor = getattr(self, name)
+            if tensor.device.type != "cpu":
+                raise RuntimeError("Triple-QA tables must stay on the CPU (device='cpu').")
+            views.append(tensor.numpy())
+        return tuple(views)
+
+    def reset_tables(self, horizon: float) -> None:
+        """Set every value table to the optimistic initial value H and every count to 0."""
+        for name in TABLE_NAMES[:6]:
+            getattr(self, name).fill_(horizon)
+        self.visit_counts.zero_()
+
+    @property
+    def lagrange_multiplier(self) -> np.ndarray:
+        """Z / η, the estimate of the Lagrange multiplier of each constraint (per unit of utility)."""
+        return self.virtual_queue.numpy() / self.hyperparameters[core.HP_ETA].item()
+
+    def _states_from_observation(self, observation: np.ndarray) -> tuple[np.ndarray, bool]:
+        observation = np.asarray(observation)
+        vectorized = is_vectorized_observation(observation, self.observation_space)
+        states = np.ascontiguousarray(observation.astype(np.int64, copy=False).reshape(-1, self.n_agents))
+        return states, vectorized
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """
+        The combined-greedy action at the current virtual queue.
+
+        :param observation: one observation or a batch of them
+        :param state: unused (no recurrent state), returned as is
+        :param episode_start: unused
+        :param deterministic: ``True``: the first maximizing action; ``False``: the behaviour policy of
+            learning (random action with the exploration probability, random tie-break)
+        :return: the action(s) and ``state``
+        """
+        if isinstance(observation, tuple) and len(observation) == 2 and isinstance(observation[1], dict):
+            raise ValueError(
+                "You have passed a tuple to predict() instead of an observation: `obs, info = env.reset()` "
+                "(Gymnasium) vs `obs = vec_env.reset()` (SB3 VecEnv)."
+            )
+        states, vectorized = self._states_from_observation(observation)  # type: ignore[arg-type]
+        if deterministic:
+            uniforms = np.full((*states.shape, 2), -1.0)
+            uniforms[..., 0] = np.inf
+        else:
+            uniforms = np.random.random((*states.shape, 2))
+        actions = np.empty_like(states)
+        status = core.select_actions(
+            self.q_reward_hat.numpy(),
+            self.q_utility_hat.numpy(),
+            self.n_states,
+            self.n_actions,
+            self.virtual_queue.numpy(),
+            self.hyperparameters.numpy(),
+            states,
+            uniforms,
+            actions,
+        )
+        if status < 0:
+            raise ValueError(
+                f"Observation {observation} is outside the observation space {self.observation_space}."
+            )
+        actions = actions.reshape((-1, *self.action_space.shape))
+        if not vectorized:
+            actions = actions.squeeze(axis=0)
+        return actions, state
+
+    def _predict(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:
+        actions, _ = self.predict(observation.cpu().numpy(), deterministic=deterministic)
+        return th.as_tensor(actions)
+
+    def forward(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:
+        return self._predict(observation, deterministic)
+
+
+class MultiAgentTabularPolicy(TabularPolicy):
+    """
+    Per-agent (CTDE) tabular Triple-QA policy: one table pair per agent over its own (s_i, a_i), one
+    shared virtual queue per constraint, decentralized combined-greedy actions.
+
+    The observation and action spaces are ``MultiDiscrete`` with one entry per agent, as produced by
+    :class:`sb3_tripleqa.wrappers.PerAgentWrapper`; agents may have different numbers of states and
+    actions.
+
+    :param observation_space: Observation space (``MultiDiscrete``, one entry per agent)
+    :param action_space: Action space (``MultiDiscrete``, one entry per agent)
+    :param n_constraints: Number of cost constraints m
+    :param kwargs: Passed to :class:`stable_baselines3.common.policies.BasePolicy`
+    """
+
+    multi_agent = True

@@ -1,0 +1,529 @@
+"""Triple-QA as a Stable-Baselines3 algorithm."""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Sequence
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
+from stable_baselines3.common.utils import safe_mean
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_tripleqa import core
+from sb3_tripleqa.policies import MultiAgentTabularPolicy, TabularPolicy
+
+SelfTripleQA = TypeVar("SelfTripleQA", bound="TripleQA")
+
+#: ``info`` keys of per-agent signals (set by :class:`sb3_tripleqa.wrappers.PerAgentWrapper`).
+AGENT_REWARDS_KEY = "agent_rewards"
+AGENT_COSTS_KEY = "agent_costs"
+
+
+def _pairs(bounds: Sequence[float] | Sequence[Sequence[float]], count: int, name: str) -> np.ndarray:
+    arr = np.asarray(bounds, dtype=np.float64)
+    if arr.shape == (2,):
+        arr = np.tile(arr, (count, 1))
+    if arr.shape != (count, 2):
+        raise ValueError(
+            f"{name} must be one (low, high) pair or one per constraint ({count}), got {bounds!r}"
+        )
+    if not np.all(np.isfinite(arr)) or np.any(arr[:, 1] <= arr[:, 0]):
+        raise ValueError(f"{name} must be finite (low, high) pairs with low < high, got {bounds!r}")
+    return arr
+
+
+class TripleQA(BaseAlgorithm):
+    """
+    Triple-QA: model-free primal-dual Q-learning for infinite-horizon average-reward constrained MDPs.
+
+    Paper: Wei, Liu and Ying, "A Provably-Efficient Model-Free Algorithm for Infinite-Horizon
+    Average-Reward Constrained Markov Decision Processes", AAAI 2022 (Algorithm 1; Algorithm 2 of the
+    supplement for ``frame_end="bonus"``). Code of the authors: https://github.com/honghaow/Triple-Q
+
+    The task is continuing: the goal is the best long-run average reward whose long-run average cost
+    per step stays at most ``cost_limit`` (an episodic budget B over a horizon T is ``B / T`` per step).
+    The per-step cost is read from ``info[cost_key]`` (a float, or an array with one entry per
+    constraint). Internally costs become utilities ``g = 1 - c`` in [0, 1], as in the paper.
+
+    The schedule of the paper is derived from K, the number of steps of the first ``learn()``, unless
+    given: ``H = K^(1/6)`` (optimistic initial value; discount ``γ = 1 - 1/H``), ``χ = K^(1/3)``,
+    ``η = K^(1/6)``, ``ι = 8 log(√2 K)``, frame length ``K^(2/3)``. Learning rate ``α_τ = (χ+1)/(χ+τ)``,
+    bonus ``b_τ = κ √((χ+1) ι / (χ+τ))`` after the τ-th visit of (s, a) in a frame.
+
+    :param policy: The policy model (``"TabularPolicy"`` or ``"MultiAgentTabularPolicy"``)
+    :param env: The environment (Discrete spaces; MultiDiscrete with one entry per agent for the
+        per-agent policy), or its registered id
+    :param cost_limit: Limit τ of the long-run average cost per step, one per constraint
+    :param total_steps: K of the schedule; ``None``: ``total_timesteps`` of the first ``learn()``
+    :param horizon: H; ``None``: ``K^(1/6)``
+    :param eta: η; ``None``: ``K^(1/6)``
+    :param chi: χ; ``None``: ``K^(1/3)``
+    :param iota: ι; ``None``: ``8 log(√2 K)``
+    :param frame_length: K^β, steps between two virtual-queue updates; ``None``: ``round(K^(2/3))``
+    :param bonus_scale: κ, the scale of the exploration bonus b_τ (the paper's span bound)
+    :param tightness: ε of the virtual-queue update ``Z ← max(0, Z + ρ + ε − C̄/K^β)``, in units of the
+        normalized cost; ``"theory"``: the paper's ``9κ√(SAι)/K^(1/6)`` (far too large at practical K)
+    :param exploration: probability of a uniformly random action at each step (not in the paper)
+    :param frame_end: what happens to the tables at a frame end: ``"reset"`` (Algorithm 1: back to H),
+        ``"bonus"`` (Algorithm 2: add ``frame_bonus·H/η`` to Q̂ and Q, reset only entries above H) or
+        ``"none"`` (keep learning; only Z is updated)
+    :param frame_bonus: the multiple of H/η added at a frame end with ``frame_end="bonus"`` (4 in the paper)
+    :param acceptance: ``"combined"``: accept a new estimate when Q + (Z/η)C ≤ Q̂ + (Z/η)Ĉ (the rule of
+        the proof, Lemma 4); ``"both"``: only when Q ≤ Q̂ and C ≤ Ĉ (the rule printed in Algorithm 1,
+        which locks Ĉ onto low samples and barely learns on the grid world)
+    :param credit: per-agent policy only: ``"local"`` (each agent learns from its own reward and cost)
+        or ``"team"`` (each agent learns from the team's mean reward and cost)
+    :param reward_bounds: (low, high) of the per-step reward (per agent), mapped to [0, 1]
+    :param cost_bounds: (low, high) of the per-step cost (per agent), one pair or one per constraint
+    :param cost_key: the ``info`` key of the per-step cost
+    :param policy_kwargs: additional arguments to be passed to the policy on creation
+    :param stats_window_size: Window size for the rollout logging (episodes, when the env has any)
+    :param tensorboard_log: the log location for tensorboard (if None, no logging)
+    :param verbose: Verbosity level: 0 for no output, 1 for info messages, 2 for debug messages
+    :param seed: Seed for the pseudo random generators
+    :param device: Only ``"cpu"`` (or ``"auto"``, which means the CPU): the tables are numpy-backed
+    :param monitor_wrapper: Wrap the env in a ``Monitor`` (off by default: a continuing task has no
+        episodes, and ``Monitor`` would keep every reward of an unending episode in memory)
+    :param _init_setup_model: Whether or not to build the policy on creation
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "TabularPolicy": TabularPolicy,
+        "MultiAgentTabularPolicy": MultiAgentTabularPolicy,
+    }
+    policy: TabularPolicy
+
+    def __init__(
+        self,
+        policy: str | type[TabularPolicy],
+        env: GymEnv | str | None,
+        cost_limit: float | Sequence[float] = 0.15,
+        total_steps: int | None = None,
+        horizon: float | None = None,
+        eta: float | None = None,
+        chi: float | None = None,
+        iota: float | None = None,
+        frame_length: int | None = None,
+        bonus_scale: float = 0.05,
+        tightness: float | str = 0.0,
+        exploration: float = 0.0,
+        frame_end: str = "none",
+        frame_bonus: float = 0.25,
+        acceptance: str = "combined",
+        credit: str = "local",
+        reward_bounds: Sequence[float] = (0.0, 1.0),
+        cost_bounds: Sequence[float] | Sequence[Sequence[float]] = (0.0, 1.0),
+        cost_key: str = "cost",
+        policy_kwargs: dict[str, Any] | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: str = "cpu",
+        monitor_wrapper: bool = False,
+        _init_setup_model: bool = True,
+    ) -> None:
+        if str(device) not in ("cpu", "auto"):
+            raise ValueError(
+                f"TripleQA keeps its tables on the CPU; got device={device!r}. Use device='cpu'."
+            )
+        super().__init__(
+            policy,
+            env,
+            learning_rate=0.0,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device="cpu",
+            support_multi_env=True,
+            monitor_wrapper=monitor_wrapper,
+            seed=seed,
+            supported_action_spaces=(spaces.Discrete, spaces.MultiDiscrete),
+        )
+        limits = np.atleast_1d(np.asarray(cost_limit, dtype=np.float64))
+        if limits.ndim != 1 or not np.all(np.isfinite(limits)):
+            raise ValueError(f"cost_limit must be a finite float or a sequence of them, got {cost_limit!r}")
+        self.cost_limit = limits
+        self.n_constraints = len(limits)
+        self.reward_bounds = _pairs(reward_bounds, 1, "reward_bounds")[0]
+        self.cost_bounds = _pairs(cost_bounds, self.n_constraints, "cost_bounds")
+        if np.any(limits < self.cost_bounds[:, 0]) or np.any(limits > self.cost_bounds[:, 1]):
+            raise ValueError(f"cost_limit {cost_limit!r} is outside cost_bounds {self.cost_bounds.tolist()}.")
+        if frame_end not in core.FRAME_END_MODES:
+            raise ValueError(f"frame_end must be one of {sorted(core.FRAME_END_MODES)}, got {frame_end!r}")
+        if acceptance not in core.ACCEPTANCE_RULES:
+            raise ValueError(f"acceptance must be one of {sorted(core.ACCEPTANCE_RULES)}, got {acceptance!r}")
+        if credit not in core.CREDIT_MODES:
+            raise ValueError(f"credit must be one of {sorted(core.CREDIT_MODES)}, got {credit!r}")
+        if not 0.0 <= exploration <= 1.0:
+            raise ValueError(f"exploration must be a probability, got {exploration}")
+        if isinstance(tightness, str) and tightness != "theory":
+            raise ValueError(f"tightness must be a float or 'theory', got {tightness!r}")
+        if bonus_scale < 0 or frame_bonus < 0:
+            raise ValueError("bonus_scale and frame_bonus must be non-negative")
+        self.total_steps = total_steps
+        self.horizon = horizon
+        self.eta = eta
+        self.chi = chi
+        self.iota = iota
+        self.frame_length = frame_length
+        self.bonus_scale = float(bonus_scale)
+        self.tightness = tightness
+        self.exploration = float(exploration)
+        self.frame_end = frame_end
+        self.frame_bonus = float(frame_bonus)
+        self.acceptance = acceptance
+        self.credit = credit
+        self.cost_key = cost_key
+        #: Whether the schedule (H, η, χ, ι, frame length) has been fixed by a first ``learn()``.
+        self.schedule_fixed = False
+        #: The figures logged at each frame end and log point: a dict of lists.
+        self.constraint_history: dict[str, list] = {}
+        self._rng = np.random.default_rng(seed)
+        if _init_setup_model:
+            self._setup_model()
+
+    # ------------------------------------------------------------------ setup
+    def _setup_model(self) -> None:
+        # Seeds the global generators, the action space and the env; the learner's own generator is left
+        # alone, so that a loaded model continues its stream.
+        BaseAlgorithm.set_random_seed(self, self.seed)
+        self.policy_kwargs.setdefault("n_constraints", self.n_constraints)
+        self.policy = self.policy_class(self.observation_space, self.action_space, **self.policy_kwargs)
+        self.policy = self.policy.to(self.device)
+        if self.policy.n_constraints != self.n_constraints:
+            raise ValueError(
+                f"policy_kwargs n_constraints={self.policy.n_constraints} does not match cost_limit ({self.n_constraints})"
+            )
+        if self.schedule_fixed:
+            self._write_hyperparameters()
+
+    def set_random_seed(self, seed: int | None = None) -> None:
+        """Seed python, numpy, torch, the action space, the env and the learner's own generator."""
+        super().set_random_seed(seed)
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+
+    @property
+    def n_agents(self) -> int:
+        """Number of agents (tables) of the policy."""
+        return self.policy.n_agents
+
+    @property
+    def rho(self) -> np.ndarray:
+        """ρ, the utility threshold of each constraint: ``1 - normalized cost_limit``."""
+        low, high = self.cost_bounds[:, 0], self.cost_bounds[:, 1]
+        return 1.0 - (self.cost_limit - low) / (high - low)
+
+    def _fix_schedule(self, total_steps: int) -> None:
+        k = float(self.total_steps if self.total_steps is not None else total_steps)
+        if k < 1:
+            raise ValueError(f"total_steps must be positive, got {k}")
+        self.total_steps = int(k)
+        self.horizon = float(self.horizon if self.horizon is not None else k ** (1 / 6))
+        if self.horizon <= 1.0:
+            raise ValueError(
+                f"horizon H must exceed 1 (γ = 1 - 1/H), got {self.horizon}: use more steps or set horizon"
+            )
+        self.eta = float(self.eta if self.eta is not None else k ** (1 / 6))
+        self.chi = float(self.chi if self.chi is not None else k ** (1 / 3))
+        self.iota = float(self.iota if self.iota is not None else 8.0 * math.log(math.sqrt(2.0) * k))
+        self.frame_length = int(
+            self.frame_length if self.frame_length is not None else max(1, round(k ** (2 / 3)))
+        )
+        if self.tightness == "theory":
+            size = float(np.sum(self.policy.n_states * self.policy.n_actions))
+            self.tightness = 9.0 * self.bonus_scale * math.sqrt(size * self.iota) / k ** (1 / 6)
+        self.schedule_fixed = True
+        self._write_hyperparameters()
+        self.policy.reset_tables(self.horizon)
+
+    def _write_hyperparameters(self) -> None:
+        hp = np.zeros(core.HP_SIZE)
+        hp[core.HP_HORIZON] = self.horizon
+        hp[core.HP_GAMMA] = 1.0 - 1.0 / self.horizon
+        hp[core.HP_CHI] = self.chi
+        hp[core.HP_IOTA] = self.iota
+        hp[core.HP_BONUS_SCALE] = self.bonus_scale
+        hp[core.HP_ETA] = self.eta
+        hp[core.HP_FRAME_LENGTH] = self.frame_length
+        hp[core.HP_TIGHTNESS] = float(self.tightness)
+        hp[core.HP_EXPLORE] = self.exploration
+        hp[core.HP_FRAME_BONUS] = self.frame_bonus
+        hp[core.HP_ACCEPT] = core.ACCEPTANCE_RULES[self.acceptance]
+        hp[core.HP_FRAME_MODE] = core.FRAME_END_MODES[self.frame_end]
+        hp[core.HP_CREDIT] = core.CREDIT_MODES[self.credit]
+        self.policy.hyperparameters.copy_(th.as_tensor(hp, dtype=th.float64))
+
+    # ------------------------------------------------------------------ learning
+    def _process_args(self) -> tuple:
+        """The arguments of :func:`core.process_transitions` that do not change during a run."""
+        (q, q_hat, v_hat, g, g_hat, w_hat, counts, z, acc, counters, stats, hp) = self.policy.arrays()
+        return (q, q_hat, v_hat, g, g_hat, w_hat, counts, z, acc, counters, stats, self.rho, hp,
+                self.policy.n_states, self.policy.n_actions, self.reward_bounds, self.cost_bounds)  # fmt: skip
+
+    def _read_signals(
+        self,
+        rewards: np.ndarray,
+        infos: list[dict[str, Any]],
+        agent_rewards: np.ndarray,
+        agent_costs: np.ndarray,
+    ) -> None:
+        """Fill ``agent_rewards`` (E, N) and ``agent_costs`` (E, N, m) from one VecEnv step."""
+        n_agents, m = agent_costs.shape[1], agent_costs.shape[2]
+        key = self.cost_key
+        for e, info in enumerate(infos):
+            if n_agents == 1:
+                agent_rewards[e, 0] = rewards[e]
+                cost = info.get(key)
+                if cost is None:
+                    raise KeyError(self._missing_cost_message(key, info))
+                if m == 1 and isinstance(cost, float):
+                    agent_costs[e, 0, 0] = cost
+                else:
+                    agent_costs[e, 0, :] = self._cost_array(cost, m, key)
+            else:
+                if AGENT_REWARDS_KEY not in info or AGENT_COSTS_KEY not in info:
+                    raise KeyError(
+                        f"The per-agent policy needs info['{AGENT_REWARDS_KEY}'] and info['{AGENT_COSTS_KEY}'] at "
+                        f"every step; wrap a PettingZoo ParallelEnv with sb3_tripleqa.wrappers.PerAgentWrapper. "
+                        f"Got info keys {sorted(info)}."
+                    )
+                agent_rewards[e, :] = info[AGENT_REWARDS_KEY]
+                agent_costs[e, :, :] = np.asarray(info[AGENT_COSTS_KEY], dtype=np.float64).reshape(
+                    n_agents, m
+                )
+
+    def _missing_cost_message(self, key: str, info: dict[str, Any]) -> str:
+        return (
+            f"TripleQA needs the per-step cost in info['{key}'], but the environment's info has keys "
+            f"{sorted(info)}. If the environment returns the cost from step() "
+            "(Safety-Gymnasium: obs, reward, cost, terminated, truncated, info), wrap it with "
+            "sb3_tripleqa.wrappers.SafetyGymnasiumAdapter; if it uses another key, pass cost_key=...; "
+            "to derive a cost from the state, use sb3_tripleqa.wrappers.CostFunctionWrapper."
+        )
+
+    @staticmethod
+    def _cost_array(cost: Any, m: int, key: str) -> np.ndarray:
+        arr = np.asarray(cost, dtype=np.float64).reshape(-1)
+        if arr.shape != (m,):
+            raise ValueError(
+                f"info['{key}'] has {arr.size} entries, but TripleQA has {m} cost limit(s): {cost!r}"
+            )
+        return arr
+
+    def _signal_error(
+        self, code: int, agent_rewards: np.ndarray, agent_costs: np.ndarray, states: Any = None
+    ) -> ValueError:
+        if code == core.ERR_STATE:
+            return ValueError(
+                f"Observation {np.asarray(states).tolist()} is outside the observation space {self.observation_space}."
+            )
+        if code == core.ERR_REWARD:
+            return ValueError(
+                f"Reward {agent_rewards.tolist()} is not finite or outside reward_bounds {self.reward_bounds.tolist()}: "
+                "pass reward_bounds=(low, high) covering the environment's rewards. Nothing was learned from this step."
+            )
+        return ValueError(
+            f"Cost {agent_costs.tolist()} is not finite or outside cost_bounds {self.cost_bounds.tolist()}: "
+            "pass cost_bounds=(low, high) covering the environment's costs. Nothing was learned from this step."
+        )
+
+    def learn(
+        self: SelfTripleQA,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 10_000,
+        tb_log_name: str = "TripleQA",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfTripleQA:
+        """
+        Learn for ``total_timesteps`` environment steps (summed over the environments of the VecEnv).
+
+        :param total_timesteps: The number of environment steps to train for
+        :param callback: callback(s) called at every step with state of the algorithm
+        :param log_interval: dump the logs every ``log_interval`` steps (and at every frame end); a
+            continuing task has no episodes to count
+        :param tb_log_name: the name of the run for TensorBoard logging
+        :param reset_num_timesteps: whether or not to reset the current timestep number (in logging).
+            The tables, the virtual queue and the schedule are kept either way.
+        :param progress_bar: Display a progress bar using tqdm and rich.
+        :return: the trained model
+        """
+        if log_interval < 1:
+            raise ValueError(f"log_interval must be a positive number of steps, got {log_interval}")
+        if not self.schedule_fixed:
+            self._fix_schedule(total_timesteps)
+        total_timesteps, callback = self._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+        )
+        callback.on_training_start(locals(), globals())
+        assert self.env is not None
+        self._run_per_step(total_timesteps, callback, log_interval)
+        callback.on_training_end()
+        return self
+
+    def _run_per_step(self, total_timesteps: int, callback: BaseCallback, log_interval: int) -> None:
+        env: VecEnv = self.env  # type: ignore[assignment]
+        n_envs, n_agents, m = env.num_envs, self.n_agents, self.n_constraints
+        args = self._process_args()
+        q_hat, g_hat, z, hp = args[1], args[4], args[7], args[12]
+        n_states, n_actions = self.policy.n_states, self.policy.n_actions
+        states = self._states(self._last_obs)
+        actions = np.empty((n_envs, n_agents), dtype=np.int64)
+        agent_rewards = np.zeros((n_envs, n_agents))
+        agent_costs = np.zeros((n_envs, n_agents, m))
+        next_states = np.empty((n_envs, n_agents), dtype=np.int64)
+        single = n_agents == 1 and isinstance(self.action_space, spaces.Discrete)
+        next_log = (self.num_timesteps // log_interval + 1) * log_interval
+        callback.on_rollout_start()
+        pending = None
+        try:
+            while self.num_timesteps < total_timesteps:
+                uniforms = self._rng.random((n_envs, n_agents, 2))
+                if (
+                    core.select_actions(q_hat, g_hat, n_states, n_actions, z, hp, states, uniforms, actions)
+                    < 0
+                ):
+                    raise self._signal_error(core.ERR_STATE, agent_rewards, agent_costs, states)
+                env_actions = actions[:, 0] if single else actions
+                new_obs, rewards, dones, infos = env.step(env_actions)
+                pending = (new_obs, rewards, dones, infos)
+                self.num_timesteps += n_envs
+                frames = self._learn_step(args, states, actions, new_obs, rewards, dones, infos,
+                                          agent_rewards, agent_costs, next_states)  # fmt: skip
+                pending = None
+                states = self._states(new_obs)
+                self._last_obs = new_obs
+                callback.update_locals(locals())
+                if not callback.on_step():
+                    break
+                self._update_info_buffer(infos, dones)
+                self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
+                if frames or self.num_timesteps >= next_log:
+                    self.dump_logs()
+                    next_log = (self.num_timesteps // log_interval + 1) * log_interval
+        except KeyboardInterrupt:
+            if pending is not None:  # the env moved: learn from that step so that the model stays consistent
+                self._learn_step(args, states, actions, *pending, agent_rewards, agent_costs, next_states)
+                self._last_obs = pending[0]
+            raise
+        except Exception:
+            if pending is not None:  # the step was not learned: count it out, keep the env's position
+                self.num_timesteps -= n_envs
+                self._last_obs = pending[0]
+            raise
+        finally:
+            callback.on_rollout_end()
+
+    def _learn_step(
+        self, args, states, actions, new_obs, rewards, dones, infos, agent_rewards, agent_costs, next_states
+    ) -> int:
+        self._read_signals(rewards, infos, agent_rewards, agent_costs)
+        next_states[:] = self._states(new_obs)
+        if dones.any():
+            for e in np.flatnonzero(dones):
+                # A time limit cuts a continuing task: learn from the true next state. A real termination
+                # continues from the reset state (the usual reduction of an episodic task to a continuing one).
+                if infos[e].get("TimeLimit.truncated", False) and "terminal_observation" in infos[e]:
+                    next_states[e] = self._states(infos[e]["terminal_observation"])[0]
+        frames = core.process_transitions(*args, states, actions, agent_rewards, agent_costs, next_states)
+        if frames < 0:
+            raise self._signal_error(frames, agent_rewards, agent_costs, next_states)
+        return frames
+
+    def _states(self, obs: Any) -> np.ndarray:
+        """VecEnv observations as an (E, N) int64 array of table indices."""
+        return np.asarray(obs, dtype=np.int64).reshape(-1, self.n_agents)
+
+    # ------------------------------------------------------------------ figures and logging
+    def constraint_figures(self) -> dict[str, Any]:
+        """
+        The learner's current figures, in the user's units (team sums for several agents).
+
+        :return: a dict with ``timesteps`` (transitions learned), ``frame``, ``avg_reward`` and
+            ``avg_cost`` (since the first ``learn()``), ``frame_avg_reward`` and ``frame_avg_cost`` (the
+            last complete frame), ``virtual_queue`` (Z), ``lagrange_multiplier`` (Z/η per unit of cost),
+            and per-agent ``agent_avg_reward`` / ``agent_avg_cost``.
+        """
+        counters = self.policy.counters.numpy()
+        stats = self.policy.stats.numpy()
+        steps = max(int(counters[core.CNT_STEPS]), 1)
+        z = self.policy.virtual_queue.numpy().copy()
+        eta = float(self.eta) if self.eta else 1.0
+        scale = self.cost_bounds[:, 1] - self.cost_bounds[:, 0]
+        return {
+            "timesteps": int(counters[core.CNT_STEPS]),
+            "frame": int(counters[core.CNT_FRAME_INDEX]),
+            "avg_reward": float(stats[core.STATS_TOTAL, 0] / steps),
+            "avg_cost": stats[core.STATS_TOTAL, 1:] / steps,
+            "frame_avg_reward": float(stats[core.STATS_LAST_FRAME, 0]),
+            "frame_avg_cost": stats[core.STATS_LAST_FRAME, 1:].copy(),
+            "virtual_queue": z,
+            "lagrange_multiplier": z / eta / scale,
+            "agent_avg_reward": stats[core.STATS_AGENT0 :, 0] / steps,
+            "agent_avg_cost": stats[core.STATS_AGENT0 :, 1:] / steps,
+        }
+
+    def _record_figures(self) -> dict[str, Any]:
+        figures = self.constraint_figures()
+        history = self.constraint_history
+        for key in (
+            "timesteps",
+            "frame",
+            "avg_reward",
+            "avg_cost",
+            "frame_avg_reward",
+            "frame_avg_cost",
+            "virtual_queue",
+        ):
+            value = figures[key]
+            history.setdefault(key, []).append(value.tolist() if isinstance(value, np.ndarray) else value)
+        return figures
+
+    def dump_logs(self) -> None:
+        """Write the constraint figures and the time figures to the logger and dump them."""
+        figures = self._record_figures()
+        m = self.n_constraints
+
+        def suffix(k: int) -> str:
+            return "" if m == 1 else f"_{k}"
+
+        self.logger.record("rollout/avg_reward", figures["avg_reward"])
+        self.logger.record("rollout/frame_avg_reward", figures["frame_avg_reward"])
+        for k in range(m):
+            self.logger.record(f"rollout/avg_cost{suffix(k)}", float(figures["avg_cost"][k]))
+            self.logger.record(f"rollout/frame_avg_cost{suffix(k)}", float(figures["frame_avg_cost"][k]))
+            self.logger.record(f"rollout/cost_limit{suffix(k)}", float(self.cost_limit[k]))
+            self.logger.record(f"train/virtual_queue{suffix(k)}", float(figures["virtual_queue"][k]))
+            self.logger.record(
+                f"train/lagrange_multiplier{suffix(k)}", float(figures["lagrange_multiplier"][k])
+            )
+        if self.n_agents > 1:
+            for i in range(self.n_agents):
+                self.logger.record(f"agents/avg_reward_{i}", float(figures["agent_avg_reward"][i]))
+                for k in range(m):
+                    self.logger.record(
+                        f"agents/avg_cost{suffix(k)}_{i}", float(figures["agent_avg_cost"][i, k])
+                    )
+        self.logger.record("train/frame", figures["frame"])
+        if self.ep_info_buffer:
+            self.logger.record("rollout/ep_rew_mean", safe_mean([ep["r"] for ep in self.ep_info_buffer]))
+            self.logger.record("rollout/ep_len_mean", safe_mean([ep["l"] for ep in self.ep_info_buffer]))
+        time_elapsed = max((time.time_ns() - self.start_time) / 1e9, sys.float_info.epsilon)
+        fps = int((self.num_timesteps - self._num_timesteps_at_start) / time_elapsed)
+        self.logger.record("time/fps", fps)
+        self.logger.record("time/time_elapsed", int(time_elapsed), exclude="tensorboard")
+        self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
+        self.logger.dump(step=self.num_timesteps)
