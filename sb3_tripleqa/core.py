@@ -201,9 +201,7 @@ def update_transition(
     alpha = (chi + 1.0) / (chi + tau)
     bonus = hp[HP_BONUS_SCALE] * math.sqrt((chi + 1.0) * hp[HP_IOTA] / (chi + tau))
 
-    q_new = (1.0 - alpha) * q[agent, state, action] + alpha * (
-        reward + gamma * v_hat[agent, next_state] + bonus
-    )
+    q_new = (1.0 - alpha) * q[agent, state, action] + alpha * (reward + gamma * v_hat[agent, next_state] + bonus)
     q[agent, state, action] = q_new
     lhs = q_new
     rhs = q_hat[agent, state, action]
@@ -243,16 +241,12 @@ def update_virtual_queue(virtual_queue, frame_acc, rho, hp) -> None:
     """
     frame_length = hp[HP_FRAME_LENGTH]
     for k in range(virtual_queue.shape[0]):
-        virtual_queue[k] = max(
-            0.0, virtual_queue[k] + rho[k] + hp[HP_TIGHTNESS] - frame_acc[k] / frame_length
-        )
+        virtual_queue[k] = max(0.0, virtual_queue[k] + rho[k] + hp[HP_TIGHTNESS] - frame_acc[k] / frame_length)
         frame_acc[k] = 0.0
 
 
 @numba.njit(cache=True)
-def end_frame(
-    q, q_hat, v_hat, g, g_hat, w_hat, counts, virtual_queue, frame_acc, rho, hp, n_states, n_actions
-):
+def end_frame(q, q_hat, v_hat, g, g_hat, w_hat, counts, virtual_queue, frame_acc, rho, hp, n_states, n_actions):
     """
     The end of a frame: the virtual-queue update, then the frame-end treatment of the tables
     (``hp[HP_FRAME_MODE]``: Algorithm 1's full reset, Algorithm 2's bonus, or none). Z is kept.
@@ -301,9 +295,7 @@ def check_states(states, n_states) -> int:
 
 
 @numba.njit(cache=True)
-def select_actions(
-    q_hat, g_hat, n_states, n_actions, virtual_queue, hp, states, uniforms, actions_out
-) -> int:
+def select_actions(q_hat, g_hat, n_states, n_actions, virtual_queue, hp, states, uniforms, actions_out) -> int:
     """
     Behaviour actions for a batch of environments and agents.
 
@@ -345,9 +337,7 @@ def check_signals(agent_rewards, agent_costs, reward_bounds, cost_bounds) -> int
             for k in range(m):
                 c = agent_costs[e, i, k]
                 span = cost_bounds[k, 1] - cost_bounds[k, 0]
-                if not (
-                    c >= cost_bounds[k, 0] - _BOUND_TOL * span and c <= cost_bounds[k, 1] + _BOUND_TOL * span
-                ):
+                if not (c >= cost_bounds[k, 0] - _BOUND_TOL * span and c <= cost_bounds[k, 1] + _BOUND_TOL * span):
                     return ERR_COST
     return 0
 

@@ -114,6 +114,8 @@ class TabularPolicy(BasePolicy):
         self.register_buffer("stats", th.zeros((core.STATS_AGENT0 + n_agents, 1 + m), dtype=f64))
         self.register_buffer("hyperparameters", th.zeros(core.HP_SIZE, dtype=f64))
         self.hyperparameters[core.HP_ETA] = 1.0
+        #: Generator of the stochastic ``predict`` (exploration and tie-break); seeded by the algorithm.
+        self.rng = np.random.default_rng()
 
     @property
     def n_agents(self) -> int:
@@ -184,7 +186,7 @@ class TabularPolicy(BasePolicy):
             uniforms = np.full((*states.shape, 2), -1.0)
             uniforms[..., 0] = np.inf
         else:
-            uniforms = np.random.random((*states.shape, 2))
+            uniforms = self.rng.random((*states.shape, 2))
         actions = np.empty_like(states)
         status = core.select_actions(
             self.q_reward_hat.numpy(),
@@ -198,9 +200,7 @@ class TabularPolicy(BasePolicy):
             actions,
         )
         if status < 0:
-            raise ValueError(
-                f"Observation {observation} is outside the observation space {self.observation_space}."
-            )
+            raise ValueError(f"Observation {observation} is outside the observation space {self.observation_space}.")
         actions = actions.reshape((-1, *self.action_space.shape))
         if not vectorized:
             actions = actions.squeeze(axis=0)

@@ -33,9 +33,7 @@ def _pairs(bounds: Sequence[float] | Sequence[Sequence[float]], count: int, name
     if arr.shape == (2,):
         arr = np.tile(arr, (count, 1))
     if arr.shape != (count, 2):
-        raise ValueError(
-            f"{name} must be one (low, high) pair or one per constraint ({count}), got {bounds!r}"
-        )
+        raise ValueError(f"{name} must be one (low, high) pair or one per constraint ({count}), got {bounds!r}")
     if not np.all(np.isfinite(arr)) or np.any(arr[:, 1] <= arr[:, 0]):
         raise ValueError(f"{name} must be finite (low, high) pairs with low < high, got {bounds!r}")
     return arr
@@ -133,9 +131,7 @@ class TripleQA(BaseAlgorithm):
         _init_setup_model: bool = True,
     ) -> None:
         if str(device) not in ("cpu", "auto"):
-            raise ValueError(
-                f"TripleQA keeps its tables on the CPU; got device={device!r}. Use device='cpu'."
-            )
+            raise ValueError(f"TripleQA keeps its tables on the CPU; got device={device!r}. Use device='cpu'.")
         super().__init__(
             policy,
             env,
@@ -205,6 +201,8 @@ class TripleQA(BaseAlgorithm):
             raise ValueError(
                 f"policy_kwargs n_constraints={self.policy.n_constraints} does not match cost_limit ({self.n_constraints})"
             )
+        if self.seed is not None:
+            self.policy.rng = np.random.default_rng([self.seed, 1])
         if self.schedule_fixed:
             self._write_hyperparameters()
 
@@ -238,9 +236,7 @@ class TripleQA(BaseAlgorithm):
         self.eta = float(self.eta if self.eta is not None else k ** (1 / 6))
         self.chi = float(self.chi if self.chi is not None else k ** (1 / 3))
         self.iota = float(self.iota if self.iota is not None else 8.0 * math.log(math.sqrt(2.0) * k))
-        self.frame_length = int(
-            self.frame_length if self.frame_length is not None else max(1, round(k ** (2 / 3)))
-        )
+        self.frame_length = int(self.frame_length if self.frame_length is not None else max(1, round(k ** (2 / 3))))
         if self.tightness == "theory":
             size = float(np.sum(self.policy.n_states * self.policy.n_actions))
             self.tightness = 9.0 * self.bonus_scale * math.sqrt(size * self.iota) / k ** (1 / 6)
@@ -300,9 +296,7 @@ class TripleQA(BaseAlgorithm):
                         f"Got info keys {sorted(info)}."
                     )
                 agent_rewards[e, :] = info[AGENT_REWARDS_KEY]
-                agent_costs[e, :, :] = np.asarray(info[AGENT_COSTS_KEY], dtype=np.float64).reshape(
-                    n_agents, m
-                )
+                agent_costs[e, :, :] = np.asarray(info[AGENT_COSTS_KEY], dtype=np.float64).reshape(n_agents, m)
 
     def _missing_cost_message(self, key: str, info: dict[str, Any]) -> str:
         return (
@@ -317,9 +311,7 @@ class TripleQA(BaseAlgorithm):
     def _cost_array(cost: Any, m: int, key: str) -> np.ndarray:
         arr = np.asarray(cost, dtype=np.float64).reshape(-1)
         if arr.shape != (m,):
-            raise ValueError(
-                f"info['{key}'] has {arr.size} entries, but TripleQA has {m} cost limit(s): {cost!r}"
-            )
+            raise ValueError(f"info['{key}'] has {arr.size} entries, but TripleQA has {m} cost limit(s): {cost!r}")
         return arr
 
     def _signal_error(
@@ -392,10 +384,7 @@ class TripleQA(BaseAlgorithm):
         try:
             while self.num_timesteps < total_timesteps:
                 uniforms = self._rng.random((n_envs, n_agents, 2))
-                if (
-                    core.select_actions(q_hat, g_hat, n_states, n_actions, z, hp, states, uniforms, actions)
-                    < 0
-                ):
+                if core.select_actions(q_hat, g_hat, n_states, n_actions, z, hp, states, uniforms, actions) < 0:
                     raise self._signal_error(core.ERR_STATE, agent_rewards, agent_costs, states)
                 env_actions = actions[:, 0] if single else actions
                 new_obs, rewards, dones, infos = env.step(env_actions)
@@ -507,16 +496,12 @@ class TripleQA(BaseAlgorithm):
             self.logger.record(f"rollout/frame_avg_cost{suffix(k)}", float(figures["frame_avg_cost"][k]))
             self.logger.record(f"rollout/cost_limit{suffix(k)}", float(self.cost_limit[k]))
             self.logger.record(f"train/virtual_queue{suffix(k)}", float(figures["virtual_queue"][k]))
-            self.logger.record(
-                f"train/lagrange_multiplier{suffix(k)}", float(figures["lagrange_multiplier"][k])
-            )
+            self.logger.record(f"train/lagrange_multiplier{suffix(k)}", float(figures["lagrange_multiplier"][k]))
         if self.n_agents > 1:
             for i in range(self.n_agents):
                 self.logger.record(f"agents/avg_reward_{i}", float(figures["agent_avg_reward"][i]))
                 for k in range(m):
-                    self.logger.record(
-                        f"agents/avg_cost{suffix(k)}_{i}", float(figures["agent_avg_cost"][i, k])
-                    )
+                    self.logger.record(f"agents/avg_cost{suffix(k)}_{i}", float(figures["agent_avg_cost"][i, k]))
         self.logger.record("train/frame", figures["frame"])
         if self.ep_info_buffer:
             self.logger.record("rollout/ep_rew_mean", safe_mean([ep["r"] for ep in self.ep_info_buffer]))
