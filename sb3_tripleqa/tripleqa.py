@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+import warnings
 from collections.abc import Sequence
 from typing import Any, ClassVar, TypeVar
 
@@ -19,6 +20,15 @@ from stable_baselines3.common.utils import safe_mean
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_tripleqa import core
+from sb3_tripleqa.compiled import (
+    CompiledWorld,
+    advance_callbacks,
+    callback_result,
+    compiled_callback_reason,
+    find_compiled_world,
+    run_world,
+    steps_to_next_call,
+)
 from sb3_tripleqa.policies import MultiAgentTabularPolicy, TabularPolicy
 
 SelfTripleQA = TypeVar("SelfTripleQA", bound="TripleQA")
@@ -83,6 +93,11 @@ class TripleQA(BaseAlgorithm):
     :param reward_bounds: (low, high) of the per-step reward (per agent), mapped to [0, 1]
     :param cost_bounds: (low, high) of the per-step cost (per agent), one pair or one per constraint
     :param cost_key: the ``info`` key of the per-step cost
+    :param loop: ``"auto"``: the compiled learning loop when the environment's dynamics are compiled
+        (the built-in grid worlds, :class:`sb3_tripleqa.envs.TabularCMDPEnv`, one environment, no time
+        limit) and every callback can run on it, else the per-step loop; ``"compiled"``: the compiled
+        loop or an error saying why not; ``"per-step"``: always the per-step loop. Both are the same
+        algorithm, with the same trajectory for the same seed.
     :param policy_kwargs: additional arguments to be passed to the policy on creation
     :param stats_window_size: Window size for the rollout logging (episodes, when the env has any)
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
@@ -121,6 +136,7 @@ class TripleQA(BaseAlgorithm):
         reward_bounds: Sequence[float] = (0.0, 1.0),
         cost_bounds: Sequence[float] | Sequence[Sequence[float]] = (0.0, 1.0),
         cost_key: str = "cost",
+        loop: str = "auto",
         policy_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -163,6 +179,8 @@ class TripleQA(BaseAlgorithm):
             raise ValueError(f"credit must be one of {sorted(core.CREDIT_MODES)}, got {credit!r}")
         if not 0.0 <= exploration <= 1.0:
             raise ValueError(f"exploration must be a probability, got {exploration}")
+        if loop not in ("auto", "compiled", "per-step"):
+            raise ValueError(f"loop must be 'auto', 'compiled' or 'per-step', got {loop!r}")
         if isinstance(tightness, str) and tightness != "theory":
             raise ValueError(f"tightness must be a float or 'theory', got {tightness!r}")
         if bonus_scale < 0 or frame_bonus < 0:
@@ -181,6 +199,10 @@ class TripleQA(BaseAlgorithm):
         self.acceptance = acceptance
         self.credit = credit
         self.cost_key = cost_key
+        self.loop = loop
+        #: The loop the last ``learn()`` ran on (``"compiled"`` or ``"per-step"``) and why.
+        self.last_loop: str | None = None
+        self.last_loop_reason = ""
         #: Whether the schedule (H, η, χ, ι, frame length) has been fixed by a first ``learn()``.
         self.schedule_fixed = False
         #: The figures logged at each frame end and log point: a dict of lists.
@@ -362,9 +384,68 @@ class TripleQA(BaseAlgorithm):
         )
         callback.on_training_start(locals(), globals())
         assert self.env is not None
-        self._run_per_step(total_timesteps, callback, log_interval)
+        world, reason = self._choose_loop(callback)
+        if world is not None:
+            self._run_compiled(world, total_timesteps, callback, log_interval)
+        else:
+            self._run_per_step(total_timesteps, callback, log_interval)
         callback.on_training_end()
         return self
+
+    def _choose_loop(self, callback: BaseCallback) -> tuple[CompiledWorld | None, str]:
+        if self.loop == "per-step":
+            world, reason = None, "loop='per-step'"
+        else:
+            world, reason = find_compiled_world(self.env)
+            if world is not None:
+                reason = compiled_callback_reason(callback)
+                if reason:
+                    world = None
+                    if self.loop == "auto" and reason != self.last_loop_reason:
+                        warnings.warn(
+                            f"TripleQA.learn() uses the per-step loop: {reason}. The compiled loop calls "
+                            "callbacks only at their period; give the callback a `compiled_period` "
+                            "attribute, or pass loop='per-step' to silence this.",
+                            stacklevel=3,
+                        )
+            if world is None and self.loop == "compiled":
+                raise ValueError(f"loop='compiled' is not possible: {reason}.")
+        if world is None and self.verbose >= 1 and reason != self.last_loop_reason:
+            print(f"TripleQA: per-step loop ({reason})")
+        self.last_loop = "per-step" if world is None else "compiled"
+        self.last_loop_reason = reason
+        return world, reason
+
+    def _run_compiled(
+        self, world: CompiledWorld, total_timesteps: int, callback: BaseCallback, log_interval: int
+    ) -> None:
+        args = self._process_args()
+        progress = np.zeros(3, dtype=np.int64)
+        next_log = (self.num_timesteps // log_interval + 1) * log_interval
+        callback.on_rollout_start()
+        try:
+            while self.num_timesteps < total_timesteps:
+                target = min(total_timesteps, next_log, self.num_timesteps + steps_to_next_call(callback))
+                base = self.num_timesteps
+                progress[:] = 0
+                try:
+                    run_world(args, self._rng, target - base, True, progress, world)
+                finally:
+                    # also after an interrupt: account for the steps that were learned
+                    self.num_timesteps = base + int(progress[0])
+                    self._last_obs = world.observe()
+                    if int(progress[0]) > 0:
+                        advance_callbacks(callback, int(progress[0]), self.num_timesteps)
+                if progress[2] < 0:
+                    raise self._signal_error(int(progress[2]), np.zeros(0), np.zeros(0), self._last_obs)
+                if not callback_result(callback):
+                    break
+                self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
+                if progress[1] or self.num_timesteps >= next_log:
+                    self.dump_logs()
+                    next_log = (self.num_timesteps // log_interval + 1) * log_interval
+        finally:
+            callback.on_rollout_end()
 
     def _run_per_step(self, total_timesteps: int, callback: BaseCallback, log_interval: int) -> None:
         env: VecEnv = self.env  # type: ignore[assignment]

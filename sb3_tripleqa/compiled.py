@@ -1,0 +1,458 @@
+"""
+The compiled learning loop: the whole Triple-QA run in numba for environments whose dynamics are
+compiled, calling the same update functions as the per-step ``learn()`` loop (:mod:`sb3_tripleqa.core`).
+
+An environment takes this path when it (or a wrapper around it) offers
+``tripleqa_compiled_world() -> CompiledWorld``: the built-in grid worlds, their multi-agent wrappers and
+:class:`sb3_tripleqa.envs.TabularCMDPEnv`. The loop steps the environment's own state arrays and draws
+from the environment's own ``np_random`` generator exactly as its Python ``step()`` does, so with the
+same seed both paths produce the same trajectory.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numba
+import numpy as np
+
+from sb3_tripleqa import core
+from sb3_tripleqa.envs.grid_world import GridWorldEnv
+from sb3_tripleqa.envs.tabular import TabularCMDPEnv, tabular_step
+from sb3_tripleqa.envs.world import world_step
+
+#: Kinds of compiled world.
+WORLD_GRID = 0  # the grid world of sb3_tripleqa.envs.world, N agents
+WORLD_TABULAR = 1  # a tabular CMDP given by its cumulative transition table
+
+#: How the learner's agents see the world's agents.
+VIEW_AGENTS = 0  # learner agent i is world agent i (single agent, per-agent tables)
+VIEW_JOINT = 1  # one learner agent over the joint state and joint action (mixed radix, agent 0 lowest)
+
+_EMPTY_I = np.zeros(1, dtype=np.int64)
+_EMPTY_F1 = np.zeros(1, dtype=np.float64)
+
+
+@dataclass
+class CompiledWorld:
+    """
+    What the compiled loop needs of an environment.
+
+    :param kind: ``WORLD_GRID`` or ``WORLD_TABULAR``
+    :param state: int64 (N_world,), the environment's live state (positions), mutated in place
+    :param rng: the environment's generator (``env.np_random``), advanced in place
+    :param observe: returns the observation the Python env would return now (for ``_last_obs``)
+    :param view: ``VIEW_AGENTS`` or ``VIEW_JOINT``
+    :param n_states: states per world agent (for the joint encoding)
+    :param n_actions: actions per world agent (for the joint encoding)
+    :param arrays: the world's arrays (see :func:`run_compiled`)
+    """
+
+    kind: int
+    state: np.ndarray
+    rng: np.random.Generator
+    observe: Callable[[], Any]
+    view: int = VIEW_AGENTS
+    n_states: int = 1
+    n_actions: int = 1
+    slip_prob: float = 0.0
+    goal_state: int = -1
+    no_overlap: bool = False
+    move: np.ndarray = field(default_factory=lambda: np.zeros((1, 1), dtype=np.int64))
+    arrival_reward: np.ndarray = field(default_factory=lambda: _EMPTY_F1)
+    arrival_cost: np.ndarray = field(default_factory=lambda: _EMPTY_F1)
+    start_states: np.ndarray = field(default_factory=lambda: _EMPTY_I)
+    homes: np.ndarray = field(default_factory=lambda: _EMPTY_I)
+    cum_p: np.ndarray = field(default_factory=lambda: np.ones((1, 1, 1)))
+    reward: np.ndarray = field(default_factory=lambda: np.zeros((1, 1, 1)))
+    cost: np.ndarray = field(default_factory=lambda: np.zeros((1, 1, 1, 1)))
+
+
+#: Wrappers that change neither observations, actions, rewards nor infos' costs: the compiled loop may
+#: step beneath them. (``Monitor`` only records episodes, which a continuing task does not have.)
+def _pure_wrappers() -> tuple[type, ...]:
+    from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker
+    from stable_baselines3.common.monitor import Monitor
+
+    return (OrderEnforcing, PassiveEnvChecker, Monitor)
+
+
+def find_compiled_world(vec_env: Any) -> tuple[CompiledWorld | None, str]:
+    """
+    The compiled description of a VecEnv's environment, or why there is none.
+
+    :param vec_env: the algorithm's VecEnv
+    :return: ``(world, "")`` or ``(None, reason)``
+    """
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    if not isinstance(vec_env, DummyVecEnv):
+        return None, f"the VecEnv is a {type(vec_env).__name__}, not a DummyVecEnv"
+    if vec_env.num_envs != 1:
+        return None, f"the compiled loop runs one environment, the VecEnv has {vec_env.num_envs}"
+    env = vec_env.envs[0]
+    pure = _pure_wrappers()
+    while True:
+        if type(env) is GridWorldEnv:
+            return grid_world(env, observe=lambda p=env.positions: np.array([int(p[0])])), ""
+        if type(env) is TabularCMDPEnv:
+            return tabular_world(env), ""
+        offer = getattr(type(env), "tripleqa_compiled_world", None)
+        if offer is not None:
+            return env.tripleqa_compiled_world(), ""
+        if isinstance(env, gym.wrappers.TimeLimit):
+            if env._max_episode_steps is None:  # noqa: SLF001
+                env = env.env
+                continue
+            return None, f"the environment has a time limit ({env._max_episode_steps} steps) that resets it"  # noqa: SLF001
+        if isinstance(env, pure):
+            env = env.env
+            continue
+        return None, f"{type(env).__name__} does not offer compiled dynamics (tripleqa_compiled_world)"
+
+
+@numba.njit(cache=True)
+def run_compiled(
+    q,
+    q_hat,
+    v_hat,
+    g,
+    g_hat,
+    w_hat,
+    counts,
+    virtual_queue,
+    frame_acc,
+    counters,
+    stats,
+    rho,
+    hp,
+    n_states,
+    n_actions,
+    reward_bounds,
+    cost_bounds,
+    alg_rng,
+    n_steps: int,
+    stop_at_frame_end: bool,
+    progress,
+    kind: int,
+    view: int,
+    world_state,
+    env_rng,
+    world_n_states: int,
+    world_n_actions: int,
+    slip_prob: float,
+    move,
+    arrival_reward,
+    arrival_cost,
+    goal_state: int,
+    start_states,
+    homes,
+    no_overlap: bool,
+    cum_p,
+    t_reward,
+    t_cost,
+) -> None:
+    """
+    Run up to ``n_steps`` steps of acting, stepping the world and learning.
+
+    Per step: 2 uniforms per learner agent from ``alg_rng`` (as the per-step loop draws them), the
+    world's uniforms from ``env_rng`` (grid: one per world agent; tabular: one), then
+    :func:`core.select_actions` and :func:`core.process_transitions`.
+
+    ``progress`` (int64 (3,)) receives the steps done, the frames ended and the status (0, or an
+    error code of :func:`core.process_transitions` for the last step, which was then not learned).
+    It is written after every step so that an interrupted run can be accounted for.
+    """
+    n_world = world_state.shape[0]
+    n_learn = n_states.shape[0]
+    m = virtual_queue.shape[0]
+    states = np.empty((1, n_learn), dtype=np.int64)
+    next_states = np.empty((1, n_learn), dtype=np.int64)
+    actions = np.empty((1, n_learn), dtype=np.int64)
+    uniforms = np.empty((1, n_learn, 2))
+    world_actions = np.empty(n_world, dtype=np.int64)
+    actual_actions = np.empty(n_world, dtype=np.int64)
+    env_uniforms = np.empty(n_world)
+    world_rewards = np.empty(n_world)
+    world_costs = np.empty(max(n_world, m))
+    agent_rewards = np.zeros((1, n_learn))
+    agent_costs = np.zeros((1, n_learn, m))
+    progress[0] = 0
+    progress[1] = 0
+    progress[2] = 0
+    for t in range(n_steps):
+        # observe
+        if view == VIEW_JOINT:
+            index = 0
+            radix = 1
+            for j in range(n_world):
+                index += world_state[j] * radix
+                radix *= world_n_states
+            states[0, 0] = index
+        else:
+            for j in range(n_learn):
+                states[0, j] = world_state[j]
+        # act
+        for j in range(n_learn):
+            uniforms[0, j, 0] = alg_rng.random()
+            uniforms[0, j, 1] = alg_rng.random()
+        status = core.select_actions(q_hat, g_hat, n_states, n_actions, virtual_queue, hp, states, uniforms, actions)
+        if status < 0:
+            progress[2] = status
+            return
+        if view == VIEW_JOINT:
+            a = actions[0, 0]
+            for j in range(n_world):
+                world_actions[j] = a % world_n_actions
+                a //= world_n_actions
+        else:
+            for j in range(n_world):
+                world_actions[j] = actions[0, j]
+        # step the world
+        if kind == WORLD_GRID:
+            for j in range(n_world):
+                env_uniforms[j] = env_rng.random()
+            world_step(
+                world_state,
+                world_actions,
+                env_uniforms,
+                slip_prob,
+                move,
+                arrival_reward,
+                arrival_cost,
+                goal_state,
+                start_states,
+                homes,
+                no_overlap,
+                actual_actions,
+                world_rewards,
+                world_costs,
+            )
+            if view == VIEW_JOINT:
+                total_r = 0.0
+                total_c = 0.0
+                for j in range(n_world):
+                    total_r += world_rewards[j]
+                    total_c += world_costs[j]
+                agent_rewards[0, 0] = np.float32(total_r)  # as a VecEnv delivers rewards
+                agent_costs[0, 0, 0] = total_c
+            elif n_learn == 1:
+                agent_rewards[0, 0] = np.float32(world_rewards[0])  # as a VecEnv delivers rewards
+                agent_costs[0, 0, 0] = world_costs[0]
+            else:  # per-agent rewards travel in info, in float64
+                for j in range(n_world):
+                    agent_rewards[0, j] = world_rewards[j]
+                    agent_costs[0, j, 0] = world_costs[j]
+        else:
+            s_next, reward = tabular_step(
+                world_state[0], world_actions[0], env_rng.random(), cum_p, t_reward, t_cost, world_costs
+            )
+            agent_rewards[0, 0] = np.float32(reward)  # as a VecEnv delivers rewards
+            for k in range(m):
+                agent_costs[0, 0, k] = world_costs[k]
+            world_state[0] = s_next
+        # learn
+        if view == VIEW_JOINT:
+            index = 0
+            radix = 1
+            for j in range(n_world):
+                index += world_state[j] * radix
+                radix *= world_n_states
+            next_states[0, 0] = index
+        else:
+            for j in range(n_learn):
+                next_states[0, j] = world_state[j]
+        status = core.process_transitions(
+            q,
+            q_hat,
+            v_hat,
+            g,
+            g_hat,
+            w_hat,
+            counts,
+            virtual_queue,
+            frame_acc,
+            counters,
+            stats,
+            rho,
+            hp,
+            n_states,
+            n_actions,
+            reward_bounds,
+            cost_bounds,
+            states,
+            actions,
+            agent_rewards,
+            agent_costs,
+            next_states,
+        )
+        if status < 0:
+            progress[2] = status
+            return
+        progress[0] = t + 1
+        progress[1] += status
+        if status > 0 and stop_at_frame_end:
+            return
+
+
+def run_world(args: tuple, alg_rng: np.random.Generator, n_steps: int, stop_at_frame_end: bool,
+              progress: np.ndarray, world: CompiledWorld) -> None:  # fmt: skip
+    """Call :func:`run_compiled` with the learner's arguments ``args`` (see ``TripleQA._process_args``)."""
+    run_compiled(
+        *args,
+        alg_rng,
+        n_steps,
+        stop_at_frame_end,
+        progress,
+        world.kind,
+        world.view,
+        world.state,
+        world.rng,
+        world.n_states,
+        world.n_actions,
+        world.slip_prob,
+        world.move,
+        world.arrival_reward,
+        world.arrival_cost,
+        world.goal_state,
+        world.start_states,
+        world.homes,
+        world.no_overlap,
+        world.cum_p,
+        world.reward,
+        world.cost,
+    )
+
+
+def grid_world(env: Any, view: int = VIEW_AGENTS, observe: Callable[[], Any] | None = None) -> CompiledWorld:
+    """
+    The compiled description of a grid-world environment (single or multi-agent).
+
+    :param env: an environment with ``grid_map``, ``positions``, ``homes``, ``no_overlap`` and ``np_random``
+    :param view: how the learner sees the agents
+    :param observe: the observation of the Python environment now; default: a copy of the positions
+    """
+    grid = env.grid_map
+    return CompiledWorld(
+        kind=WORLD_GRID,
+        state=env.positions,
+        rng=env.np_random,
+        observe=observe if observe is not None else (lambda: env.positions.copy()),
+        view=view,
+        n_states=int(grid.n_states),
+        n_actions=int(grid.n_actions),
+        slip_prob=float(grid.slip_prob),
+        goal_state=int(grid.goal_state),
+        no_overlap=bool(env.no_overlap),
+        move=np.array(grid.move, dtype=np.int64),
+        arrival_reward=np.array(grid.arrival_reward, dtype=np.float64),
+        arrival_cost=np.array(grid.arrival_cost, dtype=np.float64),
+        start_states=np.array(grid.start_states, dtype=np.int64),
+        homes=np.array(env.homes, dtype=np.int64),
+    )
+
+
+def tabular_world(env: TabularCMDPEnv) -> CompiledWorld:
+    """The compiled description of a :class:`sb3_tripleqa.envs.TabularCMDPEnv`."""
+    return CompiledWorld(
+        kind=WORLD_TABULAR,
+        state=env.current_state,
+        rng=env.np_random,
+        observe=lambda: np.array([int(env.current_state[0])]),
+        n_states=int(env.observation_space.n),
+        n_actions=int(env.action_space.n),
+        cum_p=env.cum_p,
+        reward=env.reward_table,
+        cost=env.cost_table,
+    )
+
+
+# ---------------------------------------------------------------------------------------- callbacks
+# The compiled loop returns to Python at frame ends, log points and callback periods. A callback can
+# run on it when it only acts every `period` calls: SB3's CheckpointCallback (save_freq) and
+# EvalCallback (eval_freq), the progress bar, sb3-tripleqa's own ConstraintLoggerCallback, and any
+# callback with a `compiled_period` attribute. Between two of its calls, n_calls advances as if it
+# had been called at every step, so that `callback.n_calls == model.num_timesteps` holds as on the
+# per-step loop.
+
+_NEVER = 2**62
+
+
+def _leaves(callback: Any) -> list:
+    from stable_baselines3.common.callbacks import CallbackList
+
+    if isinstance(callback, CallbackList):
+        return [leaf for child in callback.callbacks for leaf in _leaves(child)]
+    return [callback]
+
+
+def _period(leaf: Any) -> int | None:
+    """The call period of a leaf callback, ``None`` for one that never needs a call, or -1: unsupported."""
+    from stable_baselines3.common.callbacks import (
+        CheckpointCallback,
+        ConvertCallback,
+        EvalCallback,
+        ProgressBarCallback,
+    )
+
+    if isinstance(leaf, ProgressBarCallback):
+        return None
+    if isinstance(leaf, ConvertCallback) and leaf.callback is None:
+        return None
+    period = getattr(leaf, "compiled_period", None)
+    if period is not None:
+        return int(period)
+    if isinstance(leaf, CheckpointCallback):
+        return int(leaf.save_freq)
+    if isinstance(leaf, EvalCallback):
+        return int(leaf.eval_freq)
+    return -1
+
+
+def compiled_callback_reason(callback: Any) -> str:
+    """``""`` when every callback can run on the compiled loop, else why not."""
+    for leaf in _leaves(callback):
+        period = _period(leaf)
+        if period is not None and period < 1:
+            return f"the callback {type(leaf).__name__} needs to be called at every step"
+    return ""
+
+
+def steps_to_next_call(callback: Any) -> int:
+    """Steps until the next callback that must be called (its ``n_calls`` reaches its period)."""
+    steps = _NEVER
+    for leaf in _leaves(callback):
+        period = _period(leaf)
+        if period:
+            steps = min(steps, period - leaf.n_calls % period)
+    return steps
+
+
+def advance_callbacks(callback: Any, done: int, num_timesteps: int) -> None:
+    """Account for ``done`` steps of the compiled loop: advance ``n_calls``, call what is due."""
+    from stable_baselines3.common.callbacks import CallbackList, ProgressBarCallback
+
+    if isinstance(callback, CallbackList):
+        callback.n_calls += done
+        callback.num_timesteps = num_timesteps
+        for child in callback.callbacks:
+            advance_callbacks(child, done, num_timesteps)
+        return
+    callback.tripleqa_continue = True
+    period = _period(callback)
+    if isinstance(callback, ProgressBarCallback):
+        callback.pbar.update(done)
+    if period and (callback.n_calls + done) % period == 0:
+        callback.n_calls += done - 1
+        callback.tripleqa_continue = bool(callback.on_step())  # increments n_calls, sets num_timesteps
+    else:
+        callback.n_calls += done
+        callback.num_timesteps = num_timesteps
+
+
+def callback_result(callback: Any) -> bool:
+    """Whether every callback called by the last :func:`advance_callbacks` asked to continue."""
+    return all(getattr(leaf, "tripleqa_continue", True) for leaf in _leaves(callback))
