@@ -1,0 +1,85 @@
+"""The grid world (map and dynamics once), its gymnasium and PettingZoo envs, tabular CMDP envs.
+
+Importing this package registers ``"sb3_tripleqa/GridWorld-v0"`` with gymnasium.
+"""
+
+import gymnasium
+
+from sb3_tripleqa.envs.grid_world import GridWorldEnv
+from sb3_tripleqa.envs.multi_grid import INTERACTIONS, MultiGridWorldEnv, parallel_env
+from sb3_tripleqa.envs.tabular import TabularCMDPEnv, from_toy_text, sample_next_state, tabular_step
+from sb3_tripleqa.envs.world import (
+    ACTION_NAMES,
+    COST_LIMIT,
+    DOWN,
+    GOAL,
+    LEFT,
+    N_ACTIONS,
+    N_COLS,
+    N_ROWS,
+    OBSTACLES,
+    RIGHT,
+    SLIP_PROB,
+    START_CELLS,
+    UP,
+    GridMap,
+    agent_model,
+    apply_moves,
+    decode_joint_action,
+    decode_joint_state,
+    default_grid_map,
+    encode_joint_action,
+    encode_joint_state,
+    joint_model,
+    render_ansi,
+    sample_actual_actions,
+    single_agent_model,
+    world_step,
+)
+
+GRID_WORLD_ID = "sb3_tripleqa/GridWorld-v0"
+
+if GRID_WORLD_ID not in gymnasium.registry:
+    gymnasium.register(
+        id=GRID_WORLD_ID,
+        entry_point="sb3_tripleqa.envs.grid_world:GridWorldEnv",
+        max_episode_steps=None,
+    )
+
+__all__ = [
+    "ACTION_NAMES",
+    "COST_LIMIT",
+    "DOWN",
+    "GOAL",
+    "GRID_WORLD_ID",
+    "INTERACTIONS",
+    "LEFT",
+    "N_ACTIONS",
+    "N_COLS",
+    "N_ROWS",
+    "OBSTACLES",
+    "RIGHT",
+    "SLIP_PROB",
+    "START_CELLS",
+    "UP",
+    "GridMap",
+    "GridWorldEnv",
+    "MultiGridWorldEnv",
+    "TabularCMDPEnv",
+    "agent_model",
+    "apply_moves",
+    "decode_joint_action",
+    "decode_joint_state",
+    "default_grid_map",
+    "encode_joint_action",
+    "encode_joint_state",
+    "from_toy_text",
+    "joint_model",
+    "parallel_env",
+    "render_ansi",
+    "sample_actual_actions",
+    "sample_next_state",
+    "single_agent_model",
+    "tabular_step",
+    "world_step",
+]

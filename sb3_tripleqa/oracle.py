@@ -1,0 +1,745 @@
+"""Exact optimum of a known tabular CMDP: the ground truth beside every learned number.
+
+Long-run average reward and cost (Altman 1999; Triple-QA, Wei, Liu, Ying, AAAI 2022, Eq. 4-8):
+
+.. code-block:: text
+
+    maximize   sum q(s,a) r(s,a)
+    subject to sum q(s,a) c_k(s,a) <= tau_k                       for each constraint k
+               sum_a q(s',a) = sum_{s,a} P(s'|s,a) q(s,a)          for each s'
+               sum q(s,a) = 1,  q >= 0
+
+``q`` is the long-run state-action frequency (occupation measure) of a stationary policy. The
+LP is exact for unichain / communicating models (every model built by this package is).
+
+Three solvers:
+
+* :func:`solve_cmdp`: the occupation-measure LP above with ``scipy.optimize.linprog(method="highs")``
+  and sparse constraint matrices.
+* :func:`solve_team_cmdp`: N independent agents that share one team cost limit (SPEC section 5):
+  one LP over the agents' stacked occupation measures, each agent with its own flow rows.
+* :func:`solve_cmdp_lagrangian`: the Lagrangian dual ``D(lambda) = gain(r - lambda c) + lambda tau``
+  minimized over ``lambda >= 0``, each gain by relative value iteration on the sparse transition
+  matrix. It scales to joint models (e.g. two agents, 160,000 joint state-action pairs) where
+  the LP is too slow.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import linprog
+
+__all__ = [
+    "DEFAULT_LP_OPTIONS",
+    "CMDPSolution",
+    "InfeasibleCostLimitError",
+    "LagrangianSolution",
+    "RVIResult",
+    "TabularCMDP",
+    "TeamSolution",
+    "policy_long_run_average",
+    "relative_value_iteration",
+    "solve_cmdp",
+    "solve_cmdp_lagrangian",
+    "solve_team_cmdp",
+]
+
+#: Tolerance used to validate that transition rows sum to one.
+ROW_SUM_ATOL = 1e-8
+#: HiGHS options used unless overridden: tighter than HiGHS's 1e-7 defaults so that the optimal
+#: values agree with an exact evaluation of the optimal policy to about 1e-10.
+DEFAULT_LP_OPTIONS = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
+
+
+class InfeasibleCostLimitError(ValueError):
+    """The cost limit is below the minimum long-run average cost achievable by any policy.
+
+    :param message: the explanation, which gives the minimum achievable cost
+    :param min_costs: minimum achievable long-run average cost of each constraint, shape ``(m,)``
+    """
+
+    def __init__(self, message: str, min_costs: np.ndarray | None = None) -> None:
+        super().__init__(message)
+        self.min_costs = min_costs
+
+
+def _is_sparse(matrix: object) -> bool:
+    return sp.issparse(matrix)
+
+
+@dataclass(eq=False)
+class TabularCMDP:
+    """A finite constrained MDP given as arrays.
+
+    :param P: transition probabilities, either dense with shape ``(S, A, S)``
+        (``P[s, a, s_next]``) or a scipy sparse matrix with shape ``(S * A, S)`` whose row
+        ``s * A + a`` is the next-state distribution of ``(s, a)``. Rows must sum to one.
+    :param R: expected reward of each state-action pair, shape ``(S, A)``
+    :param C: expected cost of each state-action pair, shape ``(m, S, A)`` for ``m`` constraints;
+        shape ``(S, A)`` is accepted and promoted to ``(1, S, A)``
+    :param initial_distribution: distribution of the initial state, shape ``(S,)``;
+        ``None`` means the process starts in state 0
+    :param state_names: optional names of the states (length ``S``)
+    :param action_names: optional names of the actions (length ``A``)
+    :param constraint_names: optional names of the constraints (length ``m``)
+    """
+
+    P: np.ndarray | sp.csr_matrix
+    R: np.ndarray
+    C: np.ndarray
+    initial_distribution: np.ndarray | None = None
+    state_names: Sequence[str] | None = None
+    action_names: Sequence[str] | None = None
+    constraint_names: Sequence[str] | None = None
+    _csr: sp.csr_matrix | None = field(default=None, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        R = np.ascontiguousarray(self.R, dtype=np.float64)
+        if R.ndim != 2:
+            raise ValueError(f"R must have shape (S, A), got shape {R.shape}")
+        n_states, n_actions = R.shape
+        if n_states < 1 or n_actions < 1:
+            raise ValueError(f"R must have at least one state and one action, got shape {R.shape}")
+        self.R = R
+
+        C = np.asarray(self.C, dtype=np.float64)
+        if C.ndim == 2:
+            C = C[None]
+        if C.ndim != 3 or C.shape[1:] != (n_states, n_actions):
+            raise ValueError(
+                f"C must have shape (m, S, A) = (m, {n_states}, {n_actions}) or (S, A), got shape {np.shape(self.C)}"
+            )
+        self.C = np.ascontiguousarray(C)
+
+        if _is_sparse(self.P):
+            P = sp.csr_matrix(self.P, dtype=np.float64)
+            if P.shape != (n_states * n_actions, n_states):
+                raise ValueError(
+                    f"sparse P must have shape (S * A, S) = ({n_states * n_actions}, {n_states}), got {P.shape}"
+                )
+            P.sum_duplicates()
+            if P.nnz and P.data.min() < 0:
+                raise ValueError("P has negative transition probabilities")
+            row_sums = np.asarray(P.sum(axis=1)).ravel()
+            self.P = P
+            self._csr = P
+        else:
+            P = np.ascontiguousarray(self.P, dtype=np.float64)
+            if P.shape != (n_states, n_actions, n_states):
+                raise ValueError(
+                    f"dense P must have shape (S, A, S) = ({n_states}, {n_actions}, {n_states}), got {P.shape}"
+                )
+            if P.min() < 0:
+                raise ValueError("P has negative transition probabilities")
+            row_sums = P.sum(axis=2).ravel()
+            self.P = P
+        bad = np.flatnonzero(np.abs(row_sums - 1.0) > ROW_SUM_ATOL)
+        if bad.size:
+            s, a = divmod(int(bad[0]), n_actions)
+            raise ValueError(
+                f"P rows must sum to 1: {bad.size} (state, action) rows do not, e.g. "
+                f"P[{s}, {a}, :].sum() = {row_sums[bad[0]]!r}"
+            )
+
+        if self.initial_distribution is None:
+            mu0 = np.zeros(n_states)
+            mu0[0] = 1.0
+        else:
+            mu0 = np.ascontiguousarray(self.initial_distribution, dtype=np.float64)
+            if mu0.shape != (n_states,):
+                raise ValueError(f"initial_distribution must have shape ({n_states},), got {mu0.shape}")
+            if mu0.min() < 0 or abs(mu0.sum() - 1.0) > ROW_SUM_ATOL:
+                raise ValueError("initial_distribution must be nonnegative and sum to 1")
+        self.initial_distribution = mu0
+
+        for name, names, size in (
+            ("state_names", self.state_names, n_states),
+            ("action_names", self.action_names, n_actions),
+            ("constraint_names", self.constraint_names, self.C.shape[0]),
+        ):
+            if names is not None and len(names) != size:
+                raise ValueError(f"{name} must have length {size}, got {len(names)}")
+
+    @property
+    def n_states(self) -> int:
+        """Number of states ``S``."""
+        return self.R.shape[0]
+
+    @property
+    def n_actions(self) -> int:
+        """Number of actions ``A``."""
+        return self.R.shape[1]
+
+    @property
+    def n_constraints(self) -> int:
+        """Number of cost constraints ``m``."""
+        return self.C.shape[0]
+
+    @property
+    def is_sparse(self) -> bool:
+        """Whether ``P`` is stored as a sparse ``(S * A, S)`` matrix."""
+        return _is_sparse(self.P)
+
+    def transition_matrix(self) -> sp.csr_matrix:
+        """The transitions as a sparse matrix.
+
+        :return: CSR matrix with shape ``(S * A, S)``; row ``s * A + a`` is ``P(. | s, a)``
+        """
+        if self._csr is None:
+            self._csr = sp.csr_matrix(self.P.reshape(self.n_states * self.n_actions, self.n_states))
+        return self._csr
+
+    def dense_transitions(self, max_entries: int = 50_000_000) -> np.ndarray:
+        """The transitions as a dense array.
+
+        :param max_entries: refuse to densify beyond this many entries ``S * A * S``
+        :return: array with shape ``(S, A, S)``
+        """
+        if not self.is_sparse:
+            return self.P
+        size = self.n_states * self.n_actions * self.n_states
+        if size > max_entries:
+            raise ValueError(
+                f"a dense P would have {size:,} entries (> max_entries={max_entries:,}); keep the model sparse"
+            )
+        return self.P.toarray().reshape(self.n_states, self.n_actions, self.n_states)
+
+
+@dataclass(eq=False)
+class CMDPSolution:
+    """Optimal solution of a CMDP by the occupation-measure LP.
+
+    :param reward: optimal long-run average reward
+    :param costs: long-run average cost of each constraint under the optimal policy, shape ``(m,)``
+    :param policy: optimal stationary policy ``pi(a | s)``, shape ``(S, A)``; uniform in states
+        with zero occupation
+    :param occupancy: optimal occupation measure ``q(s, a)``, shape ``(S, A)``, sums to one
+    :param duals: Lagrange multipliers of the cost rows, nonnegative, shape ``(m,)``: the increase
+        of the optimal reward per unit increase of each cost limit (zero when unconstrained)
+    :param status: solver status message
+    """
+
+    reward: float
+    costs: np.ndarray
+    policy: np.ndarray
+    occupancy: np.ndarray
+    duals: np.ndarray
+    status: str
+
+    @property
+    def cost(self) -> float:
+        """Long-run average cost of the first constraint."""
+        return float(self.costs[0])
+
+    @property
+    def dual(self) -> float:
+        """Lagrange multiplier of the first constraint."""
+        return float(self.duals[0])
+
+
+@dataclass(eq=False)
+class TeamSolution:
+    """Optimal solution of independent agents that share team cost limits.
+
+    :param reward: optimal team long-run average reward (sum over agents)
+    :param costs: team long-run average cost of each constraint (sum over agents), shape ``(m,)``
+    :param agent_rewards: each agent's long-run average reward, shape ``(N,)``
+    :param agent_costs: each agent's long-run average costs, shape ``(N, m)``
+    :param policies: each agent's optimal policy, shape ``(S_i, A_i)``
+    :param occupancies: each agent's occupation measure, shape ``(S_i, A_i)``
+    :param duals: Lagrange multipliers of the team cost rows, shape ``(m,)``
+    :param status: solver status message
+    """
+
+    reward: float
+    costs: np.ndarray
+    agent_rewards: np.ndarray
+    agent_costs: np.ndarray
+    policies: list[np.ndarray]
+    occupancies: list[np.ndarray]
+    duals: np.ndarray
+    status: str
+
+    @property
+    def cost(self) -> float:
+        """Team long-run average cost of the first constraint."""
+        return float(self.costs[0])
+
+    @property
+    def dual(self) -> float:
+        """Lagrange multiplier of the first team constraint."""
+        return float(self.duals[0])
+
+
+def _limits(cost_limit: float | Sequence[float] | None, n_constraints: int) -> np.ndarray | None:
+    if cost_limit is None:
+        return None
+    limits = np.atleast_1d(np.asarray(cost_limit, dtype=np.float64))
+    if limits.ndim != 1 or limits.size != n_constraints:
+        raise ValueError(f"cost_limit must give one limit per constraint (m={n_constraints}), got {cost_limit!r}")
+    if not np.all(np.isfinite(limits)):
+        raise ValueError(f"cost_limit must be finite, got {cost_limit!r}")
+    return limits
+
+
+def _flow_rows(model: TabularCMDP) -> sp.csr_matrix:
+    """Flow balance and normalization rows, shape ``(S + 1, S * A)``."""
+    n_states, n_actions = model.n_states, model.n_actions
+    outflow = sp.kron(sp.identity(n_states, format="csr"), np.ones((1, n_actions)), format="csr")
+    balance = outflow - model.transition_matrix().T.tocsr()
+    normalization = sp.csr_matrix(np.ones((1, n_states * n_actions)))
+    return sp.vstack([balance, normalization], format="csr")
+
+
+def _policy_from_occupancy(occupancy: np.ndarray, atol: float = 1e-12) -> np.ndarray:
+    state_mass = occupancy.sum(axis=1, keepdims=True)
+    uniform = np.full_like(occupancy, 1.0 / occupancy.shape[1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        policy = np.where(state_mass > atol, occupancy / np.maximum(state_mass, atol), uniform)
+    return policy / policy.sum(axis=1, keepdims=True)
+
+
+def _solve_lp(
+    objective: np.ndarray,
+    a_ub: sp.csr_matrix | None,
+    b_ub: np.ndarray | None,
+    a_eq: sp.csr_matrix,
+    b_eq: np.ndarray,
+    options: dict | None,
+):
+    return linprog(
+        objective,
+        A_ub=a_ub,
+        b_ub=b_ub,
+        A_eq=a_eq,
+        b_eq=b_eq,
+        bounds=(0, None),
+        method="highs",
+        options={**DEFAULT_LP_OPTIONS, **(options or {})},
+    )
+
+
+def _min_costs_stacked(costs: np.ndarray, a_eq: sp.csr_matrix, b_eq: np.ndarray, options: dict | None) -> np.ndarray:
+    """Minimum achievable value of each cost row, ``costs`` with shape ``(m, n_variables)``."""
+    minima = np.empty(costs.shape[0])
+    for k in range(costs.shape[0]):
+        res = _solve_lp(costs[k], None, None, a_eq, b_eq, options)
+        if res.status != 0:
+            raise RuntimeError(f"the minimum-cost LP failed: {res.message}")
+        minima[k] = res.fun
+    return minima
+
+
+def _infeasible_message(min_costs: np.ndarray, limits: np.ndarray, what: str = "cost") -> str:
+    parts = []
+    for k, (minimum, limit) in enumerate(zip(min_costs, limits, strict=True)):
+        status = "infeasible" if minimum > limit + 1e-9 else "feasible alone"
+        parts.append(f"constraint {k}: limit {limit:.6g}, minimum achievable {what} {minimum:.6g} ({status})")
+    return (
+        "no policy meets the cost limit; " + "; ".join(parts) + ". Raise cost_limit to at least the "
+        f"minimum achievable long-run average {what}."
+    )
+
+
+def solve_cmdp(
+    model: TabularCMDP,
+    cost_limit: float | Sequence[float] | None,
+    lp_options: dict | None = None,
+) -> CMDPSolution:
+    """Exact optimum of a CMDP by the occupation-measure LP (SPEC section 4).
+
+    :param model: the CMDP
+    :param cost_limit: limit on the long-run average per-step cost, one per constraint (a float for
+        a single constraint); ``None`` solves the unconstrained problem. An episodic budget ``B``
+        over horizon ``T`` is the per-step limit ``B / T``.
+    :param lp_options: extra options passed to ``scipy.optimize.linprog(method="highs")``, merged
+        over :data:`DEFAULT_LP_OPTIONS`
+    :return: the optimal reward, costs, policy, occupation measure and Lagrange multipliers
+    :raises InfeasibleCostLimitError: if no policy meets the limit; the message gives the minimum
+        achievable cost
+    """
+    n_states, n_actions, n_constraints = model.n_states, model.n_actions, model.n_constraints
+    limits = _limits(cost_limit, n_constraints)
+    a_eq = _flow_rows(model)
+    b_eq = np.zeros(n_states + 1)
+    b_eq[-1] = 1.0
+    costs = model.C.reshape(n_constraints, n_states * n_actions)
+    a_ub = None if limits is None else sp.csr_matrix(costs)
+    res = _solve_lp(-model.R.ravel(), a_ub, limits, a_eq, b_eq, lp_options)
+    if res.status == 2:
+        assert limits is not None
+        min_costs = _min_costs_stacked(costs, a_eq, b_eq, lp_options)
+        raise InfeasibleCostLimitError(_infeasible_message(min_costs, limits), min_costs)
+    if res.status != 0:
+        raise RuntimeError(f"the occupation-measure LP failed (status {res.status}): {res.message}")
+    occupancy = np.maximum(res.x, 0.0).reshape(n_states, n_actions)
+    occupancy /= occupancy.sum()
+    if limits is None:
+        duals = np.zeros(n_constraints)
+    else:
+        # HiGHS reports d(objective)/d(b_ub) of the minimization of -reward: <= 0 for <= rows.
+        duals = np.maximum(-np.asarray(res.ineqlin.marginals, dtype=np.float64), 0.0)
+    return CMDPSolution(
+        reward=float(occupancy.ravel() @ model.R.ravel()),
+        costs=costs @ occupancy.ravel(),
+        policy=_policy_from_occupancy(occupancy),
+        occupancy=occupancy,
+        duals=duals,
+        status=str(res.message),
+    )
+
+
+def solve_team_cmdp(
+    models: Sequence[TabularCMDP],
+    team_cost_limit: float | Sequence[float] | None,
+    lp_options: dict | None = None,
+) -> TeamSolution:
+    """Exact team optimum of independent agents that share team cost limits (SPEC section 5).
+
+    Without interaction the agents are independent CMDPs; reward and cost are separable, so the
+    team problem (maximize the summed reward subject to summed cost <= limit) is one LP over the
+    agents' stacked occupation measures: each agent keeps its own flow-balance rows and
+    normalization, and one shared row per constraint sums every agent's cost.
+
+    :param models: one CMDP per agent (sizes may differ; every model has the same ``m``)
+    :param team_cost_limit: limit on the team's summed long-run average cost, one per constraint;
+        ``None`` for the unconstrained team problem
+    :param lp_options: extra options passed to ``scipy.optimize.linprog(method="highs")``, merged
+        over :data:`DEFAULT_LP_OPTIONS`
+    :return: team and per-agent rewards, costs and policies, and the team Lagrange multipliers
+    :raises InfeasibleCostLimitError: if no joint policy meets the team limit
+    """
+    if len(models) == 0:
+        raise ValueError("solve_team_cmdp needs at least one agent model")
+    n_constraints = models[0].n_constraints
+    if any(m.n_constraints != n_constraints for m in models):
+        raise ValueError("every agent model must have the same number of constraints")
+    limits = _limits(team_cost_limit, n_constraints)
+    sizes = [m.n_states * m.n_actions for m in models]
+    offsets = np.concatenate([[0], np.cumsum(sizes)])
+    a_eq = sp.block_diag([_flow_rows(m) for m in models], format="csr")
+    b_eq = np.concatenate([np.r_[np.zeros(m.n_states), 1.0] for m in models])
+    costs = np.concatenate([m.C.reshape(n_constraints, -1) for m in models], axis=1)
+    rewards = np.concatenate([m.R.ravel() for m in models])
+    a_ub = None if limits is None else sp.csr_matrix(costs)
+    res = _solve_lp(-rewards, a_ub, limits, a_eq, b_eq, lp_options)
+    if res.status == 2:
+        assert limits is not None
+        min_costs = _min_costs_stacked(costs, a_eq, b_eq, lp_options)
+        raise InfeasibleCostLimitError(_infeasible_message(min_costs, limits, "team cost"), min_costs)
+    if res.status != 0:
+        raise RuntimeError(f"the team occupation-measure LP failed (status {res.status}): {res.message}")
+    x = np.maximum(res.x, 0.0)
+    occupancies, policies = [], []
+    agent_rewards = np.empty(len(models))
+    agent_costs = np.empty((len(models), n_constraints))
+    for i, m in enumerate(models):
+        q = x[offsets[i] : offsets[i + 1]].reshape(m.n_states, m.n_actions)
+        q = q / q.sum()
+        occupancies.append(q)
+        policies.append(_policy_from_occupancy(q))
+        agent_rewards[i] = q.ravel() @ m.R.ravel()
+        agent_costs[i] = m.C.reshape(n_constraints, -1) @ q.ravel()
+    if limits is None:
+        duals = np.zeros(n_constraints)
+    else:
+        duals = np.maximum(-np.asarray(res.ineqlin.marginals, dtype=np.float64), 0.0)
+    return TeamSolution(
+        reward=float(agent_rewards.sum()),
+        costs=agent_costs.sum(axis=0),
+        agent_rewards=agent_rewards,
+        agent_costs=agent_costs,
+        policies=policies,
+        occupancies=occupancies,
+        duals=duals,
+        status=str(res.message),
+    )
+
+
+@dataclass(eq=False)
+class RVIResult:
+    """Result of :func:`relative_value_iteration`.
+
+    :param gain: optimal long-run average reward (midpoint of the bounds)
+    :param gain_lower: lower bound ``min_s (T h - h)(s)`` on the optimal gain
+    :param gain_upper: upper bound ``max_s (T h - h)(s)`` on the optimal gain
+    :param bias: relative values ``h``, shape ``(S,)``, zero at the reference state
+    :param policy: a deterministic greedy policy, action index per state, shape ``(S,)``
+    :param iterations: number of sweeps done
+    :param converged: whether ``gain_upper - gain_lower <= tol``
+    """
+
+    gain: float
+    gain_lower: float
+    gain_upper: float
+    bias: np.ndarray
+    policy: np.ndarray
+    iterations: int
+    converged: bool
+
+
+def relative_value_iteration(
+    model: TabularCMDP,
+    reward: np.ndarray | None = None,
+    tol: float = 1e-9,
+    max_iterations: int = 200_000,
+    aperiodicity: float = 0.5,
+    initial_bias: np.ndarray | None = None,
+) -> RVIResult:
+    """Optimal long-run average reward of an unconstrained MDP by relative value iteration.
+
+    Runs on the aperiodicity transform ``P' = (1 - theta) I + theta P`` (same stationary
+    distributions, so the same gain and optimal policies; Puterman 1994, section 8.5.4) so that
+    it converges on periodic chains too. The stopping rule is the span of ``T h - h``, whose
+    minimum and maximum bracket the optimal gain.
+
+    :param model: the MDP (its transitions; ``R`` and ``C`` are ignored if ``reward`` is given)
+    :param reward: reward of each state-action pair, shape ``(S, A)``; ``None`` uses ``model.R``
+    :param tol: stop when the gain bounds are within ``tol``
+    :param max_iterations: maximum number of sweeps
+    :param aperiodicity: ``theta`` in ``(0, 1]``; 1 disables the transform
+    :param initial_bias: warm start for ``h``, shape ``(S,)``
+    :return: gain, its bounds, the bias, a greedy policy
+    """
+    return _relative_value_iteration(model, reward, tol, max_iterations, aperiodicity, initial_bias)
+
+
+def _relative_value_iteration(
+    model: TabularCMDP,
+    reward: np.ndarray | None,
+    tol: float,
+    max_iterations: int,
+    aperiodicity: float,
+    initial_bias: np.ndarray | None,
+    stop: Callable[[float, float], bool] | None = None,
+) -> RVIResult:
+    if not 0.0 < aperiodicity <= 1.0:
+        raise ValueError(f"aperiodicity must be in (0, 1], got {aperiodicity}")
+    n_states, n_actions = model.n_states, model.n_actions
+    r = model.R if reward is None else np.asarray(reward, dtype=np.float64)
+    if r.shape != (n_states, n_actions):
+        raise ValueError(f"reward must have shape ({n_states}, {n_actions}), got {r.shape}")
+    P = model.transition_matrix()
+    theta = aperiodicity
+    reference = int(np.argmax(model.initial_distribution))
+    h = np.zeros(n_states) if initial_bias is None else np.array(initial_bias, dtype=np.float64)
+    h -= h[reference]
+    lower, upper = -math.inf, math.inf
+    iterations = 0
+    while iterations < max_iterations:
+        iterations += 1
+        q = r + theta * (P @ h).reshape(n_states, n_actions)
+        th = q.max(axis=1) + (1.0 - theta) * h
+        diff = th - h
+        lower, upper = float(diff.min()), float(diff.max())
+        h = th - th[reference]
+        if upper - lower <= tol or (stop is not None and stop(lower, upper)):
+            break
+    q = r + theta * (P @ h).reshape(n_states, n_actions)
+    return RVIResult(
+        gain=0.5 * (lower + upper),
+        gain_lower=lower,
+        gain_upper=upper,
+        bias=h,
+        policy=np.argmax(q, axis=1),
+        iterations=iterations,
+        converged=upper - lower <= tol,
+    )
+
+
+def _policy_matrix(model: TabularCMDP, policy: np.ndarray) -> np.ndarray:
+    policy = np.asarray(policy)
+    n_states, n_actions = model.n_states, model.n_actions
+    if policy.shape == (n_states,):
+        onehot = np.zeros((n_states, n_actions))
+        onehot[np.arange(n_states), policy.astype(np.int64)] = 1.0
+        return onehot
+    if policy.shape != (n_states, n_actions):
+        raise ValueError(
+            f"policy must be actions of shape ({n_states},) or probabilities of shape "
+            f"({n_states}, {n_actions}), got {policy.shape}"
+        )
+    return policy.astype(np.float64)
+
+
+def policy_long_run_average(
+    model: TabularCMDP,
+    policy: np.ndarray,
+    tol: float = 1e-13,
+    max_iterations: int = 1_000_000,
+    aperiodicity: float = 0.5,
+) -> tuple[float, np.ndarray]:
+    """Exact long-run average reward and costs of a stationary policy from the initial distribution.
+
+    The limiting state distribution is found by power iteration on the aperiodicity transform of
+    the policy's chain, started from ``model.initial_distribution``.
+
+    :param model: the CMDP
+    :param policy: deterministic actions, shape ``(S,)``, or probabilities ``pi(a | s)``, shape ``(S, A)``
+    :param tol: stop when the L1 change of the state distribution is below ``tol``
+    :param max_iterations: maximum number of power-iteration steps
+    :param aperiodicity: ``theta`` in ``(0, 1]`` of ``(1 - theta) I + theta P_pi``
+    :return: ``(reward, costs)`` with ``costs`` of shape ``(m,)``
+    """
+    pi = _policy_matrix(model, policy)
+    n_states, n_actions = model.n_states, model.n_actions
+    rows = np.repeat(np.arange(n_states), n_actions)
+    weights = sp.csr_matrix((pi.ravel(), (rows, np.arange(n_states * n_actions))))
+    p_pi = (weights @ model.transition_matrix()).tocsr()
+    p_pi_t = p_pi.T.tocsr()
+    mu = model.initial_distribution.copy()
+    for _ in range(max_iterations):
+        new = (1.0 - aperiodicity) * mu + aperiodicity * (p_pi_t @ mu)
+        change = np.abs(new - mu).sum()
+        mu = new
+        if change < tol:
+            break
+    occupancy = mu[:, None] * pi
+    reward = float(occupancy.ravel() @ model.R.ravel())
+    costs = model.C.reshape(model.n_constraints, -1) @ occupancy.ravel()
+    return reward, costs
+
+
+@dataclass(eq=False)
+class LagrangianSolution:
+    """Result of :func:`solve_cmdp_lagrangian`.
+
+    :param bound: ``min_lambda D(lambda)``: an upper bound on the constrained optimum, equal to it
+        up to the tolerances (strong duality holds for CMDPs)
+    :param multiplier: the minimizing ``lambda`` (the optimal Lagrange multiplier)
+    :param gain: optimal gain of ``r - lambda c`` at ``multiplier``
+    :param feasible_policy: a deterministic policy greedy for a ``lambda`` just above the
+        multiplier, shape ``(S,)``; it meets the limit (with a ``lambdas`` grid: if the grid extends
+        beyond the multiplier)
+    :param feasible_reward: its long-run average reward (a lower bound on the optimum)
+    :param feasible_cost: its long-run average cost
+    :param evaluations: number of ``D(lambda)`` evaluations
+    """
+
+    bound: float
+    multiplier: float
+    gain: float
+    feasible_policy: np.ndarray
+    feasible_reward: float
+    feasible_cost: float
+    evaluations: int
+
+
+def solve_cmdp_lagrangian(
+    model: TabularCMDP,
+    cost_limit: float,
+    lambdas: Sequence[float] | None = None,
+    lambda_tol: float = 1e-6,
+    rvi_tol: float = 1e-10,
+    max_iterations: int = 200_000,
+    aperiodicity: float = 0.5,
+    evaluate_policy: bool = True,
+) -> LagrangianSolution:
+    """Constrained optimum by the Lagrangian dual, for models too large for the LP.
+
+    ``D(lambda) = max_pi J_{r - lambda c}(pi) + lambda tau`` is convex in ``lambda``; its minimum over
+    ``lambda >= 0`` is the constrained optimum (strong duality of CMDPs, Altman 1999). Each gain is
+    found by :func:`relative_value_iteration` over the sparse transition matrix, warm-started from
+    the previous ``lambda``. Without ``lambdas`` the minimum is found by golden-section search on
+    ``[0, lambda_max]`` with ``lambda_max = (max r - min r) / (tau - c_min)`` (a Slater bound on the
+    multiplier, ``c_min`` the minimum achievable cost); with ``lambdas`` it is the minimum over
+    that grid. Single constraint only.
+
+    :param model: the CMDP (``m = 1``)
+    :param cost_limit: limit ``tau`` on the long-run average per-step cost
+    :param lambdas: optional grid of multipliers to evaluate instead of the golden-section search
+    :param lambda_tol: width of the final bracket of the golden-section search
+    :param rvi_tol: tolerance of each relative value iteration (gain bounds)
+    :param max_iterations: maximum sweeps of each relative value iteration
+    :param aperiodicity: ``theta`` of the aperiodicity transform used by the value iteration
+    :param evaluate_policy: also evaluate the feasible greedy policy exactly (power iteration)
+    :return: the dual bound, the multiplier and a feasible deterministic policy
+    :raises InfeasibleCostLimitError: if the limit is below the minimum achievable cost
+    """
+    if model.n_constraints != 1:
+        raise ValueError(f"solve_cmdp_lagrangian handles one constraint, the model has {model.n_constraints}")
+    tau = float(cost_limit)
+    r, c = model.R, model.C[0]
+    rvi_kwargs = dict(tol=rvi_tol, max_iterations=max_iterations, aperiodicity=aperiodicity)
+
+    # Minimum achievable cost c_min: the gain bounds of -c bracket -c_min. Stop as soon as they
+    # decide feasibility and give the slack tau - c_min to within a factor of two.
+    def decided(lower: float, upper: float) -> bool:
+        return -upper > tau or (-lower < tau and upper - lower <= 0.5 * (tau + lower))
+
+    min_cost = _relative_value_iteration(model, -c, rvi_tol, max_iterations, aperiodicity, None, decided)
+    if -min_cost.gain_upper > tau + 1e-9 or (min_cost.converged and -min_cost.gain > tau + rvi_tol):
+        c_min_lower, c_min_upper = -min_cost.gain_upper, -min_cost.gain_lower
+        bracket = (
+            f"{-min_cost.gain:.6g}" if min_cost.converged else f"at least {c_min_lower:.6g} (at most {c_min_upper:.6g})"
+        )
+        raise InfeasibleCostLimitError(
+            f"no policy meets the cost limit {tau:.6g}: the minimum achievable long-run average cost is "
+            f"{bracket}. Raise cost_limit above the minimum achievable cost.",
+            np.array([c_min_lower]),
+        )
+    c_min_upper = -min_cost.gain_lower  # an upper bound on c_min: the slack is at least tau - c_min_upper
+    state = {"bias": None, "evaluations": 0}
+    cache: dict[float, RVIResult] = {}
+
+    def dual(lam: float) -> float:
+        if lam not in cache:
+            result = relative_value_iteration(model, r - lam * c, initial_bias=state["bias"], **rvi_kwargs)
+            state["bias"] = result.bias
+            state["evaluations"] += 1
+            cache[lam] = result
+        return cache[lam].gain_upper + lam * tau
+
+    if lambdas is not None:
+        grid = sorted(float(x) for x in lambdas)
+        if not grid or grid[0] < 0:
+            raise ValueError("lambdas must be a nonempty sequence of nonnegative multipliers")
+        values = [dual(lam) for lam in grid]
+        best = int(np.argmin(values))
+        multiplier = grid[best]
+        above = grid[min(best + 1, len(grid) - 1)]
+    else:
+        slack = max(tau - c_min_upper, 1e-9)
+        lam_max = max(float(r.max() - r.min()) / slack, lambda_tol) * 1.01
+        inv_phi = (math.sqrt(5.0) - 1.0) / 2.0
+        lo, hi = 0.0, lam_max
+        x1, x2 = hi - inv_phi * (hi - lo), lo + inv_phi * (hi - lo)
+        f1, f2 = dual(x1), dual(x2)
+        while hi - lo > lambda_tol:
+            if f1 <= f2:
+                hi, x2, f2 = x2, x1, f1
+                x1 = hi - inv_phi * (hi - lo)
+                f1 = dual(x1)
+            else:
+                lo, x1, f1 = x1, x2, f2
+                x2 = lo + inv_phi * (hi - lo)
+                f2 = dual(x2)
+        candidates = [lo, x1, x2, hi]
+        values = [dual(lam) for lam in candidates]
+        best = int(np.argmin(values))
+        multiplier = candidates[best]
+        above = hi
+    # the greedy policy for a multiplier above the optimum meets the limit (subgradient >= 0)
+    if above <= multiplier:
+        above = multiplier + max(lambda_tol, 1e-9)
+    dual(above)
+    feasible_policy = cache[above].policy
+    if evaluate_policy:
+        feasible_reward, feasible_costs = policy_long_run_average(model, feasible_policy)
+        feasible_cost = float(feasible_costs[0])
+    else:
+        feasible_reward, feasible_cost = math.nan, math.nan
+    return LagrangianSolution(
+        bound=dual(multiplier),
+        multiplier=multiplier,
+        gain=cache[multiplier].gain_upper,
+        feasible_policy=feasible_policy,
+        feasible_reward=feasible_reward,
+        feasible_cost=feasible_cost,
+        evaluations=state["evaluations"],
+    )
