@@ -16,10 +16,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
-import numba
 import numpy as np
 
 from sb3_tripleqa import core
+from sb3_tripleqa._jit import jit
 from sb3_tripleqa.envs.grid_world import GridWorldEnv
 from sb3_tripleqa.envs.tabular import TabularCMDPEnv, tabular_step
 from sb3_tripleqa.envs.world import world_step
@@ -114,7 +114,7 @@ def find_compiled_world(vec_env: Any) -> tuple[CompiledWorld | None, str]:
         return None, f"{type(env).__name__} does not offer compiled dynamics (tripleqa_compiled_world)"
 
 
-@numba.njit(cache=True)
+@jit
 def run_compiled(
     q,
     q_hat,
@@ -133,6 +133,7 @@ def run_compiled(
     n_actions,
     reward_bounds,
     cost_bounds,
+    work,
     alg_rng,
     n_steps: int,
     stop_at_frame_end: bool,
@@ -154,6 +155,17 @@ def run_compiled(
     cum_p,
     t_reward,
     t_cost,
+    states,
+    next_states,
+    actions,
+    uniforms,
+    agent_rewards,
+    agent_costs,
+    world_actions,
+    actual_actions,
+    env_uniforms,
+    world_rewards,
+    world_costs,
 ) -> None:
     """
     Run up to ``n_steps`` steps of acting, stepping the world and learning.
@@ -165,21 +177,12 @@ def run_compiled(
     ``progress`` (int64 (3,)) receives the steps done, the frames ended and the status (0, or an
     error code of :func:`core.process_transitions` for the last step, which was then not learned).
     It is written after every step so that an interrupted run can be accounted for.
+
+    The last eleven arguments are scratch space (see :func:`run_world`): the function allocates nothing.
     """
     n_world = world_state.shape[0]
     n_learn = n_states.shape[0]
     m = virtual_queue.shape[0]
-    states = np.empty((1, n_learn), dtype=np.int64)
-    next_states = np.empty((1, n_learn), dtype=np.int64)
-    actions = np.empty((1, n_learn), dtype=np.int64)
-    uniforms = np.empty((1, n_learn, 2))
-    world_actions = np.empty(n_world, dtype=np.int64)
-    actual_actions = np.empty(n_world, dtype=np.int64)
-    env_uniforms = np.empty(n_world)
-    world_rewards = np.empty(n_world)
-    world_costs = np.empty(max(n_world, m))
-    agent_rewards = np.zeros((1, n_learn))
-    agent_costs = np.zeros((1, n_learn, m))
     progress[0] = 0
     progress[1] = 0
     progress[2] = 0
@@ -283,6 +286,7 @@ def run_compiled(
             n_actions,
             reward_bounds,
             cost_bounds,
+            work,
             states,
             actions,
             agent_rewards,
@@ -301,6 +305,7 @@ def run_compiled(
 def run_world(args: tuple, alg_rng: np.random.Generator, n_steps: int, stop_at_frame_end: bool,
               progress: np.ndarray, world: CompiledWorld) -> None:  # fmt: skip
     """Call :func:`run_compiled` with the learner's arguments ``args`` (see ``TripleQA._process_args``)."""
+    n_learn, m, n_world = len(args[13]), len(args[7]), len(world.state)
     run_compiled(
         *args,
         alg_rng,
@@ -324,6 +329,17 @@ def run_world(args: tuple, alg_rng: np.random.Generator, n_steps: int, stop_at_f
         world.cum_p,
         world.reward,
         world.cost,
+        np.empty((1, n_learn), dtype=np.int64),
+        np.empty((1, n_learn), dtype=np.int64),
+        np.empty((1, n_learn), dtype=np.int64),
+        np.empty((1, n_learn, 2)),
+        np.zeros((1, n_learn)),
+        np.zeros((1, n_learn, m)),
+        np.empty(n_world, dtype=np.int64),
+        np.empty(n_world, dtype=np.int64),
+        np.empty(n_world),
+        np.empty(n_world),
+        np.empty(max(n_world, m)),
     )
 
 

@@ -38,8 +38,9 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
+
+from sb3_tripleqa._jit import jit
 
 #: Acceptance rules. ``ACCEPT_COMBINED``: accept when Q + (Z/η)·C ≤ Q̂ + (Z/η)·Ĉ (the rule used in the
 #: proof, Lemma 4). ``ACCEPT_BOTH``: accept only when Q ≤ Q̂ and C ≤ Ĉ (the rule printed in Algorithm 1).
@@ -98,44 +99,53 @@ ERR_STATE = -3
 _BOUND_TOL = 1e-9
 
 
-@numba.njit(cache=True)
+@jit
 def normalize(value: float, low: float, high: float) -> float:
     """Map ``value`` from ``[low, high]`` to ``[0, 1]``."""
     return (value - low) / (high - low)
 
 
-@numba.njit(cache=True)
-def greedy_action(q_hat_s, g_hat_s, z_over_eta, n_actions: int, u_tie: float) -> int:
+@jit
+def greedy_action(
+    q_hat, g_hat, agent: int, state: int, virtual_queue, inv_eta: float, n_actions: int, u_tie: float
+) -> int:
     """
-    ``argmax_a Q̂(s, a) + Σ_k (Z_k / η) Ĉ_k(s, a)`` over the first ``n_actions`` actions.
+    ``argmax_a Q̂(s, a) + Σ_k (Z_k / η) Ĉ_k(s, a)`` over the first ``n_actions`` actions of one agent.
 
-    :param q_hat_s: Q̂(s, ·), shape (A,)
-    :param g_hat_s: Ĉ(s, ·) of every constraint, shape (m, A)
-    :param z_over_eta: Z / η, shape (m,)
-    :param n_actions: number of valid actions
+    (Full arrays and indices rather than slices: a slice costs a reference count on the hot path.)
+
+    :param q_hat: Q̂, shape (N, S, A)
+    :param g_hat: Ĉ, shape (N, m, S, A)
+    :param agent: the agent's index
+    :param state: the agent's state
+    :param virtual_queue: Z, shape (m,)
+    :param inv_eta: 1 / η
+    :param n_actions: number of valid actions of the agent
     :param u_tie: a uniform in [0, 1) to break ties uniformly at random; negative: the first index
     :return: the action
     """
-    m = z_over_eta.shape[0]
+    m = virtual_queue.shape[0]
     best = -np.inf
+    best_action = 0
     count = 0
     for a in range(n_actions):
-        score = q_hat_s[a]
+        score = q_hat[agent, state, a]
         for k in range(m):
-            score += z_over_eta[k] * g_hat_s[k, a]
+            score += virtual_queue[k] * inv_eta * g_hat[agent, k, state, a]
         if score > best:
             best = score
+            best_action = a
             count = 1
         elif score == best:
             count += 1
-    pick = 0
-    if count > 1 and u_tie >= 0.0:
-        pick = min(int(u_tie * count), count - 1)
+    if count <= 1 or u_tie < 0.0:
+        return best_action
+    pick = min(int(u_tie * count), count - 1)
     seen = 0
-    for a in range(n_actions):
-        score = q_hat_s[a]
+    for a in range(best_action, n_actions):
+        score = q_hat[agent, state, a]
         for k in range(m):
-            score += z_over_eta[k] * g_hat_s[k, a]
+            score += virtual_queue[k] * inv_eta * g_hat[agent, k, state, a]
         if score == best:
             if seen == pick:
                 return a
@@ -143,13 +153,14 @@ def greedy_action(q_hat_s, g_hat_s, z_over_eta, n_actions: int, u_tie: float) ->
     return 0  # only reached when every score is NaN, which process_transitions rules out
 
 
-@numba.njit(cache=True)
+@jit
 def select_action(
     q_hat,
     g_hat,
     agent: int,
     state: int,
-    z_over_eta,
+    virtual_queue,
+    inv_eta: float,
     n_actions: int,
     explore: float,
     u_explore: float,
@@ -161,10 +172,10 @@ def select_action(
     """
     if u_explore < explore:
         return min(int(u_explore / explore * n_actions), n_actions - 1)
-    return greedy_action(q_hat[agent, state], g_hat[agent, :, state, :], z_over_eta, n_actions, u_tie)
+    return greedy_action(q_hat, g_hat, agent, state, virtual_queue, inv_eta, n_actions, u_tie)
 
 
-@numba.njit(cache=True)
+@jit
 def update_transition(
     q,
     q_hat,
@@ -180,7 +191,7 @@ def update_transition(
     reward: float,
     utility,
     next_state: int,
-    z_over_eta,
+    virtual_queue,
     n_actions: int,
     hp,
     acc_weight: float,
@@ -194,6 +205,7 @@ def update_transition(
         (1 for a single agent, 1/N for the team mean of N agents)
     """
     m = utility.shape[0]
+    inv_eta = 1.0 / hp[HP_ETA]
     gamma = hp[HP_GAMMA]
     chi = hp[HP_CHI]
     counts[agent, state, action] += 1
@@ -214,8 +226,8 @@ def update_transition(
         g_old = g_hat[agent, k, state, action]
         # C̄ accumulates the accepted estimate as it was before this step's acceptance.
         frame_acc[k] += acc_weight * (1.0 - gamma) * g_old
-        lhs += z_over_eta[k] * g_new
-        rhs += z_over_eta[k] * g_old
+        lhs += virtual_queue[k] * inv_eta * g_new
+        rhs += virtual_queue[k] * inv_eta * g_old
         accept_both = accept_both and g_new <= g_old
 
     if int(hp[HP_ACCEPT]) == ACCEPT_BOTH:
@@ -228,13 +240,13 @@ def update_transition(
             g_hat[agent, k, state, action] = g[agent, k, state, action]
 
     # V̂ and Ŵ follow the combined-greedy action, not max_a Q̂ (for a CMDP V* != max Q*).
-    best = greedy_action(q_hat[agent, state], g_hat[agent, :, state, :], z_over_eta, n_actions, -1.0)
+    best = greedy_action(q_hat, g_hat, agent, state, virtual_queue, inv_eta, n_actions, -1.0)
     v_hat[agent, state] = q_hat[agent, state, best]
     for k in range(m):
         w_hat[agent, k, state] = g_hat[agent, k, state, best]
 
 
-@numba.njit(cache=True)
+@jit
 def update_virtual_queue(virtual_queue, frame_acc, rho, hp) -> None:
     """
     ``Z ← max(0, Z + ρ + ε − C̄ / K^β)`` (Eq. 14; the pseudocode drops the max) and ``C̄ ← 0``.
@@ -245,7 +257,7 @@ def update_virtual_queue(virtual_queue, frame_acc, rho, hp) -> None:
         frame_acc[k] = 0.0
 
 
-@numba.njit(cache=True)
+@jit
 def end_frame(q, q_hat, v_hat, g, g_hat, w_hat, counts, virtual_queue, frame_acc, rho, hp, n_states, n_actions):
     """
     The end of a frame: the virtual-queue update, then the frame-end treatment of the tables
@@ -284,7 +296,7 @@ def end_frame(q, q_hat, v_hat, g, g_hat, w_hat, counts, virtual_queue, frame_acc
                             w_hat[i, k, s] = horizon
 
 
-@numba.njit(cache=True)
+@jit
 def check_states(states, n_states) -> int:
     """0 when every agent's state is a valid table index, else ``ERR_STATE``."""
     for e in range(states.shape[0]):
@@ -294,7 +306,7 @@ def check_states(states, n_states) -> int:
     return 0
 
 
-@numba.njit(cache=True)
+@jit
 def select_actions(q_hat, g_hat, n_states, n_actions, virtual_queue, hp, states, uniforms, actions_out) -> int:
     """
     Behaviour actions for a batch of environments and agents.
@@ -306,7 +318,7 @@ def select_actions(q_hat, g_hat, n_states, n_actions, virtual_queue, hp, states,
     """
     if check_states(states, n_states) < 0:
         return ERR_STATE
-    z_over_eta = virtual_queue / hp[HP_ETA]
+    inv_eta = 1.0 / hp[HP_ETA]
     explore = hp[HP_EXPLORE]
     for e in range(states.shape[0]):
         for i in range(states.shape[1]):
@@ -315,7 +327,8 @@ def select_actions(q_hat, g_hat, n_states, n_actions, virtual_queue, hp, states,
                 g_hat,
                 i,
                 states[e, i],
-                z_over_eta,
+                virtual_queue,
+                inv_eta,
                 n_actions[i],
                 explore,
                 uniforms[e, i, 0],
@@ -324,7 +337,7 @@ def select_actions(q_hat, g_hat, n_states, n_actions, virtual_queue, hp, states,
     return 0
 
 
-@numba.njit(cache=True)
+@jit
 def check_signals(agent_rewards, agent_costs, reward_bounds, cost_bounds) -> int:
     """0 when every reward and cost is finite and inside its bounds, else ``ERR_REWARD``/``ERR_COST``."""
     n_envs, n_agents, m = agent_costs.shape
@@ -342,7 +355,7 @@ def check_signals(agent_rewards, agent_costs, reward_bounds, cost_bounds) -> int
     return 0
 
 
-@numba.njit(cache=True)
+@jit
 def process_transitions(
     q,
     q_hat,
@@ -361,6 +374,7 @@ def process_transitions(
     n_actions,
     reward_bounds,
     cost_bounds,
+    work,
     states,
     actions,
     agent_rewards,
@@ -375,6 +389,7 @@ def process_transitions(
     sums over agents; the learning signals are the agent's own (``CREDIT_LOCAL``) or the team mean
     (``CREDIT_TEAM``), normalized to [0, 1], so H stays an upper bound of every value.
 
+    :param work: float64 scratch space of at least 2m entries (no allocation on the hot path)
     :param states: (E, N) int64
     :param actions: (E, N) int64
     :param agent_rewards: (E, N) raw rewards
@@ -393,11 +408,10 @@ def process_transitions(
     team_credit = int(hp[HP_CREDIT]) == CREDIT_TEAM
     acc_weight = 1.0 / n_agents
     frame_length = int(hp[HP_FRAME_LENGTH])
-    utility = np.empty(m)
-    team_cost = np.empty(m)
+    utility = work[:m]
+    team_cost = work[m : 2 * m]
     frames_ended = 0
     for e in range(n_envs):
-        z_over_eta = virtual_queue / hp[HP_ETA]
         team_reward = 0.0
         for k in range(m):
             team_cost[k] = 0.0
@@ -437,7 +451,7 @@ def process_transitions(
                 r,
                 utility,
                 next_states[e, i],
-                z_over_eta,
+                virtual_queue,
                 n_actions[i],
                 hp,
                 acc_weight,

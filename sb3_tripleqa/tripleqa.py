@@ -288,7 +288,8 @@ class TripleQA(BaseAlgorithm):
         """The arguments of :func:`core.process_transitions` that do not change during a run."""
         (q, q_hat, v_hat, g, g_hat, w_hat, counts, z, acc, counters, stats, hp) = self.policy.arrays()
         return (q, q_hat, v_hat, g, g_hat, w_hat, counts, z, acc, counters, stats, self.rho, hp,
-                self.policy.n_states, self.policy.n_actions, self.reward_bounds, self.cost_bounds)  # fmt: skip
+                self.policy.n_states, self.policy.n_actions, self.reward_bounds, self.cost_bounds,
+                np.zeros(2 * self.n_constraints))  # fmt: skip
 
     def _read_signals(
         self,

@@ -6,16 +6,16 @@ from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
-import numba
 import numpy as np
 from gymnasium import spaces
 
+from sb3_tripleqa._jit import jit
 from sb3_tripleqa.oracle import ROW_SUM_ATOL, TabularCMDP
 
 __all__ = ["TabularCMDPEnv", "from_toy_text", "sample_next_state", "tabular_step"]
 
 
-@numba.njit(cache=True)
+@jit
 def sample_next_state(cum_row: np.ndarray, u: float) -> int:
     """Sample a next state from one cumulative transition row by binary search.
 
@@ -35,7 +35,7 @@ def sample_next_state(cum_row: np.ndarray, u: float) -> int:
     return lo
 
 
-@numba.njit(cache=True)
+@jit
 def tabular_step(
     state: int,
     action: int,

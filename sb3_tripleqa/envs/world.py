@@ -44,6 +44,7 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
+from sb3_tripleqa._jit import jit
 from sb3_tripleqa.oracle import TabularCMDP
 
 __all__ = [
@@ -262,7 +263,7 @@ def default_grid_map() -> GridMap:
 # ----------------------------------------------------------------------------------------------
 
 
-@numba.njit(cache=True)
+@jit
 def _occupied_by_other(positions: np.ndarray, agent: int, cell: int) -> bool:
     for j in range(positions.shape[0]):
         if j != agent and positions[j] == cell:
@@ -270,7 +271,7 @@ def _occupied_by_other(positions: np.ndarray, agent: int, cell: int) -> bool:
     return False
 
 
-@numba.njit(cache=True)
+@jit
 def apply_moves(
     positions: np.ndarray,
     actual_actions: np.ndarray,
@@ -324,7 +325,7 @@ def apply_moves(
             positions[i] = target
 
 
-@numba.njit(cache=True)
+@jit
 def sample_actual_actions(actions: np.ndarray, uniforms: np.ndarray, slip_prob: float, out: np.ndarray) -> None:
     """Apply the slip: agent ``i``'s actual action from its intended action and one uniform.
 
@@ -346,7 +347,7 @@ def sample_actual_actions(actions: np.ndarray, uniforms: np.ndarray, slip_prob: 
             out[i] = actions[i]
 
 
-@numba.njit(cache=True)
+@jit
 def world_step(
     positions: np.ndarray,
     actions: np.ndarray,
