@@ -70,7 +70,8 @@ class TripleQA(BaseAlgorithm):
     :param policy: The policy model (``"TabularPolicy"`` or ``"MultiAgentTabularPolicy"``)
     :param env: The environment (Discrete spaces; MultiDiscrete with one entry per agent for the
         per-agent policy), or its registered id
-    :param cost_limit: Limit τ of the long-run average cost per step, one per constraint
+    :param cost_limit: Limit τ of the long-run average cost per step, one per constraint; with several
+        agents (``MultiAgentTabularPolicy``) the team's limit on the sum of the agents' costs
     :param total_steps: K of the schedule; ``None``: ``total_timesteps`` of the first ``learn()``
     :param horizon: H; ``None``: ``K^(1/6)``
     :param eta: η; ``None``: ``K^(1/6)``
@@ -169,8 +170,10 @@ class TripleQA(BaseAlgorithm):
         self.n_constraints = len(limits)
         self.reward_bounds = _pairs(reward_bounds, 1, "reward_bounds")[0]
         self.cost_bounds = _pairs(cost_bounds, self.n_constraints, "cost_bounds")
-        if np.any(limits < self.cost_bounds[:, 0]) or np.any(limits > self.cost_bounds[:, 1]):
-            raise ValueError(f"cost_limit {cost_limit!r} is outside cost_bounds {self.cost_bounds.tolist()}.")
+        team = self.team_size
+        if np.any(limits < team * self.cost_bounds[:, 0]) or np.any(limits > team * self.cost_bounds[:, 1]):
+            what = "cost_bounds" if team == 1 else f"{team} × cost_bounds (a team limit is a sum over agents)"
+            raise ValueError(f"cost_limit {cost_limit!r} is outside {what} {(team * self.cost_bounds).tolist()}.")
         if frame_end not in core.FRAME_END_MODES:
             raise ValueError(f"frame_end must be one of {sorted(core.FRAME_END_MODES)}, got {frame_end!r}")
         if acceptance not in core.ACCEPTANCE_RULES:
@@ -240,10 +243,19 @@ class TripleQA(BaseAlgorithm):
         return self.policy.n_agents
 
     @property
+    def team_size(self) -> int:
+        """Number of agents the action space describes (``MultiDiscrete``: one entry per agent)."""
+        space = getattr(self, "action_space", None)
+        return int(np.asarray(space.nvec).size) if isinstance(space, spaces.MultiDiscrete) else 1
+
+    @property
     def rho(self) -> np.ndarray:
-        """ρ, the utility threshold of each constraint: ``1 - normalized cost_limit``."""
+        """
+        ρ, the utility threshold of each constraint: ``1 - normalized cost_limit``. For several agents
+        ``cost_limit`` is the team's (a sum over agents) and ρ that of the team mean per agent.
+        """
         low, high = self.cost_bounds[:, 0], self.cost_bounds[:, 1]
-        return 1.0 - (self.cost_limit - low) / (high - low)
+        return 1.0 - (self.cost_limit / self.team_size - low) / (high - low)
 
     def _fix_schedule(self, total_steps: int) -> None:
         k = float(self.total_steps if self.total_steps is not None else total_steps)
