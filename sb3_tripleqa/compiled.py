@@ -3,7 +3,7 @@ The compiled learning loop: the whole Triple-QA run in numba for environments wh
 compiled, calling the same update functions as the per-step ``learn()`` loop (:mod:`sb3_tripleqa.core`).
 
 An environment takes this path when it (or a wrapper around it) offers
-``tripleqa_compiled_world() -> CompiledWorld``: the built-in grid worlds, their multi-agent wrappers and
+``tripleqa_compiled_world() -> CompiledWorld | None`` (``None``: not this time): the built-in grid worlds, their multi-agent wrappers and
 :class:`sb3_tripleqa.envs.TabularCMDPEnv`. The loop steps the environment's own state arrays and draws
 from the environment's own ``np_random`` generator exactly as its Python ``step()`` does, so with the
 same seed both paths produce the same trajectory.
@@ -102,7 +102,10 @@ def find_compiled_world(vec_env: Any) -> tuple[CompiledWorld | None, str]:
             return tabular_world(env), ""
         offer = getattr(type(env), "tripleqa_compiled_world", None)
         if offer is not None:
-            return env.tripleqa_compiled_world(), ""
+            world = env.tripleqa_compiled_world()
+            if world is None:
+                return None, f"{type(env).__name__} wraps an environment without compiled dynamics"
+            return world, ""
         if isinstance(env, gym.wrappers.TimeLimit):
             if env._max_episode_steps is None:  # noqa: SLF001
                 env = env.env
