@@ -78,13 +78,17 @@ class TripleQA(BaseAlgorithm):
     :param chi: χ; ``None``: ``K^(1/3)``
     :param iota: ι; ``None``: ``8 log(√2 K)``
     :param frame_length: K^β, steps between two virtual-queue updates; ``None``: ``round(K^(2/3))``
-    :param bonus_scale: κ, the scale of the exploration bonus b_τ (the paper's span bound)
+    :param bonus_scale: κ, the scale of the exploration bonus b_τ (the paper's span bound). The default
+        was chosen on the paper's grid world (``benchmarks/tune_defaults.py``): larger bonuses inflate
+        the optimistic utility estimates that the virtual queue reads, and the constraint is lost.
     :param tightness: ε of the virtual-queue update ``Z ← max(0, Z + ρ + ε − C̄/K^β)``, in units of the
-        normalized cost; ``"theory"``: the paper's ``9κ√(SAι)/K^(1/6)`` (far too large at practical K)
+        normalized cost; ``"theory"``: the paper's ``9κ√(SAι)/K^(1/6)`` (far too large at practical K).
+        The default 0.04 leaves a margin under the limit (chosen with ``benchmarks/tune_defaults.py``).
     :param exploration: probability of a uniformly random action at each step (not in the paper)
     :param frame_end: what happens to the tables at a frame end: ``"reset"`` (Algorithm 1: back to H),
         ``"bonus"`` (Algorithm 2: add ``frame_bonus·H/η`` to Q̂ and Q, reset only entries above H) or
-        ``"none"`` (keep learning; only Z is updated)
+        ``"none"`` (keep learning; only Z is updated; not in the paper). The default ``"none"`` learns
+        best on the grid world (``sb3-tripleqa reproduce options`` compares all of them).
     :param frame_bonus: the multiple of H/η added at a frame end with ``frame_end="bonus"`` (4 in the paper)
     :param acceptance: ``"combined"``: accept a new estimate when Q + (Z/η)C ≤ Q̂ + (Z/η)Ĉ (the rule of
         the proof, Lemma 4); ``"both"``: only when Q ≤ Q̂ and C ≤ Ĉ (the rule printed in Algorithm 1,
@@ -127,8 +131,8 @@ class TripleQA(BaseAlgorithm):
         chi: float | None = None,
         iota: float | None = None,
         frame_length: int | None = None,
-        bonus_scale: float = 0.05,
-        tightness: float | str = 0.0,
+        bonus_scale: float = 0.0125,
+        tightness: float | str = 0.04,
         exploration: float = 0.0,
         frame_end: str = "none",
         frame_bonus: float = 0.25,
