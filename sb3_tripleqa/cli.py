@@ -23,19 +23,25 @@ from sb3_tripleqa.envs.world import COST_LIMIT
 
 # ----------------------------------------------------------------------------------------- experiments
 #: The experiments of ``sb3-tripleqa reproduce NAME``: lists of (name, Setting keyword arguments).
-PAPER_ALGORITHM_2 = {"frame_end": "bonus", "frame_bonus": 4.0}
+#: Constants per frame-end treatment, each the best found by ``benchmarks/tune_defaults.py`` for it on
+#: the grid world (every seed at or under the limit; see benchmarks/tune_*.txt). A full reset biases the
+#: frame's utility estimate C̄ upwards (the tables restart at H), which a larger tightness ε offsets.
+FRAME_MODE_CONSTANTS = {
+    "reset": {"frame_end": "reset", "bonus_scale": 0.005, "tightness": 0.1},
+    "bonus4": {"frame_end": "bonus", "frame_bonus": 4.0, "bonus_scale": 0.005, "tightness": 0.06},
+    "bonus0.25": {"frame_end": "bonus", "frame_bonus": 0.25, "bonus_scale": 0.005, "tightness": 0.0},
+    "none": {"frame_end": "none"},  # the defaults: bonus_scale 0.0125, tightness 0.04
+}
 
 
 def _options_grid() -> list[tuple[str, dict]]:
     rows = []
     for acceptance in ("combined", "both"):
-        for label, frame in (
-            ("reset", {"frame_end": "reset"}),
-            ("bonus4", PAPER_ALGORITHM_2),
-            ("bonus0.25", {"frame_end": "bonus", "frame_bonus": 0.25}),
-            ("none", {"frame_end": "none"}),
-        ):
-            rows.append((f"{label}-{acceptance}", {"algo": dict(frame, acceptance=acceptance)}))
+        for label, constants in FRAME_MODE_CONSTANTS.items():
+            rows.append((f"{label}-{acceptance}", {"algo": dict(constants, acceptance=acceptance)}))
+    # With a limit that never binds, Z stays 0 and Triple-QA is Optimistic Q-learning (Wei et al. 2020),
+    # the paper's unconstrained baseline.
+    rows.append(("unconstrained", {"cost_limit": 1.0}))
     return rows
 
 

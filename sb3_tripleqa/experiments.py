@@ -19,7 +19,7 @@ import numpy as np
 from sb3_tripleqa.envs.world import COST_LIMIT
 
 #: Published figures (SPEC §2, §5): (reward, cost) or a note, per (method, agents, interaction).
-PAPER_FIGURES = {("single", 1): (0.091, 0.141)}
+PAPER_FIGURES = {("single", 1): (0.091, 0.141), ("unconstrained", 1): (0.154, 0.328)}
 THESIS_FIGURES: dict[tuple, str] = {
     ("single", 1, "none"): "≈ 0.11 at ≈ 0.15",
     ("ctde", 2, "none"): "≈ 0.213 at the limit 0.30",
@@ -253,8 +253,10 @@ def summarize(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
             values = np.array([r[key] for r in rs])
             row[key] = float(values.mean())
             row[key + "_std"] = float(values.std())
-        row["thesis"] = THESIS_FIGURES.get((first["method"], first["agents"], first["interaction"]), "")
-        paper = PAPER_FIGURES.get((first["method"], first["agents"])) if not first["options"] else None
+        thesis_key = (first["method"], first["agents"], first["interaction"])
+        row["thesis"] = THESIS_FIGURES.get(thesis_key, "") if not first["options"] and name != "unconstrained" else ""
+        paper_key = ("unconstrained", 1) if name == "unconstrained" else (first["method"], first["agents"])
+        paper = PAPER_FIGURES.get(paper_key) if not first["options"] else None
         row["paper"] = f"{paper[0]} at {paper[1]}" if paper else ""
         rows.append(row)
     return rows
