@@ -1,7 +1,37 @@
-"""sb3-tripleqa: Triple-QA for long-run average reward and cost, as a Stable-Baselines3 plugin."""
+"""
+sb3-tripleqa: Triple-QA for long-run average reward and cost, as a Stable-Baselines3 plugin.
 
+Importing the package registers the grid world ``"sb3_tripleqa/GridWorld-v0"`` with gymnasium.
+"""
+
+from sb3_tripleqa import envs  # noqa: F401  (registers the environments)
+from sb3_tripleqa.callbacks import ConstraintLoggerCallback
+from sb3_tripleqa.oracle import CMDPSolution, InfeasibleCostLimitError, TabularCMDP, solve_cmdp, solve_team_cmdp
 from sb3_tripleqa.policies import MultiAgentTabularPolicy, TabularPolicy
 from sb3_tripleqa.tripleqa import TripleQA
 from sb3_tripleqa.version import __version__
+from sb3_tripleqa.wrappers import (
+    CostFunctionWrapper,
+    JointSpaceTooLargeError,
+    JointSpaceWrapper,
+    PerAgentWrapper,
+    SafetyGymnasiumAdapter,
+)
 
-__all__ = ["MultiAgentTabularPolicy", "TabularPolicy", "TripleQA", "__version__"]
+__all__ = [
+    "CMDPSolution",
+    "ConstraintLoggerCallback",
+    "CostFunctionWrapper",
+    "InfeasibleCostLimitError",
+    "JointSpaceTooLargeError",
+    "JointSpaceWrapper",
+    "MultiAgentTabularPolicy",
+    "PerAgentWrapper",
+    "SafetyGymnasiumAdapter",
+    "TabularCMDP",
+    "TabularPolicy",
+    "TripleQA",
+    "__version__",
+    "solve_cmdp",
+    "solve_team_cmdp",
+]
