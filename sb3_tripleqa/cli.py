@@ -119,7 +119,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     else:
         print("exact LP optimum: not computable here (joint model too large)")
     if args.agents > 1:
-        for i, (r, c) in enumerate(zip(figures["agent_avg_reward"], figures["agent_avg_cost"][:, 0])):
+        for i, (r, c) in enumerate(zip(figures["agent_avg_reward"], figures["agent_avg_cost"][:, 0], strict=True)):
             print(f"  agent {i}: reward {r:.4f}  cost {c:.4f}")
     print(f"virtual queue Z: {figures['virtual_queue'][0]:.3f}   Z/eta (Lagrange multiplier): "
           f"{figures['lagrange_multiplier'][0]:.4f}")  # fmt: skip

@@ -69,6 +69,14 @@ class CompiledWorld:
     cum_p: np.ndarray = field(default_factory=lambda: np.ones((1, 1, 1)))
     reward: np.ndarray = field(default_factory=lambda: np.zeros((1, 1, 1)))
     cost: np.ndarray = field(default_factory=lambda: np.zeros((1, 1, 1, 1)))
+    #: The last step's learner signals (scratch space of :func:`run_world`), for error messages.
+    scratch_rewards: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    scratch_costs: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def n_costs(self) -> int:
+        """Number of cost signals of the world (one for the grid world)."""
+        return int(self.cost.shape[0]) if self.kind == WORLD_TABULAR else 1
 
 
 #: Wrappers that change neither observations, actions, rewards nor infos' costs: the compiled loop may
@@ -309,6 +317,11 @@ def run_world(args: tuple, alg_rng: np.random.Generator, n_steps: int, stop_at_f
               progress: np.ndarray, world: CompiledWorld) -> None:  # fmt: skip
     """Call :func:`run_compiled` with the learner's arguments ``args`` (see ``TripleQA._process_args``)."""
     n_learn, m, n_world = len(args[13]), len(args[7]), len(world.state)
+    if world.n_costs != m:
+        raise ValueError(f"the world has {world.n_costs} cost signal(s) and the learner {m} constraint(s)")
+    if world.scratch_rewards.shape != (1, n_learn) or world.scratch_costs.shape != (1, n_learn, m):
+        world.scratch_rewards = np.zeros((1, n_learn))
+        world.scratch_costs = np.zeros((1, n_learn, m))
     run_compiled(
         *args,
         alg_rng,
@@ -336,8 +349,8 @@ def run_world(args: tuple, alg_rng: np.random.Generator, n_steps: int, stop_at_f
         np.empty((1, n_learn), dtype=np.int64),
         np.empty((1, n_learn), dtype=np.int64),
         np.empty((1, n_learn, 2)),
-        np.zeros((1, n_learn)),
-        np.zeros((1, n_learn, m)),
+        world.scratch_rewards,
+        world.scratch_costs,
         np.empty(n_world, dtype=np.int64),
         np.empty(n_world, dtype=np.int64),
         np.empty(n_world),
@@ -457,8 +470,16 @@ def advance_callbacks(callback: Any, done: int, num_timesteps: int) -> None:
     if isinstance(callback, CallbackList):
         callback.n_calls += done
         callback.num_timesteps = num_timesteps
-        for child in callback.callbacks:
-            advance_callbacks(child, done, num_timesteps)
+        children = list(callback.callbacks)
+        for index, child in enumerate(children):
+            try:
+                advance_callbacks(child, done, num_timesteps)
+            except BaseException:
+                for later in children[index + 1 :]:  # an interrupt in one callback: the others still count
+                    for leaf in _leaves(later):
+                        leaf.n_calls += done
+                        leaf.num_timesteps = num_timesteps
+                raise
         return
     callback.tripleqa_continue = True
     period = _period(callback)

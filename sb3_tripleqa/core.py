@@ -50,11 +50,14 @@ ACCEPTANCE_RULES = {"combined": ACCEPT_COMBINED, "both": ACCEPT_BOTH}
 
 #: Frame-end treatments. ``FRAME_RESET``: Algorithm 1, every table back to H. ``FRAME_BONUS``:
 #: Algorithm 2 of the supplement, add ``frame_bonus * H / η`` to Q̂ and Q and reset only the entries
-#: that exceed H. ``FRAME_NONE``: only the virtual queue is updated (not in the paper).
+#: that exceed H. ``FRAME_NONE``: only the virtual queue is updated (not in the paper). ``FRAME_SYNC``: the
+#: accepted tables take the current estimates, Q̂ ← Q and Ĉ ← C, and V̂, Ŵ follow the combined-greedy action
+#: at the new Z (not in the paper: it refreshes stale accepted values without discarding what was learned).
 FRAME_RESET = 0
 FRAME_BONUS = 1
 FRAME_NONE = 2
-FRAME_END_MODES = {"reset": FRAME_RESET, "bonus": FRAME_BONUS, "none": FRAME_NONE}
+FRAME_SYNC = 3
+FRAME_END_MODES = {"reset": FRAME_RESET, "bonus": FRAME_BONUS, "none": FRAME_NONE, "sync": FRAME_SYNC}
 
 #: Credit settings of the per-agent learner: each agent learns from its own signals, or from the
 #: team's mean.
@@ -274,6 +277,19 @@ def end_frame(q, q_hat, v_hat, g, g_hat, w_hat, counts, virtual_queue, frame_acc
         g[:] = horizon
         g_hat[:] = horizon
         w_hat[:] = horizon
+    elif mode == FRAME_SYNC:
+        inv_eta = 1.0 / hp[HP_ETA]
+        m = g.shape[1]
+        for i in range(q.shape[0]):
+            for s in range(n_states[i]):
+                for a in range(n_actions[i]):
+                    q_hat[i, s, a] = q[i, s, a]
+                    for k in range(m):
+                        g_hat[i, k, s, a] = g[i, k, s, a]
+                best = greedy_action(q_hat, g_hat, i, s, virtual_queue, inv_eta, n_actions[i], -1.0)
+                v_hat[i, s] = q_hat[i, s, best]
+                for k in range(m):
+                    w_hat[i, k, s] = g_hat[i, k, s, best]
     elif mode == FRAME_BONUS:
         counts[:] = 0
         extra = hp[HP_FRAME_BONUS] * horizon / hp[HP_ETA]

@@ -223,7 +223,7 @@ def run_seeds(settings: list[Setting], seeds: int, workers: int | None = None, *
     else:
         with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
             records = pool.map(_run_job, [(j[0], j[1], dict(j[2], optimum=False)) for j in jobs], chunksize=1)
-        for record, s in zip(records, [s for s in settings for _ in range(seeds)]):
+        for record, s in zip(records, [s for s in settings for _ in range(seeds)], strict=True):
             record["lp_optimum"] = lp_optimum(s)
     return records
 

@@ -9,6 +9,7 @@ import warnings
 from collections.abc import Sequence
 from typing import Any, ClassVar, TypeVar
 
+import gymnasium as gym
 import numpy as np
 import torch as th
 from gymnasium import spaces
@@ -87,8 +88,10 @@ class TripleQA(BaseAlgorithm):
     :param exploration: probability of a uniformly random action at each step (not in the paper)
     :param frame_end: what happens to the tables at a frame end: ``"reset"`` (Algorithm 1: back to H),
         ``"bonus"`` (Algorithm 2: add ``frame_bonus·H/η`` to Q̂ and Q, reset only entries above H) or
-        ``"none"`` (keep learning; only Z is updated; not in the paper). The default ``"none"`` learns
-        best on the grid world (``sb3-tripleqa reproduce options`` compares all of them).
+        ``"none"`` (keep learning; only Z is updated; not in the paper) or ``"sync"`` (keep learning, and the
+        accepted tables take the current estimates, Q̂ ← Q and Ĉ ← C; not in the paper). Without any
+        refresh the accepted Ĉ can only decrease, and on long runs it locks onto stale values that keep Z
+        wrong; ``"sync"`` learns best and is the default (``sb3-tripleqa reproduce options`` compares them all).
     :param frame_bonus: the multiple of H/η added at a frame end with ``frame_end="bonus"`` (4 in the paper)
     :param acceptance: ``"combined"``: accept a new estimate when Q + (Z/η)C ≤ Q̂ + (Z/η)Ĉ (the rule of
         the proof, Lemma 4); ``"both"``: only when Q ≤ Q̂ and C ≤ Ĉ (the rule printed in Algorithm 1,
@@ -134,7 +137,7 @@ class TripleQA(BaseAlgorithm):
         bonus_scale: float = 0.0125,
         tightness: float | str = 0.04,
         exploration: float = 0.0,
-        frame_end: str = "none",
+        frame_end: str = "sync",
         frame_bonus: float = 0.25,
         acceptance: str = "combined",
         credit: str = "local",
@@ -153,6 +156,8 @@ class TripleQA(BaseAlgorithm):
     ) -> None:
         if str(device) not in ("cpu", "auto"):
             raise ValueError(f"TripleQA keeps its tables on the CPU; got device={device!r}. Use device='cpu'.")
+        if isinstance(env, str):
+            env = gym.make(env)  # SB3 would ask for render_mode="rgb_array", which tabular envs need not have
         super().__init__(
             policy,
             env,
@@ -165,7 +170,7 @@ class TripleQA(BaseAlgorithm):
             support_multi_env=True,
             monitor_wrapper=monitor_wrapper,
             seed=seed,
-            supported_action_spaces=(spaces.Discrete, spaces.MultiDiscrete),
+            supported_action_spaces=None,  # the policy checks the spaces, with a message that names the wrappers
         )
         limits = np.atleast_1d(np.asarray(cost_limit, dtype=np.float64))
         if limits.ndim != 1 or not np.all(np.isfinite(limits)):
@@ -215,6 +220,7 @@ class TripleQA(BaseAlgorithm):
         #: The figures logged at each frame end and log point: a dict of lists.
         self.constraint_history: dict[str, list] = {}
         self._rng = np.random.default_rng(seed)
+        self._predict_rng = np.random.default_rng(None if seed is None else [seed, 1])
         if _init_setup_model:
             self._setup_model()
 
@@ -230,8 +236,7 @@ class TripleQA(BaseAlgorithm):
             raise ValueError(
                 f"policy_kwargs n_constraints={self.policy.n_constraints} does not match cost_limit ({self.n_constraints})"
             )
-        if self.seed is not None:
-            self.policy.rng = np.random.default_rng([self.seed, 1])
+        self.policy.rng = self._predict_rng  # saved with the model, so a loaded model continues its stream
         if self.schedule_fixed:
             self._write_hyperparameters()
 
@@ -240,6 +245,9 @@ class TripleQA(BaseAlgorithm):
         super().set_random_seed(seed)
         if seed is not None:
             self._rng = np.random.default_rng(seed)
+            self._predict_rng = np.random.default_rng([seed, 1])
+            if hasattr(self, "policy"):
+                self.policy.rng = self._predict_rng
 
     @property
     def n_agents(self) -> int:
@@ -414,6 +422,11 @@ class TripleQA(BaseAlgorithm):
             world, reason = None, "loop='per-step'"
         else:
             world, reason = find_compiled_world(self.env)
+            if world is not None and world.n_costs != self.n_constraints:
+                raise ValueError(
+                    f"The environment has {world.n_costs} cost signal(s), but TripleQA has {self.n_constraints} "
+                    f"cost limit(s) {self.cost_limit.tolist()}: give one limit per cost."
+                )
             if world is not None:
                 reason = compiled_callback_reason(callback)
                 if reason:
@@ -454,7 +467,9 @@ class TripleQA(BaseAlgorithm):
                     if int(progress[0]) > 0:
                         advance_callbacks(callback, int(progress[0]), self.num_timesteps)
                 if progress[2] < 0:
-                    raise self._signal_error(int(progress[2]), np.zeros(0), np.zeros(0), self._last_obs)
+                    raise self._signal_error(
+                        int(progress[2]), world.scratch_rewards, world.scratch_costs, self._last_obs
+                    )
                 if not callback_result(callback):
                     break
                 self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
@@ -471,7 +486,7 @@ class TripleQA(BaseAlgorithm):
         q_hat, g_hat, z, hp = args[1], args[4], args[7], args[12]
         n_states, n_actions = self.policy.n_states, self.policy.n_actions
         states = self._states(self._last_obs)
-        actions = np.empty((n_envs, n_agents), dtype=np.int64)
+        table_actions = np.empty((n_envs, n_agents), dtype=np.int64)
         agent_rewards = np.zeros((n_envs, n_agents))
         agent_costs = np.zeros((n_envs, n_agents, m))
         next_states = np.empty((n_envs, n_agents), dtype=np.int64)
@@ -482,17 +497,19 @@ class TripleQA(BaseAlgorithm):
         try:
             while self.num_timesteps < total_timesteps:
                 uniforms = self._rng.random((n_envs, n_agents, 2))
-                if core.select_actions(q_hat, g_hat, n_states, n_actions, z, hp, states, uniforms, actions) < 0:
+                if core.select_actions(q_hat, g_hat, n_states, n_actions, z, hp, states, uniforms, table_actions) < 0:
                     raise self._signal_error(core.ERR_STATE, agent_rewards, agent_costs, states)
-                env_actions = actions[:, 0] if single else actions
+                env_actions = table_actions[:, 0] if single else table_actions
                 new_obs, rewards, dones, infos = env.step(env_actions)
                 pending = (new_obs, rewards, dones, infos)
                 self.num_timesteps += n_envs
-                frames = self._learn_step(args, states, actions, new_obs, rewards, dones, infos,
+                frames = self._learn_step(args, states, table_actions, new_obs, rewards, dones, infos,
                                           agent_rewards, agent_costs, next_states)  # fmt: skip
                 pending = None
                 states = self._states(new_obs)
                 self._last_obs = new_obs
+                self._episode_num += int(dones.sum())
+                actions = env_actions  # noqa: F841  (the callback local, shaped as SB3's)
                 callback.update_locals(locals())
                 if not callback.on_step():
                     break
@@ -503,7 +520,7 @@ class TripleQA(BaseAlgorithm):
                     next_log = (self.num_timesteps // log_interval + 1) * log_interval
         except KeyboardInterrupt:
             if pending is not None:  # the env moved: learn from that step so that the model stays consistent
-                self._learn_step(args, states, actions, *pending, agent_rewards, agent_costs, next_states)
+                self._learn_step(args, states, table_actions, *pending, agent_rewards, agent_costs, next_states)
                 self._last_obs = pending[0]
             raise
         except Exception:

@@ -1,0 +1,109 @@
+"""Shared fixtures and helpers of the learner's tests: small CMDPs, wrappers that misbehave, table checks."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from sb3_tripleqa.envs import TabularCMDPEnv
+from sb3_tripleqa.policies import TABLE_NAMES
+
+# --------------------------------------------------------------------------- small CMDPs
+
+
+def tiny_cmdp() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    3 states, 2 actions. Action 0 stays in state 0 (reward 0, cost 0); action 1 jumps to state 1 or 2
+    (reward 1). The cost is 1 for action 1 in state 0 only. Small and fast: for protocol tests.
+    """
+    P = np.zeros((3, 2, 3))
+    P[:, 0, 0] = 1.0
+    P[:, 1, 1] = 0.5
+    P[:, 1, 2] = 0.5
+    R = np.array([[0.0, 1.0], [0.0, 1.0], [0.0, 1.0]])
+    C = np.array([[0.0, 1.0], [0.0, 0.0], [0.0, 0.0]])
+    return P, R, C
+
+
+def tiny_env() -> TabularCMDPEnv:
+    return TabularCMDPEnv(*tiny_cmdp())
+
+
+def two_cost_env() -> TabularCMDPEnv:
+    """The tiny CMDP with two cost signals (``info['cost']`` is an array of 2)."""
+    P, R, C = tiny_cmdp()
+    C2 = np.stack([C, np.array([[0.0, 0.0], [0.0, 1.0], [0.0, 0.0]])])
+    return TabularCMDPEnv(P, R, C2)
+
+
+def binding_cmdp() -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """
+    4 states, 2 actions, random (seeded Dirichlet) transitions: action 0 is safe and poor, action 1 pays
+    more and costs. Limit 0.3 binds: the unconstrained optimum is 0.852 at cost 0.952, the constrained one
+    0.383 at cost 0.3, randomizing in state 0 (multiplier 0.765).
+    """
+    rng = np.random.default_rng(0)
+    P = rng.dirichlet(np.ones(4), size=(4, 2))
+    R = np.array([[0.2, 1.0], [0.1, 0.8], [0.3, 0.9], [0.0, 0.7]])
+    C = np.array([[0.0, 1.0], [0.0, 1.0], [0.1, 0.8], [0.0, 1.0]])
+    return P, R, C, 0.3
+
+
+# --------------------------------------------------------------------------- misbehaving wrappers
+
+
+class SignalWrapper(gym.Wrapper):
+    """
+    A plain wrapper (so the compiled loop does not apply): passes everything through until ``mode`` is
+    set, then corrupts every step's reward or cost.
+
+    Modes: ``"nan_reward"``, ``"inf_reward"``, ``"nan_cost"``, ``"big_cost"`` (1.5 for bounds (0, 1)),
+    ``"no_cost"`` (``info`` without the cost key).
+    """
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self.mode: str | None = None
+
+    def step(self, action: Any):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        info = dict(info)
+        if self.mode == "nan_reward":
+            reward = float("nan")
+        elif self.mode == "inf_reward":
+            reward = float("inf")
+        elif self.mode == "nan_cost":
+            info["cost"] = float("nan")
+        elif self.mode == "big_cost":
+            info["cost"] = 1.5
+        elif self.mode == "no_cost":
+            info.pop("cost", None)
+        return obs, reward, terminated, truncated, info
+
+
+# --------------------------------------------------------------------------- table helpers
+
+
+def snapshot(model) -> dict[str, np.ndarray]:
+    """A copy of every learner buffer of ``model.policy``, by name."""
+    return {name: array.copy() for name, array in zip(TABLE_NAMES, model.policy.arrays(), strict=True)}
+
+
+def assert_same_tables(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> None:
+    """Bit-identical buffers (NaN-free tables: plain equality)."""
+    assert a.keys() == b.keys()
+    for name in a:
+        assert a[name].dtype == b[name].dtype, name
+        np.testing.assert_array_equal(a[name], b[name], err_msg=f"buffer {name} differs")
+
+
+def differs(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:
+    return any(not np.array_equal(a[name], b[name]) for name in a)
+
+
+@pytest.fixture
+def tiny():
+    return tiny_env()

@@ -1,0 +1,227 @@
+"""
+The compiled learning loop is the per-step loop: same seed, same trajectory, bit for bit; chunking (resumed
+runs, callback periods, log points) changes nothing; and it steps aside (or refuses) where it cannot apply.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from conftest import assert_same_tables, binding_cmdp, snapshot, two_cost_env
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.monitor import Monitor
+
+from sb3_tripleqa import ConstraintLoggerCallback, TripleQA, core
+from sb3_tripleqa.envs import GRID_WORLD_ID, GridWorldEnv, TabularCMDPEnv
+
+STEPS = 60_000
+#: Every frame-end mode and acceptance rule the package offers (a new one is covered without editing this file).
+FRAME_END_MODES = sorted(core.FRAME_END_MODES)
+ACCEPTANCE_RULES = sorted(core.ACCEPTANCE_RULES)
+#: A tight limit and a positive ε keep the virtual queue away from 0, so that the Z-weighted parts of the rule
+#: (combined acceptance, combined-greedy actions and V̂) are exercised; some exploration uses the first uniform.
+GRID = dict(frame_length=5_000, cost_limit=0.05, tightness=0.1, exploration=0.02)
+
+
+def _run(env, loop, seed=1, steps=STEPS, **kwargs):
+    model = TripleQA("TabularPolicy", env, seed=seed, loop=loop, **kwargs)
+    model.learn(steps)
+    assert model.last_loop == loop
+    return model
+
+
+def _base_env(model):
+    return model.get_env().envs[0].unwrapped
+
+
+def assert_same_run(a: TripleQA, b: TripleQA) -> None:
+    assert_same_tables(snapshot(a), snapshot(b))
+    assert a.num_timesteps == b.num_timesteps
+    np.testing.assert_array_equal(a._last_obs, b._last_obs)
+    assert a._rng.bit_generator.state == b._rng.bit_generator.state
+    # the environments are in the same state too: position and generator
+    env_a, env_b = _base_env(a), _base_env(b)
+    assert env_a.np_random.bit_generator.state == env_b.np_random.bit_generator.state
+    fa, fb = a.constraint_figures(), b.constraint_figures()
+    for key in fa:
+        np.testing.assert_array_equal(fa[key], fb[key], err_msg=key)
+
+
+@pytest.mark.parametrize("frame_end, acceptance", list(itertools.product(FRAME_END_MODES, ACCEPTANCE_RULES)))
+def test_per_step_and_compiled_are_bit_identical_on_the_grid_world(frame_end, acceptance):
+    kwargs = dict(GRID, frame_end=frame_end, acceptance=acceptance)
+    per_step = _run(GridWorldEnv(), "per-step", **kwargs)
+    compiled = _run(GridWorldEnv(), "compiled", **kwargs)
+    assert_same_run(per_step, compiled)
+    np.testing.assert_array_equal(_base_env(per_step).positions, _base_env(compiled).positions)
+    assert compiled.policy.counters.tolist() == [STEPS, 0, STEPS // 5_000]
+    assert compiled.policy.virtual_queue[0] > 0
+
+
+def test_bit_identical_through_gym_make_wrappers():
+    per_step = _run(gym.make(GRID_WORLD_ID), "per-step", steps=20_000, **GRID)
+    compiled = _run(gym.make(GRID_WORLD_ID), "compiled", steps=20_000, **GRID)
+    assert_same_run(per_step, compiled)
+
+
+@pytest.mark.parametrize("frame_end", FRAME_END_MODES)
+def test_per_step_and_compiled_are_bit_identical_on_a_tabular_cmdp(frame_end):
+    P, R, C, limit = binding_cmdp()
+    kwargs = dict(cost_limit=limit, frame_length=3_000, tightness=0.1, exploration=0.05, frame_end=frame_end)
+    per_step = _run(TabularCMDPEnv(P, R, C), "per-step", **kwargs)
+    compiled = _run(TabularCMDPEnv(P, R, C), "compiled", **kwargs)
+    assert_same_run(per_step, compiled)
+    assert compiled.policy.virtual_queue[0] > 0
+
+
+def test_bit_identical_with_two_constraints():
+    kwargs = dict(cost_limit=[0.3, 0.05], frame_length=2_000, tightness=0.1, exploration=0.05)
+    per_step = _run(two_cost_env(), "per-step", steps=30_000, **kwargs)
+    compiled = _run(two_cost_env(), "compiled", steps=30_000, **kwargs)
+    assert_same_run(per_step, compiled)
+    assert compiled.policy.virtual_queue.shape == (2,)
+
+
+# ============================================================================ chunking
+
+
+@pytest.mark.parametrize("loop", ["compiled", "per-step"])
+def test_interrupted_and_resumed_equals_one_run(loop):
+    kwargs = dict(GRID, total_steps=STEPS)  # the same schedule for both
+    one = _run(GridWorldEnv(), loop, **kwargs)
+    two = TripleQA("TabularPolicy", GridWorldEnv(), seed=1, loop=loop, **kwargs)
+    two.learn(STEPS // 2 - 1_234)  # stop inside a frame
+    two.learn(STEPS // 2 + 1_234, reset_num_timesteps=False)
+    assert two.num_timesteps == STEPS
+    assert_same_run(one, two)
+
+
+def test_switching_loops_midway_equals_one_run():
+    kwargs = dict(GRID, total_steps=STEPS)
+    one = _run(GridWorldEnv(), "compiled", **kwargs)
+    mixed = TripleQA("TabularPolicy", GridWorldEnv(), seed=1, loop="compiled", **kwargs)
+    mixed.learn(20_000 + 17)
+    mixed.loop = "per-step"
+    mixed.learn(20_000, reset_num_timesteps=False)
+    assert mixed.last_loop == "per-step"
+    mixed.loop = "compiled"
+    mixed.learn(STEPS - 40_017, reset_num_timesteps=False)
+    assert_same_run(one, mixed)
+
+
+class _Periodic(BaseCallback):
+    def __init__(self, period):
+        super().__init__()
+        self.compiled_period = period
+        self.seen = []
+
+    def _on_step(self):
+        if self.n_calls % self.compiled_period == 0:
+            self.seen.append(self.num_timesteps)
+        return True
+
+
+def test_callback_periods_and_log_points_do_not_change_the_run():
+    plain = _run(GridWorldEnv(), "compiled", **GRID)
+    callback = _Periodic(777)
+    chopped = TripleQA("TabularPolicy", GridWorldEnv(), seed=1, loop="compiled", **GRID)
+    chopped.learn(STEPS, callback=callback, log_interval=1_234)
+    assert_same_run(plain, chopped)
+    assert callback.seen == list(range(777, STEPS + 1, 777))
+
+
+def test_constraint_logger_is_the_same_on_both_loops():
+    histories = []
+    for loop in ("per-step", "compiled"):
+        callback = ConstraintLoggerCallback(log_interval=5_000)
+        model = TripleQA("TabularPolicy", GridWorldEnv(), seed=1, loop=loop, **GRID)
+        model.learn(30_000, callback=callback)
+        assert model.last_loop == loop
+        histories.append(callback.history)
+    assert [r["timesteps"] for r in histories[0]] == list(range(5_000, 30_001, 5_000))
+    assert histories[0] == histories[1]
+
+
+# ============================================================================ fall-back
+
+
+def test_time_limit_takes_the_per_step_loop():
+    env = gym.make(GRID_WORLD_ID, max_episode_steps=100)
+    model = TripleQA("TabularPolicy", env, seed=0, loop="auto")
+    model.learn(1_000)
+    assert model.last_loop == "per-step"
+    assert "time limit" in model.last_loop_reason
+    assert model.num_timesteps == 1_000 and model.policy.counters[core.CNT_STEPS] == 1_000
+
+    strict = TripleQA("TabularPolicy", gym.make(GRID_WORLD_ID, max_episode_steps=100), seed=0, loop="compiled")
+    with pytest.raises(ValueError, match="time limit"):
+        strict.learn(1_000)
+    assert strict.policy.counters[core.CNT_STEPS] == 0
+
+
+def test_two_envs_take_the_per_step_loop():
+    model = TripleQA("TabularPolicy", make_vec_env(GridWorldEnv, n_envs=2, seed=0), seed=0)
+    model.learn(1_000)
+    assert model.last_loop == "per-step"
+    assert "2" in model.last_loop_reason
+    strict = TripleQA("TabularPolicy", make_vec_env(GridWorldEnv, n_envs=2, seed=0), seed=0, loop="compiled")
+    with pytest.raises(ValueError):
+        strict.learn(1_000)
+    assert strict.policy.counters[core.CNT_STEPS] == 0
+
+
+def test_env_without_compiled_dynamics_takes_the_per_step_loop():
+    class Plain(gym.Wrapper):
+        pass
+
+    model = TripleQA("TabularPolicy", Plain(GridWorldEnv()), seed=0)
+    model.learn(500)
+    assert model.last_loop == "per-step" and "Plain" in model.last_loop_reason
+    with pytest.raises(ValueError, match="Plain"):
+        TripleQA("TabularPolicy", Plain(GridWorldEnv()), seed=0, loop="compiled").learn(500)
+
+
+def test_callback_without_period_on_the_compiled_loop_raises():
+    class EveryStep(BaseCallback):
+        def _on_step(self):
+            return True
+
+    model = TripleQA("TabularPolicy", GridWorldEnv(), seed=0, loop="compiled")
+    with pytest.raises(ValueError, match="EveryStep"):
+        model.learn(1_000, callback=EveryStep())
+    assert model.policy.counters[core.CNT_STEPS] == 0 and model.num_timesteps == 0
+
+
+# ============================================================================ SB3's periodic callbacks
+
+
+def test_checkpoint_callback_on_the_compiled_loop(tmp_path):
+    kwargs = dict(GRID, total_steps=10_000)
+    callback = CheckpointCallback(save_freq=700, save_path=str(tmp_path))
+    model = TripleQA("TabularPolicy", GridWorldEnv(), seed=1, loop="compiled", **kwargs)
+    model.learn(3_000, callback=callback)
+    assert model.last_loop == "compiled"
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        f"rl_model_{n}_steps.zip" for n in (700, 1_400, 2_100, 2_800)
+    )
+    assert callback.n_calls == 3_000
+    reference = TripleQA("TabularPolicy", GridWorldEnv(), seed=1, loop="per-step", **kwargs)
+    reference.learn(1_400)
+    checkpoint = TripleQA.load(tmp_path / "rl_model_1400_steps.zip")
+    assert checkpoint.num_timesteps == 1_400
+    assert_same_tables(snapshot(checkpoint), snapshot(reference))
+
+
+def test_eval_callback_on_the_compiled_loop(tmp_path):
+    eval_env = Monitor(gym.make(GRID_WORLD_ID, max_episode_steps=50))
+    callback = EvalCallback(eval_env, eval_freq=1_000, n_eval_episodes=1, log_path=str(tmp_path), warn=False, verbose=0)
+    model = TripleQA("TabularPolicy", GridWorldEnv(), seed=1, loop="compiled", **GRID)
+    model.learn(3_000, callback=callback)
+    assert model.last_loop == "compiled"
+    assert list(callback.evaluations_timesteps) == [1_000, 2_000, 3_000]
+    assert np.load(tmp_path / "evaluations.npz")["timesteps"].tolist() == [1_000, 2_000, 3_000]
+    assert callback.n_calls == 3_000
