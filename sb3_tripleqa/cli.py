@@ -30,7 +30,8 @@ FRAME_MODE_CONSTANTS = {
     "reset": {"frame_end": "reset", "bonus_scale": 0.005, "tightness": 0.1},
     "bonus4": {"frame_end": "bonus", "frame_bonus": 4.0, "bonus_scale": 0.005, "tightness": 0.06},
     "bonus0.25": {"frame_end": "bonus", "frame_bonus": 0.25, "bonus_scale": 0.005, "tightness": 0.0},
-    "none": {"frame_end": "none"},  # the defaults: bonus_scale 0.0125, tightness 0.04
+    "none": {"frame_end": "none"},  # with the default bonus_scale 0.0125 and tightness 0.04
+    "sync": {"frame_end": "sync"},  # the defaults
 }
 
 
@@ -58,7 +59,7 @@ def experiments(name: str, steps: int | None) -> list[tuple[str, dict]]:
             ("ctde-2-team", {"method": "ctde", "agents": 2, "steps": k or 2_500_000, "algo": {"credit": "team"}}),
             ("ctde-2-team-no-overlap", {"method": "ctde", "agents": 2, "interaction": "no-overlap",
                                         "steps": k or 2_500_000, "algo": {"credit": "team"}}),
-            ("joint-3", {"method": "joint", "agents": 3, "steps": k or 100_000_000}),
+            ("joint-3", {"method": "joint", "agents": 3, "steps": k or 100_000_000, "memory_budget": 4 * 2**30}),
             ("ctde-3-team", {"method": "ctde", "agents": 3, "steps": k or 100_000_000, "algo": {"credit": "team"}}),
         ]  # fmt: skip
     if name == "local":

@@ -45,6 +45,8 @@ class Setting:
     :param cost_limit: the per-agent limit; the team limit is ``agents * cost_limit``
     :param algo: extra keyword arguments of :class:`sb3_tripleqa.TripleQA` (``frame_end``, ...)
     :param name: the experiment's name in results
+    :param memory_budget: bytes the joint extension's tables may take (see
+        :class:`sb3_tripleqa.wrappers.JointSpaceWrapper`)
     """
 
     method: str = "single"
@@ -54,6 +56,7 @@ class Setting:
     cost_limit: float = COST_LIMIT
     algo: dict[str, Any] = field(default_factory=dict)
     name: str = "single"
+    memory_budget: float = 2 * 2**30
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -81,7 +84,7 @@ def make_env(setting: Setting):
 
     par_env = MultiGridWorldEnv(n_agents=setting.agents, interaction=setting.interaction)
     if setting.method == "joint":
-        return JointSpaceWrapper(par_env)
+        return JointSpaceWrapper(par_env, memory_budget=setting.memory_budget)
     return PerAgentWrapper(par_env)
 
 

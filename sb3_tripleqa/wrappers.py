@@ -28,6 +28,7 @@ from gymnasium import spaces
 from sb3_tripleqa import core
 from sb3_tripleqa.compiled import VIEW_AGENTS, VIEW_JOINT, CompiledWorld, grid_world
 from sb3_tripleqa.envs.multi_grid import MultiGridWorldEnv
+from sb3_tripleqa.envs.world import decode_joint_index, encode_joint_index
 from sb3_tripleqa.tripleqa import AGENT_COSTS_KEY, AGENT_REWARDS_KEY
 
 __all__ = [
@@ -194,47 +195,6 @@ class CostFunctionWrapper(gym.Wrapper):
 
 
 # ------------------------------------------------------------------------------------ joint indices
-def encode_joint_index(digits: Sequence[int] | np.ndarray, sizes: Sequence[int] | np.ndarray) -> int:
-    """
-    Mixed-radix index ``sum_i digits[i] * prod_{j<i} sizes[j]``, agent 0 the least significant digit.
-
-    With equal sizes ``S`` this is :func:`sb3_tripleqa.envs.world.encode_joint_state` (``sum_i d_i S**i``).
-
-    :param digits: each agent's state (or action), shape ``(N,)``
-    :param sizes: each agent's number of states (or actions), shape ``(N,)``
-    :return: the joint index in ``[0, prod(sizes))`` (a Python int: no overflow)
-    """
-    digits_list = np.asarray(digits, dtype=np.int64).reshape(-1).tolist()
-    sizes_list = [int(n) for n in np.asarray(sizes).reshape(-1).tolist()]
-    if len(digits_list) != len(sizes_list):
-        raise ValueError(f"{len(digits_list)} digits for {len(sizes_list)} sizes")
-    index, radix = 0, 1
-    for i, (d, n) in enumerate(zip(digits_list, sizes_list, strict=True)):
-        if not 0 <= d < n:
-            raise ValueError(f"agent {i}'s value {d} is outside [0, {n})")
-        index += d * radix
-        radix *= n
-    return index
-
-
-def decode_joint_index(index: int, sizes: Sequence[int] | np.ndarray) -> np.ndarray:
-    """
-    Inverse of :func:`encode_joint_index`; with equal sizes :func:`sb3_tripleqa.envs.world.decode_joint_state`.
-
-    :param index: the joint index in ``[0, prod(sizes))``
-    :param sizes: each agent's number of states (or actions), shape ``(N,)``
-    :return: int64 ``(N,)``, each agent's digit
-    """
-    sizes_list = [int(n) for n in np.asarray(sizes).reshape(-1).tolist()]
-    index = int(index)
-    if not 0 <= index < math.prod(sizes_list):
-        raise ValueError(f"joint index {index} is outside [0, {math.prod(sizes_list)})")
-    out = np.empty(len(sizes_list), dtype=np.int64)
-    for i, n in enumerate(sizes_list):
-        index, out[i] = divmod(index, n)
-    return out
-
-
 def tripleqa_table_bytes(n_states: int, n_actions: int, n_constraints: int = 1, n_agents: int = 1) -> int:
     """
     Bytes of the tables of a tabular Triple-QA learner (the buffers of

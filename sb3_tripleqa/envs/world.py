@@ -37,6 +37,7 @@ Conventions:
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cache
 
@@ -68,6 +69,8 @@ __all__ = [
     "decode_joint_state",
     "default_grid_map",
     "encode_joint_action",
+    "encode_joint_index",
+    "decode_joint_index",
     "encode_joint_state",
     "joint_model",
     "render_ansi",
@@ -402,6 +405,47 @@ def world_step(
 # ----------------------------------------------------------------------------------------------
 
 
+def encode_joint_index(digits: Sequence[int] | np.ndarray, sizes: Sequence[int] | np.ndarray) -> int:
+    """
+    Mixed-radix index ``sum_i digits[i] * prod_{j<i} sizes[j]``, agent 0 the least significant digit.
+
+    With equal sizes ``S``: :func:`encode_joint_state` (``sum_i d_i S**i``).
+
+    :param digits: each agent's state (or action), shape ``(N,)``
+    :param sizes: each agent's number of states (or actions), shape ``(N,)``
+    :return: the joint index in ``[0, prod(sizes))`` (a Python int: no overflow)
+    """
+    digits_list = np.asarray(digits, dtype=np.int64).reshape(-1).tolist()
+    sizes_list = [int(n) for n in np.asarray(sizes).reshape(-1).tolist()]
+    if len(digits_list) != len(sizes_list):
+        raise ValueError(f"{len(digits_list)} digits for {len(sizes_list)} sizes")
+    index, radix = 0, 1
+    for i, (d, n) in enumerate(zip(digits_list, sizes_list, strict=True)):
+        if not 0 <= d < n:
+            raise ValueError(f"agent {i}'s value {d} is outside [0, {n})")
+        index += d * radix
+        radix *= n
+    return index
+
+
+def decode_joint_index(index: int, sizes: Sequence[int] | np.ndarray) -> np.ndarray:
+    """
+    Inverse of :func:`encode_joint_index`; with equal sizes :func:`decode_joint_state`.
+
+    :param index: the joint index in ``[0, prod(sizes))``
+    :param sizes: each agent's number of states (or actions), shape ``(N,)``
+    :return: int64 ``(N,)``, each agent's digit
+    """
+    sizes_list = [int(n) for n in np.asarray(sizes).reshape(-1).tolist()]
+    index = int(index)
+    if not 0 <= index < math.prod(sizes_list):
+        raise ValueError(f"joint index {index} is outside [0, {math.prod(sizes_list)})")
+    out = np.empty(len(sizes_list), dtype=np.int64)
+    for i, n in enumerate(sizes_list):
+        index, out[i] = divmod(index, n)
+    return out
+
+
 def encode_joint_state(positions: np.ndarray, n_states: int) -> int:
     """Joint state index ``sum_i positions[i] * n_states**i`` (agent 0 least significant).
 
@@ -409,12 +453,8 @@ def encode_joint_state(positions: np.ndarray, n_states: int) -> int:
     :param n_states: number of single-agent states ``S``
     :return: the joint index in ``[0, S**N)``
     """
-    index = 0
-    for i, pos in enumerate(np.asarray(positions, dtype=np.int64).tolist()):
-        if not 0 <= pos < n_states:
-            raise ValueError(f"agent {i}'s state {pos} is outside [0, {n_states})")
-        index += pos * n_states**i
-    return index
+    positions = np.asarray(positions).reshape(-1)
+    return encode_joint_index(positions, [n_states] * len(positions))
 
 
 def decode_joint_state(index: int, n_agents: int, n_states: int) -> np.ndarray:
@@ -425,13 +465,7 @@ def decode_joint_state(index: int, n_agents: int, n_states: int) -> np.ndarray:
     :param n_states: number of single-agent states ``S``
     :return: int64 ``(N,)`` state of each agent
     """
-    index = int(index)
-    if not 0 <= index < n_states**n_agents:
-        raise ValueError(f"joint index {index} is outside [0, {n_states}**{n_agents})")
-    out = np.empty(n_agents, dtype=np.int64)
-    for i in range(n_agents):
-        index, out[i] = divmod(index, n_states)
-    return out
+    return decode_joint_index(index, [n_states] * n_agents)
 
 
 def encode_joint_action(actions: np.ndarray, n_actions: int = N_ACTIONS) -> int:
