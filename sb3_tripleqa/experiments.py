@@ -310,7 +310,9 @@ def plot_curves(records: list[dict[str, Any]], path: str | Path) -> None:
             mean, std = values.mean(axis=0), values.std(axis=0)
             (line,) = ax.plot(t, mean, label=name)
             ax.fill_between(t, mean - std, mean + std, color=line.get_color(), alpha=0.2)
-        ax_c.axhline(rs[0]["cost_limit"], color=ax_c.lines[-1].get_color(), linestyle="--", linewidth=1)
+        costs = np.array([r["curve"]["avg_cost"][:length] for r in rs])
+        if rs[0]["cost_limit"] <= 2 * costs.max():  # a limit that never binds would only squash the axis
+            ax_c.axhline(rs[0]["cost_limit"], color=ax_c.lines[-1].get_color(), linestyle="--", linewidth=1)
         if rs[0]["lp_optimum"]:
             ax_r.axhline(rs[0]["lp_optimum"], color=ax_r.lines[-1].get_color(), linestyle=":", linewidth=1)
     ax_r.set_title("running average reward (dotted: LP optimum)")
