@@ -175,7 +175,8 @@ def main() -> None:
         bare = bare_compiled_rate(make_env, 5 * n_c)
         compiled = learn_rate(make_env, n_c, "compiled", total_steps=2_500_000)
         rows.append((name, venv, per_step, dqn, bare, compiled))
-        print(f"{name:<14} {venv:>10,.0f} {per_step:>10,.0f} {dqn if dqn is None else f'{dqn:,.0f}':>10} "
+        dqn_text = "n/a" if dqn is None else f"{dqn:,.0f}"
+        print(f"{name:<14} {venv:>10,.0f} {per_step:>10,.0f} {dqn_text:>10} "
               f"{bare:>14,.0f} {compiled:>12,.0f}", flush=True)  # fmt: skip
     print("\nratios")
     print(f"{'environment':<14} {'per-step/vecenv':>16} {'dqn/vecenv':>11} {'compiled/per-step':>18} {'compiled/bare compiled':>23}")

@@ -177,11 +177,12 @@ def run_compiled(
     env_uniforms,
     world_rewards,
     world_costs,
+    validate: bool,
 ) -> None:
     """
     Run up to ``n_steps`` steps of acting, stepping the world and learning.
 
-    Per step: 2 uniforms per learner agent from ``alg_rng`` (as the per-step loop draws them), the
+    Per step: one uniform per learner agent from ``alg_rng`` (as the per-step loop draws them), the
     world's uniforms from ``env_rng`` (grid: one per world agent; tabular: one), then
     :func:`core.select_actions` and :func:`core.process_transitions`.
 
@@ -211,8 +212,7 @@ def run_compiled(
                 states[0, j] = world_state[j]
         # act
         for j in range(n_learn):
-            uniforms[0, j, 0] = alg_rng.random()
-            uniforms[0, j, 1] = alg_rng.random()
+            uniforms[0, j] = alg_rng.random()
         status = core.select_actions(q_hat, g_hat, n_states, n_actions, virtual_queue, hp, states, uniforms, actions)
         if status < 0:
             progress[2] = status
@@ -303,6 +303,7 @@ def run_compiled(
             agent_rewards,
             agent_costs,
             next_states,
+            validate,
         )
         if status < 0:
             progress[2] = status
@@ -348,7 +349,7 @@ def run_world(args: tuple, alg_rng: np.random.Generator, n_steps: int, stop_at_f
         np.empty((1, n_learn), dtype=np.int64),
         np.empty((1, n_learn), dtype=np.int64),
         np.empty((1, n_learn), dtype=np.int64),
-        np.empty((1, n_learn, 2)),
+        np.empty((1, n_learn)),
         world.scratch_rewards,
         world.scratch_costs,
         np.empty(n_world, dtype=np.int64),
@@ -356,7 +357,30 @@ def run_world(args: tuple, alg_rng: np.random.Generator, n_steps: int, stop_at_f
         np.empty(n_world),
         np.empty(n_world),
         np.empty(max(n_world, m)),
+        not world_signals_valid(world, args[15], args[16], n_learn),
     )
+
+
+def world_signals_valid(world: CompiledWorld, reward_bounds: np.ndarray, cost_bounds: np.ndarray, n_learn: int) -> bool:
+    """
+    Whether every reward and cost the world can produce lies in the learner's bounds, so that the
+    compiled loop need not check each step (the learner's states are in range by construction).
+    """
+    if world.kind == WORLD_GRID:
+        rewards, costs = world.arrival_reward, world.arrival_cost[None, :]
+        # the joint view learns from the team's sums
+        scale = len(world.state) if world.view == VIEW_JOINT else 1
+    else:
+        rewards, costs, scale = world.reward, world.cost.reshape(world.cost.shape[0], -1), 1
+    if not (np.all(np.isfinite(rewards)) and np.all(np.isfinite(costs))):
+        return False
+    low, high = reward_bounds
+    if scale * rewards.min() < low or scale * rewards.max() > high:
+        return False
+    for k in range(costs.shape[0]):
+        if scale * costs[k].min() < cost_bounds[k, 0] or scale * costs[k].max() > cost_bounds[k, 1]:
+            return False
+    return True
 
 
 def grid_world(env: Any, view: int = VIEW_AGENTS, observe: Callable[[], Any] | None = None) -> CompiledWorld:

@@ -30,8 +30,8 @@ state a cost limit; the drivers pass the normalized utility ``g = 1 - (c - c_low
 and ``rho = 1 - (limit - c_low) / (c_high - c_low)`` (see :func:`normalize`), so the rule below is
 the paper's, signs included.
 
-Randomness is passed in as uniforms drawn by the caller (two per agent and step: exploration, then
-tie-break), so that every driver consumes the same stream of a ``numpy.random.Generator``.
+Randomness is passed in as uniforms drawn by the caller (one per agent and step, which decides both the
+exploration and the tie-break), so that every driver consumes the same stream of a ``numpy.random.Generator``.
 """
 
 from __future__ import annotations
@@ -158,24 +158,20 @@ def greedy_action(
 
 @jit
 def select_action(
-    q_hat,
-    g_hat,
-    agent: int,
-    state: int,
-    virtual_queue,
-    inv_eta: float,
-    n_actions: int,
-    explore: float,
-    u_explore: float,
-    u_tie: float,
+    q_hat, g_hat, agent: int, state: int, virtual_queue, inv_eta: float, n_actions: int, explore: float, u: float
 ) -> int:
     """
-    The behaviour action of one agent: with probability ``explore`` a uniformly random action,
-    otherwise the combined-greedy action with a random tie-break (Algorithm 1, line 8).
+    The behaviour action of one agent (Algorithm 1, line 8, with an optional exploration probability):
+    with probability ``explore`` a uniformly random action, otherwise the combined-greedy action with a
+    uniformly random tie-break. One uniform ``u`` decides both: ``u < explore`` picks the random action
+    ``int(u / explore · A)``, otherwise ``(u - explore) / (1 - explore)``, again uniform on [0, 1), breaks
+    the tie. A negative ``u`` asks for the deterministic action (no exploration, the first maximizer).
     """
-    if u_explore < explore:
-        return min(int(u_explore / explore * n_actions), n_actions - 1)
-    return greedy_action(q_hat, g_hat, agent, state, virtual_queue, inv_eta, n_actions, u_tie)
+    if u < 0.0:
+        return greedy_action(q_hat, g_hat, agent, state, virtual_queue, inv_eta, n_actions, -1.0)
+    if u < explore:
+        return min(int(u / explore * n_actions), n_actions - 1)
+    return greedy_action(q_hat, g_hat, agent, state, virtual_queue, inv_eta, n_actions, (u - explore) / (1.0 - explore))
 
 
 @jit
@@ -213,8 +209,8 @@ def update_transition(
     chi = hp[HP_CHI]
     counts[agent, state, action] += 1
     tau = counts[agent, state, action]
-    alpha = (chi + 1.0) / (chi + tau)
-    bonus = hp[HP_BONUS_SCALE] * math.sqrt((chi + 1.0) * hp[HP_IOTA] / (chi + tau))
+    alpha = (chi + 1.0) / (chi + tau)  # α_τ = (χ+1)/(χ+τ)
+    bonus = hp[HP_BONUS_SCALE] * math.sqrt(alpha * hp[HP_IOTA])  # b_τ = κ √((χ+1) ι / (χ+τ))
 
     q_new = (1.0 - alpha) * q[agent, state, action] + alpha * (reward + gamma * v_hat[agent, next_state] + bonus)
     q[agent, state, action] = q_new
@@ -328,7 +324,8 @@ def select_actions(q_hat, g_hat, n_states, n_actions, virtual_queue, hp, states,
     Behaviour actions for a batch of environments and agents.
 
     :param states: (E, N) int64
-    :param uniforms: (E, N, 2) uniforms in [0, 1): exploration, then tie-break
+    :param uniforms: (E, N) uniforms in [0, 1), one per agent (see :func:`select_action`; negative:
+        the deterministic action)
     :param actions_out: (E, N) int64, written
     :return: 0, or ``ERR_STATE`` (and nothing written) when a state is outside its table
     """
@@ -347,8 +344,7 @@ def select_actions(q_hat, g_hat, n_states, n_actions, virtual_queue, hp, states,
                 inv_eta,
                 n_actions[i],
                 explore,
-                uniforms[e, i, 0],
-                uniforms[e, i, 1],
+                uniforms[e, i],
             )
     return 0
 
@@ -396,6 +392,7 @@ def process_transitions(
     agent_rewards,
     agent_costs,
     next_states,
+    validate: bool = True,
 ) -> int:
     """
     Learn from one step of E environments with N agents each, in environment order; a frame may end
@@ -411,15 +408,18 @@ def process_transitions(
     :param agent_rewards: (E, N) raw rewards
     :param agent_costs: (E, N, m) raw costs
     :param next_states: (E, N) int64
+    :param validate: check the signals and states first (the compiled loop skips this for a world whose
+        arrays it has checked once: every signal of such a world is valid)
     :return: the number of frames that ended (>= 0), or ``ERR_REWARD``/``ERR_COST`` when a signal is
         not finite or outside its bounds, ``ERR_STATE`` when a state is outside its table; then nothing
         is changed.
     """
-    status = check_signals(agent_rewards, agent_costs, reward_bounds, cost_bounds)
-    if status < 0:
-        return status
-    if check_states(states, n_states) < 0 or check_states(next_states, n_states) < 0:
-        return ERR_STATE
+    if validate:
+        status = check_signals(agent_rewards, agent_costs, reward_bounds, cost_bounds)
+        if status < 0:
+            return status
+        if check_states(states, n_states) < 0 or check_states(next_states, n_states) < 0:
+            return ERR_STATE
     n_envs, n_agents, m = agent_costs.shape
     team_credit = int(hp[HP_CREDIT]) == CREDIT_TEAM
     acc_weight = 1.0 / n_agents

@@ -183,10 +183,9 @@ class TabularPolicy(BasePolicy):
             )
         states, vectorized = self._states_from_observation(observation)  # type: ignore[arg-type]
         if deterministic:
-            uniforms = np.full((*states.shape, 2), -1.0)
-            uniforms[..., 0] = np.inf
+            uniforms = np.full(states.shape, -1.0)
         else:
-            uniforms = self.rng.random((*states.shape, 2))
+            uniforms = self.rng.random(states.shape)
         actions = np.empty_like(states)
         status = core.select_actions(
             self.q_reward_hat.numpy(),

@@ -496,7 +496,7 @@ class TripleQA(BaseAlgorithm):
         pending = None
         try:
             while self.num_timesteps < total_timesteps:
-                uniforms = self._rng.random((n_envs, n_agents, 2))
+                uniforms = self._rng.random((n_envs, n_agents))
                 if core.select_actions(q_hat, g_hat, n_states, n_actions, z, hp, states, uniforms, table_actions) < 0:
                     raise self._signal_error(core.ERR_STATE, agent_rewards, agent_costs, states)
                 env_actions = table_actions[:, 0] if single else table_actions

@@ -398,20 +398,43 @@ def test_greedy_ignores_padded_actions():
     assert core.greedy_action(q_hat, g_hat, 0, 0, np.zeros(1), 1.0, 2, -1.0) == 1
 
 
-def test_exploration_maps_u_explore_to_a_uniform_action():
+def test_exploration_maps_u_to_a_uniform_action():
     q_hat = np.array([[[0.0, 0.0, 0.0, 5.0]]])  # greedy: action 3
     g_hat = np.zeros((1, 1, 1, 4))
     z = np.zeros(1)
 
-    def act(p, u_explore, u_tie=0.0):
-        return core.select_action(q_hat, g_hat, 0, 0, z, 1.0, 4, p, u_explore, u_tie)
+    def act(p, u):
+        return core.select_action(q_hat, g_hat, 0, 0, z, 1.0, 4, p, u)
 
-    # u_explore < p: action int(u_explore / p · A)
+    # u < p: action int(u / p · A)
     assert [act(0.2, u) for u in (0.0, 0.049, 0.051, 0.101, 0.151, 0.1999)] == [0, 0, 1, 2, 3, 3]
     assert act(0.2, 0.2) == 3 and act(0.2, 0.9) == 3  # otherwise greedy
     assert act(0.0, 0.0) == 3  # never explores with p = 0
     assert act(1.0, 0.99) == 3 and act(1.0, 0.3) == 1  # always with p = 1
+    assert act(1.0, -1.0) == 3  # a negative u asks for the deterministic action, even with p = 1
     picks = [act(0.2, u) for u in (np.arange(4000) + 0.5) / 4000 * 0.2]
+    assert np.bincount(picks, minlength=4).tolist() == [1000, 1000, 1000, 1000]
+
+
+def test_one_uniform_decides_exploration_and_tie_break():
+    q_hat = np.zeros((1, 1, 4))  # every action ties
+    g_hat = np.zeros((1, 1, 1, 4))
+    z = np.zeros(1)
+    # p = 0.2: u in [0.2, 1) is rescaled to (u - 0.2) / 0.8 and picks among the 4 tied actions
+    assert [
+        core.select_action(q_hat, g_hat, 0, 0, z, 1.0, 4, 0.2, u) for u in (0.2, 0.39, 0.41, 0.61, 0.81, 0.999)
+    ] == [
+        0,
+        0,
+        1,
+        2,
+        3,
+        3,
+    ]
+    # the greedy branch's tie-break is uniform over the tied actions
+    picks = [
+        core.select_action(q_hat, g_hat, 0, 0, z, 1.0, 4, 0.2, u) for u in 0.2 + (np.arange(4000) + 0.5) / 4000 * 0.8
+    ]
     assert np.bincount(picks, minlength=4).tolist() == [1000, 1000, 1000, 1000]
 
 
@@ -421,7 +444,7 @@ def test_select_actions_batch_and_bad_state():
     hp = hp_vector()
     states = np.array([[0], [1]], dtype=np.int64)
     actions = np.full((2, 1), -7, dtype=np.int64)
-    uniforms = np.full((2, 1, 2), 0.5)
+    uniforms = np.full((2, 1), 0.5)
     n_s, n_a = np.array([2]), np.array([2])
     assert core.select_actions(q_hat, g_hat, n_s, n_a, np.zeros(1), hp, states, uniforms, actions) == 0
     assert actions.ravel().tolist() == [1, 0]
