@@ -79,7 +79,8 @@ HP_FRAME_BONUS = 9  # Algorithm 2: multiple of H/η added at a frame end
 HP_ACCEPT = 10  # acceptance rule (ACCEPT_*)
 HP_FRAME_MODE = 11  # frame-end treatment (FRAME_*)
 HP_CREDIT = 12  # credit setting (CREDIT_*)
-HP_SIZE = 13
+HP_INITIAL = 13  # initial (and frame-reset) value of every table; H unless given
+HP_SIZE = 14
 
 # Layout of the integer counters.
 CNT_STEPS = 0  # transitions processed since the first learn()
@@ -265,14 +266,15 @@ def end_frame(q, q_hat, v_hat, g, g_hat, w_hat, counts, virtual_queue, frame_acc
     update_virtual_queue(virtual_queue, frame_acc, rho, hp)
     mode = int(hp[HP_FRAME_MODE])
     horizon = hp[HP_HORIZON]
+    initial = hp[HP_INITIAL]
     if mode == FRAME_RESET:
         counts[:] = 0
-        q[:] = horizon
-        q_hat[:] = horizon
-        v_hat[:] = horizon
-        g[:] = horizon
-        g_hat[:] = horizon
-        w_hat[:] = horizon
+        q[:] = initial
+        q_hat[:] = initial
+        v_hat[:] = initial
+        g[:] = initial
+        g_hat[:] = initial
+        w_hat[:] = initial
     elif mode == FRAME_SYNC:
         inv_eta = 1.0 / hp[HP_ETA]
         m = g.shape[1]
@@ -299,13 +301,13 @@ def end_frame(q, q_hat, v_hat, g, g_hat, w_hat, counts, virtual_queue, frame_acc
                     for k in range(m):
                         over = over or g_hat[i, k, s, a] > horizon
                     if over:
-                        q_hat[i, s, a] = horizon
-                        q[i, s, a] = horizon
-                        v_hat[i, s] = horizon
+                        q_hat[i, s, a] = initial
+                        q[i, s, a] = initial
+                        v_hat[i, s] = initial
                         for k in range(m):
-                            g_hat[i, k, s, a] = horizon
-                            g[i, k, s, a] = horizon
-                            w_hat[i, k, s] = horizon
+                            g_hat[i, k, s, a] = initial
+                            g[i, k, s, a] = initial
+                            w_hat[i, k, s] = initial
 
 
 @jit

@@ -142,10 +142,10 @@ class TabularPolicy(BasePolicy):
             views.append(tensor.numpy())
         return tuple(views)
 
-    def reset_tables(self, horizon: float) -> None:
-        """Set every value table to the optimistic initial value H and every count to 0."""
+    def reset_tables(self, initial_value: float) -> None:
+        """Set every value table to the optimistic initial value (H by default) and every count to 0."""
         for name in TABLE_NAMES[:6]:
-            getattr(self, name).fill_(horizon)
+            getattr(self, name).fill_(initial_value)
         self.visit_counts.zero_()
 
     @property

@@ -79,6 +79,10 @@ class TripleQA(BaseAlgorithm):
     :param chi: χ; ``None``: ``K^(1/3)``
     :param iota: ι; ``None``: ``8 log(√2 K)``
     :param frame_length: K^β, steps between two virtual-queue updates; ``None``: ``round(K^(2/3))``
+    :param initial_value: the optimistic initial value of every table, and the value frame resets restore;
+        ``None``: H, an upper bound of every value when the signals are on [0, 1] (a smaller value makes
+        unvisited pairs look worse than they are, e.g. H for team sums of N agents' signals, which is
+        H/N on the learner's per-agent scale)
     :param bonus_scale: κ, the scale of the exploration bonus b_τ (the paper's span bound). The default
         was chosen on the paper's grid world (``benchmarks/tune_defaults.py``): larger bonuses inflate
         the optimistic utility estimates that the virtual queue reads, and the constraint is lost.
@@ -134,6 +138,7 @@ class TripleQA(BaseAlgorithm):
         chi: float | None = None,
         iota: float | None = None,
         frame_length: int | None = None,
+        initial_value: float | None = None,
         bonus_scale: float = 0.0125,
         tightness: float | str = 0.04,
         exploration: float = 0.0,
@@ -203,6 +208,7 @@ class TripleQA(BaseAlgorithm):
         self.chi = chi
         self.iota = iota
         self.frame_length = frame_length
+        self.initial_value = initial_value
         self.bonus_scale = float(bonus_scale)
         self.tightness = tightness
         self.exploration = float(exploration)
@@ -288,7 +294,7 @@ class TripleQA(BaseAlgorithm):
             self.tightness = 9.0 * self.bonus_scale * math.sqrt(size * self.iota) / k ** (1 / 6)
         self.schedule_fixed = True
         self._write_hyperparameters()
-        self.policy.reset_tables(self.horizon)
+        self.policy.reset_tables(self.horizon if self.initial_value is None else float(self.initial_value))
 
     def _write_hyperparameters(self) -> None:
         hp = np.zeros(core.HP_SIZE)
@@ -305,6 +311,7 @@ class TripleQA(BaseAlgorithm):
         hp[core.HP_ACCEPT] = core.ACCEPTANCE_RULES[self.acceptance]
         hp[core.HP_FRAME_MODE] = core.FRAME_END_MODES[self.frame_end]
         hp[core.HP_CREDIT] = core.CREDIT_MODES[self.credit]
+        hp[core.HP_INITIAL] = self.horizon if self.initial_value is None else float(self.initial_value)
         self.policy.hyperparameters.copy_(th.as_tensor(hp, dtype=th.float64))
 
     # ------------------------------------------------------------------ learning

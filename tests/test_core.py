@@ -39,6 +39,7 @@ def hp_vector(frame_length=10, tightness=0.0, explore=0.0, frame_bonus=0.25, acc
     hp[core.HP_ACCEPT] = core.ACCEPTANCE_RULES[accept]
     hp[core.HP_FRAME_MODE] = core.FRAME_END_MODES[frame_end]
     hp[core.HP_CREDIT] = core.CREDIT_LOCAL
+    hp[core.HP_INITIAL] = H
     return hp
 
 
