@@ -257,7 +257,8 @@ def summarize(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
             row[key] = float(values.mean())
             row[key + "_std"] = float(values.std())
         thesis_key = (first["method"], first["agents"], first["interaction"])
-        row["thesis"] = THESIS_FIGURES.get(thesis_key, "") if not first["options"] and name != "unconstrained" else ""
+        plain = not first["options"] or first["method"] != "single"  # a multi-agent row only sets the credit
+        row["thesis"] = THESIS_FIGURES.get(thesis_key, "") if plain and name != "unconstrained" else ""
         paper_key = ("unconstrained", 1) if name == "unconstrained" else (first["method"], first["agents"])
         paper = PAPER_FIGURES.get(paper_key) if not first["options"] else None
         row["paper"] = f"{paper[0]} at {paper[1]}" if paper else ""
