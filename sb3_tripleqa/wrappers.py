@@ -635,3 +635,31 @@ class JointSpaceWrapper(_ParallelEnvAdapter):
         if env is None:
             return None
         return grid_world(env, view=VIEW_JOINT, observe=lambda: np.array([env.joint_state()]))
+
+
+def make_ctde_grid(n_agents: int = 2, interaction: str = "none", **kwargs: Any) -> PerAgentWrapper:
+    """
+    The multi-robot grid world for CTDE, as registered under ``"sb3_tripleqa/MultiGridWorldCTDE-v0"``:
+    ``PerAgentWrapper(MultiGridWorldEnv(n_agents, interaction, **kwargs))``.
+
+    :param n_agents: number of robots N
+    :param interaction: ``"none"`` or ``"no-overlap"``
+    :param kwargs: further arguments of :class:`sb3_tripleqa.envs.MultiGridWorldEnv`
+    """
+    return PerAgentWrapper(MultiGridWorldEnv(n_agents=n_agents, interaction=interaction, **kwargs))
+
+
+def make_joint_grid(
+    n_agents: int = 2, interaction: str = "none", memory_budget: float = 2 * 2**30, **kwargs: Any
+) -> JointSpaceWrapper:
+    """
+    The multi-robot grid world over its joint state and action, as registered under
+    ``"sb3_tripleqa/MultiGridWorldJoint-v0"``: ``JointSpaceWrapper(MultiGridWorldEnv(...), memory_budget)``.
+
+    :param n_agents: number of robots N
+    :param interaction: ``"none"`` or ``"no-overlap"``
+    :param memory_budget: bytes the learner's joint tables may take
+    :param kwargs: further arguments of :class:`sb3_tripleqa.envs.MultiGridWorldEnv`
+    """
+    par_env = MultiGridWorldEnv(n_agents=n_agents, interaction=interaction, **kwargs)
+    return JointSpaceWrapper(par_env, memory_budget=memory_budget)

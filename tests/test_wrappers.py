@@ -625,3 +625,21 @@ def test_ctde_local_credit_reaches_the_team_optimum_of_a_small_cmdp():
     reward = float(np.mean(history["frame_avg_reward"][half:]))
     cost = float(np.mean(np.asarray(history["frame_avg_cost"][half:])[:, 0]))
     assert cost <= limit and reward >= 0.97 * solve_team_cmdp(TEAM_MODELS, cost).reward
+
+
+def test_multi_agent_grid_worlds_are_constructible_by_name():
+    import gymnasium
+
+    from sb3_tripleqa import TripleQA
+    from sb3_tripleqa.envs import MULTI_GRID_CTDE_ID, MULTI_GRID_JOINT_ID
+
+    ctde = gymnasium.make(MULTI_GRID_CTDE_ID, n_agents=3, interaction="no-overlap")
+    assert ctde.observation_space.nvec.tolist() == [100, 100, 100]
+    assert ctde.unwrapped.par_env.no_overlap
+    joint = gymnasium.make(MULTI_GRID_JOINT_ID, n_agents=2)
+    assert joint.observation_space.n == 100**2 and joint.action_space.n == 4**2
+    with pytest.raises(JointSpaceTooLargeError):
+        gymnasium.make(MULTI_GRID_JOINT_ID, n_agents=3, memory_budget=2**20)
+    model = TripleQA("MultiAgentTabularPolicy", MULTI_GRID_CTDE_ID, cost_limit=0.45, seed=0)
+    model.learn(2_000)
+    assert model.last_loop == "compiled" and model.num_timesteps == 2_000

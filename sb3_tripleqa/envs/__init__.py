@@ -38,13 +38,19 @@ from sb3_tripleqa.envs.world import (
 )
 
 GRID_WORLD_ID = "sb3_tripleqa/GridWorld-v0"
+#: The multi-robot grid world as gymnasium envs (``gymnasium.make(id, n_agents=N, interaction=...)``): one
+#: per-agent observation and action per robot (CTDE), or one joint state and action (the joint extension).
+#: The PettingZoo ``ParallelEnv`` itself is :class:`MultiGridWorldEnv` (or :func:`parallel_env`).
+MULTI_GRID_CTDE_ID = "sb3_tripleqa/MultiGridWorldCTDE-v0"
+MULTI_GRID_JOINT_ID = "sb3_tripleqa/MultiGridWorldJoint-v0"
 
-if GRID_WORLD_ID not in gymnasium.registry:
-    gymnasium.register(
-        id=GRID_WORLD_ID,
-        entry_point="sb3_tripleqa.envs.grid_world:GridWorldEnv",
-        max_episode_steps=None,
-    )
+for _id, _entry in (
+    (GRID_WORLD_ID, "sb3_tripleqa.envs.grid_world:GridWorldEnv"),
+    (MULTI_GRID_CTDE_ID, "sb3_tripleqa.wrappers:make_ctde_grid"),
+    (MULTI_GRID_JOINT_ID, "sb3_tripleqa.wrappers:make_joint_grid"),
+):
+    if _id not in gymnasium.registry:
+        gymnasium.register(id=_id, entry_point=_entry, max_episode_steps=None)
 
 __all__ = [
     "ACTION_NAMES",
@@ -52,6 +58,8 @@ __all__ = [
     "DOWN",
     "GOAL",
     "GRID_WORLD_ID",
+    "MULTI_GRID_CTDE_ID",
+    "MULTI_GRID_JOINT_ID",
     "INTERACTIONS",
     "LEFT",
     "N_ACTIONS",
