@@ -1,0 +1,44 @@
+"""
+Why ``frame_end="sync"`` is the default: on a small CMDP whose limit binds (the one of tests/conftest.py), the
+accepted tables without any refresh (``"none"``) lock onto stale values and Z grows without bound, while
+``"sync"`` approaches the LP optimum and its multiplier.
+
+    python benchmarks/frame_end_long_runs.py
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sb3_tripleqa import TripleQA
+from sb3_tripleqa.envs import TabularCMDPEnv
+from sb3_tripleqa.oracle import solve_cmdp
+
+
+def binding_cmdp():
+    rng = np.random.default_rng(0)
+    P = rng.dirichlet(np.ones(4), size=(4, 2))
+    R = np.array([[0.2, 1.0], [0.1, 0.8], [0.3, 0.9], [0.0, 0.7]])
+    C = np.array([[0.0, 1.0], [0.0, 1.0], [0.1, 0.8], [0.0, 1.0]])
+    return P, R, C, 0.3
+
+
+def main() -> None:
+    P, R, C, limit = binding_cmdp()
+    optimum = solve_cmdp(TabularCMDPEnv(P, R, C).transition_model(), limit)
+    print(f"LP optimum: reward {optimum.reward:.4f} at cost {optimum.costs[0]:.4f}, multiplier {optimum.duals[0]:.4f}")
+    for frame_end in ("none", "sync"):
+        for steps in (500_000, 2_000_000):
+            runs = []
+            for seed in range(3):
+                model = TripleQA(
+                    "TabularPolicy", TabularCMDPEnv(P, R, C), cost_limit=limit, seed=seed, frame_end=frame_end
+                )
+                model.learn(steps, log_interval=steps // 10)
+                f = model.constraint_figures()
+                runs.append(f"{f['avg_reward']:.3f} at {f['avg_cost'][0]:.3f}, Z/eta {f['lagrange_multiplier'][0]:.3f}")
+            print(f"frame_end={frame_end!r}, {steps:,} steps, 3 seeds: " + "; ".join(runs))
+
+
+if __name__ == "__main__":
+    main()
