@@ -7,7 +7,6 @@ seed, the exact optimum beside it, and the published figures it is compared with
 from __future__ import annotations
 
 import json
-import math
 import os
 import time
 from dataclasses import asdict, dataclass, field
@@ -337,10 +336,3 @@ def write_results(records: list[dict[str, Any]], out: str | Path) -> dict[str, P
     paths["md"].write_text(results_markdown(records))
     plot_curves(records, paths["png"])
     return paths
-
-
-def percent(value: float, reference: float | None) -> str:
-    """``value`` as a percentage of ``reference``."""
-    if not reference or not math.isfinite(reference):
-        return "n/a"
-    return f"{100 * value / reference:.0f}%"

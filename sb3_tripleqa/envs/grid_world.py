@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from sb3_tripleqa.envs.world import GridMap, agent_model, default_grid_map, render_ansi, world_step
+from sb3_tripleqa.envs.world import GridMap, agent_model, default_grid_map, render_ansi
 from sb3_tripleqa.oracle import TabularCMDP
 
 __all__ = ["GridWorldEnv"]
@@ -116,10 +116,8 @@ class GridWorldEnv(gym.Env[int, int]):
             raise ValueError(f"action must be in [0, {self.grid_map.n_actions}), got {action!r}")
         self._actions[0] = a
         uniforms = self.np_random.random(1)
-        gm = self.grid_map
-        world_step(
-            self.positions, self._actions, uniforms, gm.slip_prob, gm.move, gm.arrival_reward,
-            gm.arrival_cost, gm.goal_state, gm.start_states, self.homes, self.no_overlap,
+        self.grid_map.step(
+            self.positions, self._actions, uniforms, self.homes, self.no_overlap,
             self._actual_actions, self._rewards, self._costs,
         )  # fmt: skip
         self.last_action = a

@@ -18,7 +18,6 @@ from sb3_tripleqa.envs.world import (
     encode_joint_state,
     joint_model,
     render_ansi,
-    world_step,
 )
 from sb3_tripleqa.oracle import TabularCMDP
 
@@ -156,10 +155,8 @@ class MultiGridWorldEnv(ParallelEnv):
             self._actions[i] = a
         assert self.np_random is not None
         uniforms = self.np_random.random(self.n_agents)
-        gm = self.grid_map
-        world_step(
-            self.positions, self._actions, uniforms, gm.slip_prob, gm.move, gm.arrival_reward,
-            gm.arrival_cost, gm.goal_state, gm.start_states, self.homes, self.no_overlap,
+        self.grid_map.step(
+            self.positions, self._actions, uniforms, self.homes, self.no_overlap,
             self._actual_actions, self._rewards, self._costs,
         )  # fmt: skip
         self.num_cycles += 1

@@ -232,6 +232,33 @@ class GridMap:
         row, col = divmod(state, self.n_cols)
         return row + 1, col + 1
 
+    def step(
+        self,
+        positions: np.ndarray,
+        actions: np.ndarray,
+        uniforms: np.ndarray,
+        homes: np.ndarray,
+        no_overlap: bool,
+        actual_actions_out: np.ndarray,
+        rewards_out: np.ndarray,
+        costs_out: np.ndarray,
+    ) -> None:
+        """One step of N agents on this map: :func:`world_step` with the map's arrays (for the Python envs).
+
+        :param positions: int64 ``(N,)`` state of each agent, updated in place
+        :param actions: int64 ``(N,)`` intended actions
+        :param uniforms: float64 ``(N,)`` the step's uniforms, ``rng.random(N)``
+        :param homes: int64 ``(N,)`` home state of each agent
+        :param no_overlap: forbid two agents on one cell
+        :param actual_actions_out: int64 ``(N,)`` receives the actual actions
+        :param rewards_out: float64 ``(N,)`` receives each agent's reward
+        :param costs_out: float64 ``(N,)`` receives each agent's cost
+        """
+        world_step(
+            positions, actions, uniforms, self.slip_prob, self.move, self.arrival_reward, self.arrival_cost,
+            self.goal_state, self.start_states, homes, no_overlap, actual_actions_out, rewards_out, costs_out,
+        )  # fmt: skip
+
     @property
     def max_agents(self) -> int:
         """Largest number of agents: one per start cell."""
