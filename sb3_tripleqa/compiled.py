@@ -11,6 +11,7 @@ same seed both paths produce the same trajectory.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -69,7 +70,7 @@ class CompiledWorld:
     cum_p: np.ndarray = field(default_factory=lambda: np.ones((1, 1, 1)))
     reward: np.ndarray = field(default_factory=lambda: np.zeros((1, 1, 1)))
     cost: np.ndarray = field(default_factory=lambda: np.zeros((1, 1, 1, 1)))
-    #: The last step's learner signals (scratch space of :func:`run_world`), for error messages.
+    #: The last step's learner signals (scratch space of :func:`world_runner`), for error messages.
     scratch_rewards: np.ndarray = field(default_factory=lambda: np.zeros(0))
     scratch_costs: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
@@ -125,212 +126,228 @@ def find_compiled_world(vec_env: Any) -> tuple[CompiledWorld | None, str]:
         return None, f"{type(env).__name__} does not offer compiled dynamics (tripleqa_compiled_world)"
 
 
-@jit
-def run_compiled(
-    q,
-    q_hat,
-    v_hat,
-    g,
-    g_hat,
-    w_hat,
-    counts,
-    virtual_queue,
-    frame_acc,
-    counters,
-    stats,
-    rho,
-    hp,
-    n_states,
-    n_actions,
-    reward_bounds,
-    cost_bounds,
-    work,
-    alg_rng,
-    n_steps: int,
-    stop_at_frame_end: bool,
-    progress,
-    kind: int,
-    view: int,
-    world_state,
-    env_rng,
-    world_n_states: int,
-    world_n_actions: int,
-    slip_prob: float,
-    move,
-    arrival_reward,
-    arrival_cost,
-    goal_state: int,
-    start_states,
-    homes,
-    no_overlap: bool,
-    cum_p,
-    t_reward,
-    t_cost,
-    states,
-    next_states,
-    actions,
-    uniforms,
-    agent_rewards,
-    agent_costs,
-    world_actions,
-    actual_actions,
-    env_uniforms,
-    world_rewards,
-    world_costs,
-    validate: bool,
-) -> None:
+@functools.cache
+def compiled_runner(kind: int, view: int, n_world: int, n_learn: int, m: int) -> Callable:
     """
-    Run up to ``n_steps`` steps of acting, stepping the world and learning.
+    The compiled loop for one kind of world, view and size: ``run_compiled(...)`` (below).
 
-    Per step: one uniform per learner agent from ``alg_rng`` (as the per-step loop draws them), the
-    world's uniforms from ``env_rng`` (grid: one per world agent; tabular: one), then
-    :func:`core.select_actions` and :func:`core.process_transitions`.
+    Each combination is compiled once (and cached on disk): with the numbers of world agents, learner
+    agents and constraints as constants, the compiler unrolls the rule's loops over them, which halves
+    the time of a step against a loop that reads them from the arrays' shapes.
 
-    ``progress`` (int64 (3,)) receives the steps done, the frames ended and the status (0, or an
-    error code of :func:`core.process_transitions` for the last step, which was then not learned).
-    It is written after every step so that an interrupted run can be accounted for.
-
-    The last eleven arguments are scratch space (see :func:`run_world`): the function allocates nothing.
+    :param kind: ``WORLD_GRID`` or ``WORLD_TABULAR``
+    :param view: ``VIEW_AGENTS`` or ``VIEW_JOINT``
+    :param n_world: agents of the world
+    :param n_learn: agents of the learner (tables)
+    :param m: constraints
     """
-    n_world = world_state.shape[0]
-    n_learn = n_states.shape[0]
-    m = virtual_queue.shape[0]
-    progress[0] = 0
-    progress[1] = 0
-    progress[2] = 0
-    for t in range(n_steps):
-        # observe
-        if view == VIEW_JOINT:
-            index = 0
-            radix = 1
-            for j in range(n_world):
-                index += world_state[j] * radix
-                radix *= world_n_states
-            states[0, 0] = index
-        else:
-            for j in range(n_learn):
-                states[0, j] = world_state[j]
-        # act
-        for j in range(n_learn):
-            uniforms[0, j] = alg_rng.random()
-        status = core.select_actions(q_hat, g_hat, n_states, n_actions, virtual_queue, hp, states, uniforms, actions)
-        if status < 0:
-            progress[2] = status
-            return
-        if view == VIEW_JOINT:
-            a = actions[0, 0]
-            for j in range(n_world):
-                world_actions[j] = a % world_n_actions
-                a //= world_n_actions
-        else:
-            for j in range(n_world):
-                world_actions[j] = actions[0, j]
-        # step the world
-        if kind == WORLD_GRID:
-            for j in range(n_world):
-                env_uniforms[j] = env_rng.random()
-            world_step(
-                world_state,
-                world_actions,
-                env_uniforms,
-                slip_prob,
-                move,
-                arrival_reward,
-                arrival_cost,
-                goal_state,
-                start_states,
-                homes,
-                no_overlap,
-                actual_actions,
-                world_rewards,
-                world_costs,
-            )
+
+    @jit
+    def run_compiled(
+        q,
+        q_hat,
+        v_hat,
+        g,
+        g_hat,
+        w_hat,
+        counts,
+        virtual_queue,
+        frame_acc,
+        counters,
+        stats,
+        rho,
+        hp,
+        n_states,
+        n_actions,
+        reward_bounds,
+        cost_bounds,
+        work,
+        alg_rng,
+        n_steps: int,
+        stop_at_frame_end: bool,
+        progress,
+        world_state,
+        env_rng,
+        world_n_states: int,
+        world_n_actions: int,
+        slip_prob: float,
+        move,
+        arrival_reward,
+        arrival_cost,
+        goal_state: int,
+        start_states,
+        homes,
+        no_overlap: bool,
+        cum_p,
+        t_reward,
+        t_cost,
+        states,
+        next_states,
+        actions,
+        uniforms,
+        agent_rewards,
+        agent_costs,
+        world_actions,
+        actual_actions,
+        env_uniforms,
+        world_rewards,
+        world_costs,
+        validate: bool,
+    ) -> None:
+        """
+        Run up to ``n_steps`` steps of acting, stepping the world and learning.
+
+        Per step: one uniform per learner agent from ``alg_rng`` (as the per-step loop draws them), the
+        world's uniforms from ``env_rng`` (grid: one per world agent; tabular: one), then
+        :func:`core.select_actions` and :func:`core.process_transitions`.
+
+        ``progress`` (int64 (3,)) receives the steps done, the frames ended and the status (0, or an
+        error code of :func:`core.process_transitions` for the last step, which was then not learned).
+        It is written after every step so that an interrupted run can be accounted for.
+
+        The last eleven arguments are scratch space (see :func:`world_runner`): the function allocates nothing.
+        """
+        progress[0] = 0
+        progress[1] = 0
+        progress[2] = 0
+        for t in range(n_steps):
+            # observe
             if view == VIEW_JOINT:
-                total_r = 0.0
-                total_c = 0.0
+                index = 0
+                radix = 1
                 for j in range(n_world):
-                    total_r += world_rewards[j]
-                    total_c += world_costs[j]
-                agent_rewards[0, 0] = np.float32(total_r)  # as a VecEnv delivers rewards
-                agent_costs[0, 0, 0] = total_c
-            elif n_learn == 1:
-                agent_rewards[0, 0] = np.float32(world_rewards[0])  # as a VecEnv delivers rewards
-                agent_costs[0, 0, 0] = world_costs[0]
-            else:  # per-agent rewards travel in info, in float64
-                for j in range(n_world):
-                    agent_rewards[0, j] = world_rewards[j]
-                    agent_costs[0, j, 0] = world_costs[j]
-        else:
-            s_next, reward = tabular_step(
-                world_state[0], world_actions[0], env_rng.random(), cum_p, t_reward, t_cost, world_costs
-            )
-            agent_rewards[0, 0] = np.float32(reward)  # as a VecEnv delivers rewards
-            for k in range(m):
-                agent_costs[0, 0, k] = world_costs[k]
-            world_state[0] = s_next
-        # learn
-        if view == VIEW_JOINT:
-            index = 0
-            radix = 1
-            for j in range(n_world):
-                index += world_state[j] * radix
-                radix *= world_n_states
-            next_states[0, 0] = index
-        else:
+                    index += world_state[j] * radix
+                    radix *= world_n_states
+                states[0, 0] = index
+            else:
+                for j in range(n_learn):
+                    states[0, j] = world_state[j]
+            # act
             for j in range(n_learn):
-                next_states[0, j] = world_state[j]
-        status = core.process_transitions(
-            q,
-            q_hat,
-            v_hat,
-            g,
-            g_hat,
-            w_hat,
-            counts,
-            virtual_queue,
-            frame_acc,
-            counters,
-            stats,
-            rho,
-            hp,
-            n_states,
-            n_actions,
-            reward_bounds,
-            cost_bounds,
-            work,
-            states,
-            actions,
-            agent_rewards,
-            agent_costs,
-            next_states,
-            validate,
-        )
-        if status < 0:
-            progress[2] = status
-            return
-        progress[0] = t + 1
-        progress[1] += status
-        if status > 0 and stop_at_frame_end:
-            return
+                uniforms[0, j] = alg_rng.random()
+            status = core.select_actions(
+                q_hat, g_hat, n_states, n_actions, virtual_queue, hp, states, uniforms, actions, 1, n_learn, m
+            )
+            if status < 0:
+                progress[2] = status
+                return
+            if view == VIEW_JOINT:
+                a = actions[0, 0]
+                for j in range(n_world):
+                    world_actions[j] = a % world_n_actions
+                    a //= world_n_actions
+            else:
+                for j in range(n_world):
+                    world_actions[j] = actions[0, j]
+            # step the world
+            if kind == WORLD_GRID:
+                for j in range(n_world):
+                    env_uniforms[j] = env_rng.random()
+                world_step(
+                    world_state,
+                    world_actions,
+                    env_uniforms,
+                    slip_prob,
+                    move,
+                    arrival_reward,
+                    arrival_cost,
+                    goal_state,
+                    start_states,
+                    homes,
+                    no_overlap,
+                    actual_actions,
+                    world_rewards,
+                    world_costs,
+                )
+                if view == VIEW_JOINT:
+                    total_r = 0.0
+                    total_c = 0.0
+                    for j in range(n_world):
+                        total_r += world_rewards[j]
+                        total_c += world_costs[j]
+                    agent_rewards[0, 0] = np.float32(total_r)  # as a VecEnv delivers rewards
+                    agent_costs[0, 0, 0] = total_c
+                elif n_learn == 1:
+                    agent_rewards[0, 0] = np.float32(world_rewards[0])  # as a VecEnv delivers rewards
+                    agent_costs[0, 0, 0] = world_costs[0]
+                else:  # per-agent rewards travel in info, in float64
+                    for j in range(n_world):
+                        agent_rewards[0, j] = world_rewards[j]
+                        agent_costs[0, j, 0] = world_costs[j]
+            else:
+                s_next, reward = tabular_step(
+                    world_state[0], world_actions[0], env_rng.random(), cum_p, t_reward, t_cost, world_costs
+                )
+                agent_rewards[0, 0] = np.float32(reward)  # as a VecEnv delivers rewards
+                for k in range(m):
+                    agent_costs[0, 0, k] = world_costs[k]
+                world_state[0] = s_next
+            # learn
+            if view == VIEW_JOINT:
+                index = 0
+                radix = 1
+                for j in range(n_world):
+                    index += world_state[j] * radix
+                    radix *= world_n_states
+                next_states[0, 0] = index
+            else:
+                for j in range(n_learn):
+                    next_states[0, j] = world_state[j]
+            status = core.process_transitions(
+                q,
+                q_hat,
+                v_hat,
+                g,
+                g_hat,
+                w_hat,
+                counts,
+                virtual_queue,
+                frame_acc,
+                counters,
+                stats,
+                rho,
+                hp,
+                n_states,
+                n_actions,
+                reward_bounds,
+                cost_bounds,
+                work,
+                states,
+                actions,
+                agent_rewards,
+                agent_costs,
+                next_states,
+                validate,
+                1,
+                n_learn,
+                m,
+            )
+            if status < 0:
+                progress[2] = status
+                return
+            progress[0] = t + 1
+            progress[1] += status
+            if status > 0 and stop_at_frame_end:
+                return
+
+    return run_compiled
 
 
-def run_world(args: tuple, alg_rng: np.random.Generator, n_steps: int, stop_at_frame_end: bool,
-              progress: np.ndarray, world: CompiledWorld) -> None:  # fmt: skip
-    """Call :func:`run_compiled` with the learner's arguments ``args`` (see ``TripleQA._process_args``)."""
+def world_runner(args: tuple, world: CompiledWorld) -> Callable[[np.random.Generator, int, bool, np.ndarray], None]:
+    """
+    The compiled loop bound to the learner's arguments ``args`` (see ``TripleQA._process_args``) and a
+    world: ``run(alg_rng, n_steps, stop_at_frame_end, progress)`` calls :func:`compiled_runner`'s
+    ``run_compiled``. The checks, the choice of compiled code and the scratch space are done once here,
+    so that the many short runs between frame ends and log points cost little in Python.
+    """
     n_learn, m, n_world = len(args[13]), len(args[7]), len(world.state)
     if world.n_costs != m:
         raise ValueError(f"the world has {world.n_costs} cost signal(s) and the learner {m} constraint(s)")
     if world.scratch_rewards.shape != (1, n_learn) or world.scratch_costs.shape != (1, n_learn, m):
         world.scratch_rewards = np.zeros((1, n_learn))
         world.scratch_costs = np.zeros((1, n_learn, m))
-    run_compiled(
-        *args,
-        alg_rng,
-        n_steps,
-        stop_at_frame_end,
-        progress,
-        world.kind,
-        world.view,
+    run_compiled = compiled_runner(world.kind, world.view, n_world, n_learn, m)
+    world_args = (
         world.state,
         world.rng,
         world.n_states,
@@ -359,6 +376,11 @@ def run_world(args: tuple, alg_rng: np.random.Generator, n_steps: int, stop_at_f
         np.empty(max(n_world, m)),
         not world_signals_valid(world, args[15], args[16], n_learn),
     )
+
+    def run(alg_rng: np.random.Generator, n_steps: int, stop_at_frame_end: bool, progress: np.ndarray) -> None:
+        run_compiled(*args, alg_rng, n_steps, stop_at_frame_end, progress, *world_args)
+
+    return run
 
 
 def world_signals_valid(world: CompiledWorld, reward_bounds: np.ndarray, cost_bounds: np.ndarray, n_learn: int) -> bool:

@@ -111,7 +111,7 @@ def normalize(value: float, low: float, high: float) -> float:
 
 @jit
 def greedy_action(
-    q_hat, g_hat, agent: int, state: int, virtual_queue, inv_eta: float, n_actions: int, u_tie: float
+    q_hat, g_hat, agent: int, state: int, virtual_queue, inv_eta: float, n_actions: int, u_tie: float, m: int = -1
 ) -> int:
     """
     ``argmax_a Q̂(s, a) + Σ_k (Z_k / η) Ĉ_k(s, a)`` over the first ``n_actions`` actions of one agent.
@@ -126,9 +126,12 @@ def greedy_action(
     :param inv_eta: 1 / η
     :param n_actions: number of valid actions of the agent
     :param u_tie: a uniform in [0, 1) to break ties uniformly at random; negative: the first index
+    :param m: the number of constraints, ``len(virtual_queue)``; -1: read it from the shape (a
+        compiled driver passes a constant, which lets the compiler unroll the loops over constraints)
     :return: the action
     """
-    m = virtual_queue.shape[0]
+    if m < 0:
+        m = virtual_queue.shape[0]
     best = -np.inf
     best_action = 0
     count = 0
@@ -159,7 +162,16 @@ def greedy_action(
 
 @jit
 def select_action(
-    q_hat, g_hat, agent: int, state: int, virtual_queue, inv_eta: float, n_actions: int, explore: float, u: float
+    q_hat,
+    g_hat,
+    agent: int,
+    state: int,
+    virtual_queue,
+    inv_eta: float,
+    n_actions: int,
+    explore: float,
+    u: float,
+    m: int = -1,
 ) -> int:
     """
     The behaviour action of one agent (Algorithm 1, line 8, with an optional exploration probability):
@@ -167,12 +179,14 @@ def select_action(
     uniformly random tie-break. One uniform ``u`` decides both: ``u < explore`` picks the random action
     ``int(u / explore · A)``, otherwise ``(u - explore) / (1 - explore)``, again uniform on [0, 1), breaks
     the tie. A negative ``u`` asks for the deterministic action (no exploration, the first maximizer).
+    ``m``: as in :func:`greedy_action`.
     """
     if u < 0.0:
-        return greedy_action(q_hat, g_hat, agent, state, virtual_queue, inv_eta, n_actions, -1.0)
+        return greedy_action(q_hat, g_hat, agent, state, virtual_queue, inv_eta, n_actions, -1.0, m)
     if u < explore:
         return min(int(u / explore * n_actions), n_actions - 1)
-    return greedy_action(q_hat, g_hat, agent, state, virtual_queue, inv_eta, n_actions, (u - explore) / (1.0 - explore))
+    u_tie = (u - explore) / (1.0 - explore)
+    return greedy_action(q_hat, g_hat, agent, state, virtual_queue, inv_eta, n_actions, u_tie, m)
 
 
 @jit
@@ -195,6 +209,7 @@ def update_transition(
     n_actions: int,
     hp,
     acc_weight: float,
+    m: int = -1,
 ) -> None:
     """
     One Triple-QA update for one agent's transition (Algorithm 1, lines 9-20).
@@ -203,8 +218,10 @@ def update_transition(
     :param utility: the normalized utilities g_k = 1 - cost, shape (m,)
     :param acc_weight: weight of this agent's (1 - γ) Ĉ(s_k, a_k) in the frame accumulator C̄
         (1 for a single agent, 1/N for the team mean of N agents)
+    :param m: the number of constraints, ``len(utility)``; -1: read it from the shape
     """
-    m = utility.shape[0]
+    if m < 0:
+        m = utility.shape[0]
     inv_eta = 1.0 / hp[HP_ETA]
     gamma = hp[HP_GAMMA]
     chi = hp[HP_CHI]
@@ -240,7 +257,7 @@ def update_transition(
             g_hat[agent, k, state, action] = g[agent, k, state, action]
 
     # V̂ and Ŵ follow the combined-greedy action, not max_a Q̂ (for a CMDP V* != max Q*).
-    best = greedy_action(q_hat, g_hat, agent, state, virtual_queue, inv_eta, n_actions, -1.0)
+    best = greedy_action(q_hat, g_hat, agent, state, virtual_queue, inv_eta, n_actions, -1.0, m)
     v_hat[agent, state] = q_hat[agent, state, best]
     for k in range(m):
         w_hat[agent, k, state] = g_hat[agent, k, state, best]
@@ -311,17 +328,37 @@ def end_frame(q, q_hat, v_hat, g, g_hat, w_hat, counts, virtual_queue, frame_acc
 
 
 @jit
-def check_states(states, n_states) -> int:
-    """0 when every agent's state is a valid table index, else ``ERR_STATE``."""
-    for e in range(states.shape[0]):
-        for i in range(states.shape[1]):
+def check_states(states, n_states, n_envs: int = -1, n_agents: int = -1) -> int:
+    """
+    0 when every agent's state is a valid table index, else ``ERR_STATE``.
+
+    :param states: (E, N) int64
+    :param n_envs: E, and ``n_agents``: N; -1: read them from the shape
+    """
+    if n_envs < 0:
+        n_envs, n_agents = states.shape
+    for e in range(n_envs):
+        for i in range(n_agents):
             if states[e, i] < 0 or states[e, i] >= n_states[i]:
                 return ERR_STATE
     return 0
 
 
 @jit
-def select_actions(q_hat, g_hat, n_states, n_actions, virtual_queue, hp, states, uniforms, actions_out) -> int:
+def select_actions(
+    q_hat,
+    g_hat,
+    n_states,
+    n_actions,
+    virtual_queue,
+    hp,
+    states,
+    uniforms,
+    actions_out,
+    n_envs: int = -1,
+    n_agents: int = -1,
+    m: int = -1,
+) -> int:
     """
     Behaviour actions for a batch of environments and agents.
 
@@ -329,14 +366,19 @@ def select_actions(q_hat, g_hat, n_states, n_actions, virtual_queue, hp, states,
     :param uniforms: (E, N) uniforms in [0, 1), one per agent (see :func:`select_action`; negative:
         the deterministic action)
     :param actions_out: (E, N) int64, written
+    :param n_envs: E, ``n_agents``: N and ``m``: the number of constraints; -1: read them from the
+        shapes (a compiled driver passes constants, which lets the compiler unroll the loops)
     :return: 0, or ``ERR_STATE`` (and nothing written) when a state is outside its table
     """
-    if check_states(states, n_states) < 0:
+    if n_envs < 0:
+        n_envs, n_agents = states.shape
+        m = virtual_queue.shape[0]
+    if check_states(states, n_states, n_envs, n_agents) < 0:
         return ERR_STATE
     inv_eta = 1.0 / hp[HP_ETA]
     explore = hp[HP_EXPLORE]
-    for e in range(states.shape[0]):
-        for i in range(states.shape[1]):
+    for e in range(n_envs):
+        for i in range(n_agents):
             actions_out[e, i] = select_action(
                 q_hat,
                 g_hat,
@@ -347,6 +389,7 @@ def select_actions(q_hat, g_hat, n_states, n_actions, virtual_queue, hp, states,
                 n_actions[i],
                 explore,
                 uniforms[e, i],
+                m,
             )
     return 0
 
@@ -395,6 +438,9 @@ def process_transitions(
     agent_costs,
     next_states,
     validate: bool = True,
+    n_envs: int = -1,
+    n_agents: int = -1,
+    m: int = -1,
 ) -> int:
     """
     Learn from one step of E environments with N agents each, in environment order; a frame may end
@@ -412,17 +458,23 @@ def process_transitions(
     :param next_states: (E, N) int64
     :param validate: check the signals and states first (the compiled loop skips this for a world whose
         arrays it has checked once: every signal of such a world is valid)
+    :param n_envs: E, ``n_agents``: N and ``m``: the number of constraints; -1: read them from the
+        shapes (a compiled driver passes constants, which lets the compiler unroll the loops)
     :return: the number of frames that ended (>= 0), or ``ERR_REWARD``/``ERR_COST`` when a signal is
         not finite or outside its bounds, ``ERR_STATE`` when a state is outside its table; then nothing
         is changed.
     """
+    if n_envs < 0:
+        n_envs, n_agents, m = agent_costs.shape
     if validate:
         status = check_signals(agent_rewards, agent_costs, reward_bounds, cost_bounds)
         if status < 0:
             return status
-        if check_states(states, n_states) < 0 or check_states(next_states, n_states) < 0:
+        if (
+            check_states(states, n_states, n_envs, n_agents) < 0
+            or check_states(next_states, n_states, n_envs, n_agents) < 0
+        ):
             return ERR_STATE
-    n_envs, n_agents, m = agent_costs.shape
     team_credit = int(hp[HP_CREDIT]) == CREDIT_TEAM
     acc_weight = 1.0 / n_agents
     frame_length = int(hp[HP_FRAME_LENGTH])
@@ -473,6 +525,7 @@ def process_transitions(
                 n_actions[i],
                 hp,
                 acc_weight,
+                m,
             )
 
         counters[CNT_STEPS] += 1

@@ -27,8 +27,8 @@ from sb3_tripleqa.compiled import (
     callback_result,
     compiled_callback_reason,
     find_compiled_world,
-    run_world,
     steps_to_next_call,
+    world_runner,
 )
 from sb3_tripleqa.policies import MultiAgentTabularPolicy, TabularPolicy
 
@@ -456,7 +456,7 @@ class TripleQA(BaseAlgorithm):
     def _run_compiled(
         self, world: CompiledWorld, total_timesteps: int, callback: BaseCallback, log_interval: int
     ) -> None:
-        args = self._process_args()
+        run = world_runner(self._process_args(), world)
         progress = np.zeros(3, dtype=np.int64)
         next_log = (self.num_timesteps // log_interval + 1) * log_interval
         callback.on_rollout_start()
@@ -466,7 +466,7 @@ class TripleQA(BaseAlgorithm):
                 base = self.num_timesteps
                 progress[:] = 0
                 try:
-                    run_world(args, self._rng, target - base, True, progress, world)
+                    run(self._rng, target - base, True, progress)
                 finally:
                     # also after an interrupt: account for the steps that were learned
                     self.num_timesteps = base + int(progress[0])
