@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import io
 import math
+import pathlib
 import sys
 import time
 import warnings
@@ -384,6 +386,30 @@ class TripleQA(BaseAlgorithm):
             f"Cost {agent_costs.tolist()} is not finite or outside cost_bounds {self.cost_bounds.tolist()}: "
             "pass cost_bounds=(low, high) covering the environment's costs. Nothing was learned from this step."
         )
+
+    @classmethod
+    def load(  # noqa: D417 (the arguments are SB3's)
+        cls: type[SelfTripleQA],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfTripleQA:
+        """
+        Load a model saved by :meth:`save`: SB3's ``BaseAlgorithm.load``, with the same arguments.
+
+        A file that is not a complete save (truncated, or without its data or parameters) raises a
+        ``ValueError`` naming the file; SB3 itself reports a missing part by a failed assertion.
+
+        :return: the loaded model
+        """
+        try:
+            return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        except AssertionError as error:
+            raise ValueError(f"{path} is not a complete TripleQA save file: {error}") from error
 
     def learn(
         self: SelfTripleQA,

@@ -215,13 +215,13 @@ def test_corrupt_save_file_is_refused(tmp_path):
     model.save(path)
     data = path.read_bytes()
     bad = tmp_path / "bad.zip"
-    # SB3 raises ValueError ("wasn't a zip-file") or, when a truncation leaves an inner zip readable,
-    # AssertionError ("No data found"): never a model.
+    # SB3 raises ValueError ("wasn't a zip-file"); a truncation that leaves an inner zip readable fails
+    # SB3's assertion "No data found", which TripleQA.load reports as a ValueError naming the file.
     for n in sorted(
         {0, 10, len(data) // 2, len(data) - 22, len(data) - 1, *range(0, len(data), max(1, len(data) // 40))}
     ):
         bad.write_bytes(data[:n])
-        with pytest.raises((ValueError, AssertionError)):
+        with pytest.raises(ValueError, match="zip|not a complete TripleQA save file"):
             TripleQA.load(bad)
     bad.write_bytes(b"this is not a model" * 50)
     with pytest.raises(ValueError, match="zip"):
