@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from sb3_tripleqa.core import FRAME_END_MODES
 from sb3_tripleqa.envs.world import COST_LIMIT
 
 # ----------------------------------------------------------------------------------------- experiments
@@ -188,7 +189,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     def algo_options(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--frame-end", dest="frame_end", choices=("reset", "bonus", "none"), default=None)
+        p.add_argument("--frame-end", dest="frame_end", choices=tuple(FRAME_END_MODES), default=None)
         p.add_argument("--frame-bonus", dest="frame_bonus", type=float, default=None)
         p.add_argument("--acceptance", choices=("combined", "both"), default=None)
         p.add_argument("--bonus-scale", dest="bonus_scale", type=float, default=None, help="κ")
