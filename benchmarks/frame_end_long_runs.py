@@ -1,7 +1,8 @@
 """
 Why ``frame_end="sync"`` is the default: on a small CMDP whose limit binds (the one of tests/conftest.py), the
 accepted tables without any refresh (``"none"``) lock onto stale values and Z grows without bound, while
-``"sync"`` approaches the LP optimum and its multiplier.
+``"sync"`` approaches the LP optimum and its multiplier. Then CTDE with 2 agents on the grid world for 25M steps,
+5 seeds, both credits, both treatments (about 25 s on 2 cores).
 
     python benchmarks/frame_end_long_runs.py
 """
@@ -12,6 +13,7 @@ import numpy as np
 
 from sb3_tripleqa import TripleQA
 from sb3_tripleqa.envs import TabularCMDPEnv
+from sb3_tripleqa.experiments import Setting, run_seeds
 from sb3_tripleqa.oracle import solve_cmdp
 
 
@@ -38,6 +40,31 @@ def main() -> None:
                 f = model.constraint_figures()
                 runs.append(f"{f['avg_reward']:.3f} at {f['avg_cost'][0]:.3f}, Z/eta {f['lagrange_multiplier'][0]:.3f}")
             print(f"frame_end={frame_end!r}, {steps:,} steps, 3 seeds: " + "; ".join(runs))
+    ctde_runs()
+
+
+def ctde_runs(steps: int = 25_000_000, seeds: int = 5) -> None:
+    """CTDE, 2 agents, team limit 0.30: the range over seeds of the long-run reward and cost."""
+    settings = [
+        Setting(
+            name=f"{credit} credit, {fe}",
+            method="ctde",
+            agents=2,
+            steps=steps,
+            algo={"credit": credit, "frame_end": fe},
+        )  # fmt: skip
+        for credit in ("local", "team")
+        for fe in ("none", "sync")
+    ]
+    records = run_seeds(settings, seeds)
+    print(f"\nCTDE, 2 agents, {steps:,} steps, {seeds} seeds, team limit 0.30 (range over seeds):")
+    for setting in settings:
+        rs = [r for r in records if r["experiment"] == setting.name]
+        rewards = [r["avg_reward"] for r in rs]
+        costs = [r["avg_cost"] for r in rs]
+        print(
+            f"  {setting.name:<18} reward {min(rewards):.3f}-{max(rewards):.3f}   cost {min(costs):.3f}-{max(costs):.3f}"
+        )
 
 
 if __name__ == "__main__":
