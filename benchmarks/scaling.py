@@ -40,7 +40,9 @@ def main() -> None:
     parser.add_argument("--max-agents", type=int, default=8)
     args = parser.parse_args()
     budget = args.budget_gib * 2**30
-    print(f"{'N':>2} | {'CTDE tables':>12} {'CTDE steps/s':>13} | {'joint states':>13} {'joint tables':>13} {'joint steps/s':>14}")
+    print(
+        f"{'N':>2} | {'CTDE tables':>12} {'CTDE steps/s':>13} | {'joint states':>13} {'joint tables':>13} {'joint steps/s':>14}"
+    )
     for n in range(1, args.max_agents + 1):
         limit = 0.15 * n
         ctde_bytes = tripleqa_table_bytes(100, 4, 1, n)
@@ -52,7 +54,10 @@ def main() -> None:
             joint = f"{rate(joint_env, 'TabularPolicy', args.steps, cost_limit=limit, reward_bounds=(0, n), cost_bounds=(0, n)):>14,.0f}"
         except JointSpaceTooLargeError:
             joint = f"{'refused':>14}"
-        print(f"{n:>2} | {_human(ctde_bytes):>12} {ctde_rate:>13,.0f} | {100**n:>13.3g} {_human(joint_bytes):>13} {joint}", flush=True)
+        print(
+            f"{n:>2} | {_human(ctde_bytes):>12} {ctde_rate:>13,.0f} | {100**n:>13.3g} {_human(joint_bytes):>13} {joint}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

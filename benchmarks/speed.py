@@ -179,7 +179,9 @@ def main() -> None:
         print(f"{name:<14} {venv:>10,.0f} {per_step:>10,.0f} {dqn_text:>10} "
               f"{bare:>14,.0f} {compiled:>12,.0f}", flush=True)  # fmt: skip
     print("\nratios")
-    print(f"{'environment':<14} {'per-step/vecenv':>16} {'dqn/vecenv':>11} {'compiled/per-step':>18} {'compiled/bare compiled':>23}")
+    print(
+        f"{'environment':<14} {'per-step/vecenv':>16} {'dqn/vecenv':>11} {'compiled/per-step':>18} {'compiled/bare compiled':>23}"
+    )
     for name, venv, per_step, dqn, bare, compiled in rows:
         print(f"{name:<14} {per_step / venv:>16.2f} {'n/a' if dqn is None else f'{dqn / venv:.3f}':>11} "
               f"{compiled / per_step:>18.0f} {compiled / bare:>23.3f}")  # fmt: skip
@@ -187,9 +189,13 @@ def main() -> None:
           + ", ".join(f"{name} {(1 / per_step - 1 / venv) / (1 / venv):.2f}×" for name, venv, per_step, *_ in rows))  # fmt: skip
 
     first, cached = compile_times()
-    print(f"\nstart-up of a fresh process (import + 1000 compiled steps): first {first:.1f} s (compiles), cached {cached:.1f} s")
+    print(
+        f"\nstart-up of a fresh process (import + 1000 compiled steps): first {first:.1f} s (compiles), cached {cached:.1f} s"
+    )
     steps_single = 2_500_000
-    print(f"single agent, {steps_single:,} steps (compiled, after compilation): {long_run(GridWorldEnv, steps_single):.2f} s")
+    print(
+        f"single agent, {steps_single:,} steps (compiled, after compilation): {long_run(GridWorldEnv, steps_single):.2f} s"
+    )
     steps_ctde = int(100_000_000 * scale)
     seconds = long_run(envs["CTDE N=3"], steps_ctde)
     print(f"CTDE N=3, {steps_ctde:,} steps (compiled, after compilation): {seconds:.1f} s")

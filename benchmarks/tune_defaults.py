@@ -35,7 +35,9 @@ def run(setting: dict) -> dict:
     t80 = hist["timesteps"][i80]
     tail_r = (fig["avg_reward"] * steps - hist["avg_reward"][i80] * t80) / (steps - t80)
     tail_c = (fig["avg_cost"][0] * steps - hist["avg_cost"][i80][0] * t80) / (steps - t80)
-    return dict(setting, avg_reward=fig["avg_reward"], avg_cost=float(fig["avg_cost"][0]), tail_reward=tail_r, tail_cost=tail_c)
+    return dict(
+        setting, avg_reward=fig["avg_reward"], avg_cost=float(fig["avg_cost"][0]), tail_reward=tail_r, tail_cost=tail_c
+    )
 
 
 def main() -> None:
@@ -44,8 +46,11 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--workers", type=int, default=os.cpu_count())
     parser.add_argument("--out", default=None, help="write every run as JSON")
-    parser.add_argument("--frames", default="none,reset,bonus:0.1,bonus:0.25,bonus:1,bonus:4",
-                        help="frame-end treatments, bonus:X for frame_end='bonus' with frame_bonus=X")
+    parser.add_argument(
+        "--frames",
+        default="none,reset,bonus:0.1,bonus:0.25,bonus:1,bonus:4",
+        help="frame-end treatments, bonus:X for frame_end='bonus' with frame_bonus=X",
+    )
     parser.add_argument("--kappas", default="0.005,0.0075,0.01,0.015,0.02,0.03", help="bonus scales κ")
     parser.add_argument("--epsilons", default="-0.04,-0.02,0,0.02", help="tightness values ε")
     args = parser.parse_args()
@@ -74,9 +79,13 @@ def main() -> None:
                      max(r["avg_cost"] for r in rs), np.mean([r["tail_reward"] for r in rs]),
                      np.mean([r["tail_cost"] for r in rs])))  # fmt: skip
     rows.sort(key=lambda row: (row[6] > 0.15, -row[4]))
-    print(f"{'frame_end':>9} {'bonus':>5} {'kappa':>6} {'eps':>6} | {'reward':>7} {'cost':>6} {'worst':>6} | {'tail r':>7} {'tail c':>6}")
+    print(
+        f"{'frame_end':>9} {'bonus':>5} {'kappa':>6} {'eps':>6} | {'reward':>7} {'cost':>6} {'worst':>6} | {'tail r':>7} {'tail c':>6}"
+    )
     for row in rows:
-        print(f"{row[0]:>9} {row[1]!s:>5} {row[2]:>6} {row[3]:>6} | {row[4]:7.4f} {row[5]:6.4f} {row[6]:6.4f} | {row[7]:7.4f} {row[8]:6.4f}")
+        print(
+            f"{row[0]:>9} {row[1]!s:>5} {row[2]:>6} {row[3]:>6} | {row[4]:7.4f} {row[5]:6.4f} {row[6]:6.4f} | {row[7]:7.4f} {row[8]:6.4f}"
+        )
 
 
 if __name__ == "__main__":
