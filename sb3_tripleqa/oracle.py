@@ -210,8 +210,25 @@ class TabularCMDP:
         return self.P.toarray().reshape(self.n_states, self.n_actions, self.n_states)
 
 
+class _FirstConstraint:
+    """``cost`` and ``dual``: the figures of the first constraint, for the common case of one."""
+
+    costs: np.ndarray
+    duals: np.ndarray
+
+    @property
+    def cost(self) -> float:
+        """Long-run average cost of the first constraint (the team's for a :class:`TeamSolution`)."""
+        return float(self.costs[0])
+
+    @property
+    def dual(self) -> float:
+        """Lagrange multiplier of the first constraint."""
+        return float(self.duals[0])
+
+
 @dataclass(eq=False)
-class CMDPSolution:
+class CMDPSolution(_FirstConstraint):
     """Optimal solution of a CMDP by the occupation-measure LP.
 
     :param reward: optimal long-run average reward
@@ -231,19 +248,9 @@ class CMDPSolution:
     duals: np.ndarray
     status: str
 
-    @property
-    def cost(self) -> float:
-        """Long-run average cost of the first constraint."""
-        return float(self.costs[0])
-
-    @property
-    def dual(self) -> float:
-        """Lagrange multiplier of the first constraint."""
-        return float(self.duals[0])
-
 
 @dataclass(eq=False)
-class TeamSolution:
+class TeamSolution(_FirstConstraint):
     """Optimal solution of independent agents that share team cost limits.
 
     :param reward: optimal team long-run average reward (sum over agents)
@@ -264,16 +271,6 @@ class TeamSolution:
     occupancies: list[np.ndarray]
     duals: np.ndarray
     status: str
-
-    @property
-    def cost(self) -> float:
-        """Team long-run average cost of the first constraint."""
-        return float(self.costs[0])
-
-    @property
-    def dual(self) -> float:
-        """Lagrange multiplier of the first team constraint."""
-        return float(self.duals[0])
 
 
 def _limits(cost_limit: float | Sequence[float] | None, n_constraints: int) -> np.ndarray | None:
