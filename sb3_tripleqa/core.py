@@ -336,7 +336,9 @@ def check_states(states, n_states, n_envs: int = -1, n_agents: int = -1) -> int:
     :param n_envs: E, and ``n_agents``: N; -1: read them from the shape
     """
     if n_envs < 0:
-        n_envs, n_agents = states.shape
+        n_envs = states.shape[0]
+    if n_agents < 0:
+        n_agents = states.shape[1]
     for e in range(n_envs):
         for i in range(n_agents):
             if states[e, i] < 0 or states[e, i] >= n_states[i]:
@@ -371,7 +373,10 @@ def select_actions(
     :return: 0, or ``ERR_STATE`` (and nothing written) when a state is outside its table
     """
     if n_envs < 0:
-        n_envs, n_agents = states.shape
+        n_envs = states.shape[0]
+    if n_agents < 0:
+        n_agents = states.shape[1]
+    if m < 0:
         m = virtual_queue.shape[0]
     if check_states(states, n_states, n_envs, n_agents) < 0:
         return ERR_STATE
@@ -465,7 +470,11 @@ def process_transitions(
         is changed.
     """
     if n_envs < 0:
-        n_envs, n_agents, m = agent_costs.shape
+        n_envs = agent_costs.shape[0]
+    if n_agents < 0:
+        n_agents = agent_costs.shape[1]
+    if m < 0:
+        m = agent_costs.shape[2]
     if validate:
         status = check_signals(agent_rewards, agent_costs, reward_bounds, cost_bounds)
         if status < 0:

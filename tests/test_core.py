@@ -508,3 +508,46 @@ def test_process_transitions_with_a_bad_signal_changes_nothing(rewards, costs, n
     assert t.process(hp_vector(frame_length=2), [0.5], [1, 0], [0, 1], rewards, costs, next_states) == code
     for name in t.names():
         np.testing.assert_array_equal(getattr(t, name), getattr(before, name), err_msg=name)
+
+
+# ------------------------------------------------------------------------------------ explicit sizes
+def test_each_size_argument_not_given_is_read_from_the_shapes():
+    states = np.array([[0, 999]], dtype=np.int64)  # agent 1's state is outside its table
+    n_states = np.array([100, 100], dtype=np.int64)
+    assert core.check_states(states, n_states) == core.ERR_STATE
+    assert core.check_states(states, n_states, 1) == core.ERR_STATE  # n_agents from the shape
+    assert core.check_states(states, n_states, -1, 2) == core.ERR_STATE
+    assert core.check_states(states[:, :1], n_states, 1, 1) == 0
+
+
+@pytest.mark.parametrize("sizes", [(), (1,), (-1, 1), (-1, -1, 2), (1, 1, 2)])
+def test_explicit_sizes_give_the_same_updates_as_the_shapes(sizes):
+    """A compiled driver passes (E, N, m) as constants; any subset of them must mean the same as none."""
+    hp = hp_vector(frame_length=3, tightness=0.1)
+    rho = np.array([0.2, 0.4])
+    steps = [(0, 1, 0.5, (0.25, 0.5), 1), (1, 0, 0.1, (1.0, 0.0), 0), (0, 1, 0.3, (0.75, 0.25), 0),
+             (0, 0, 0.9, (0.0, 1.0), 1)]  # fmt: skip
+
+    def run(size_args):
+        t = Tables(m=2)
+        t.z[:] = (0.5, 1.5)
+        for s, a, r, c, s2 in steps:
+            frames = core.process_transitions(
+                t.q, t.q_hat, t.v_hat, t.g, t.g_hat, t.w_hat, t.counts, t.z, t.acc, t.counters, t.stats, rho, hp,
+                t.n_states, t.n_actions, np.array([0.0, 1.0]), np.array([[0.0, 1.0], [0.0, 1.0]]), np.zeros(4),
+                np.array([[s]]), np.array([[a]]), np.array([[r]]), np.array([[c]]), np.array([[s2]]), True,
+                *size_args,
+            )  # fmt: skip
+            assert frames >= 0
+        actions = np.empty((1, 1), dtype=np.int64)
+        status = core.select_actions(t.q_hat, t.g_hat, t.n_states, t.n_actions, t.z, hp, np.array([[0]]),
+                                     np.array([[0.7]]), actions, *size_args)  # fmt: skip
+        assert status == 0
+        return t, int(actions[0, 0])
+
+    reference, action = run(())
+    other, other_action = run(sizes)
+    assert other_action == action
+    assert reference.counters[core.CNT_FRAME_INDEX] == 1  # a frame ended: Z moved, both constraints used
+    for name in reference.names():
+        np.testing.assert_array_equal(getattr(other, name), getattr(reference, name), err_msg=name)
