@@ -225,3 +225,36 @@ def test_eval_callback_on_the_compiled_loop(tmp_path):
     assert list(callback.evaluations_timesteps) == [1_000, 2_000, 3_000]
     assert np.load(tmp_path / "evaluations.npz")["timesteps"].tolist() == [1_000, 2_000, 3_000]
     assert callback.n_calls == 3_000
+
+
+class _SpoilRewards(BaseCallback):
+    """At its first call, writes NaN into the (writeable) reward table of the training env."""
+
+    compiled_period = 1_000
+
+    def _on_step(self):
+        if self.n_calls == self.compiled_period:
+            self.training_env.envs[0].unwrapped.reward_table[:] = np.nan
+        return True
+
+
+def test_a_tabular_table_changed_during_learn_is_checked_again():
+    P, R, C, limit = binding_cmdp()
+    R_full = np.repeat(R[:, :, None], P.shape[2], axis=2)  # an (S, A, S) table: the env keeps this array
+    model = TripleQA("TabularPolicy", TabularCMDPEnv(P, R_full, C), cost_limit=limit, seed=0, loop="compiled")
+    with pytest.raises(ValueError, match="Reward .*nan.* is not finite"):
+        model.learn(5_000, callback=_SpoilRewards())
+    # the spoiled step was not learned: the run stopped right after the callback, with finite tables
+    assert model.num_timesteps == 1_000
+    assert all(np.all(np.isfinite(table)) for table in model.policy.arrays())
+    assert model.constraint_figures()["timesteps"] == 1_000
+
+
+def test_each_size_has_its_own_compiled_code_and_cache_files():
+    from sb3_tripleqa.compiled import VIEW_AGENTS, WORLD_GRID, compiled_runner
+
+    one, two = compiled_runner(WORLD_GRID, VIEW_AGENTS, 1, 1, 1), compiled_runner(WORLD_GRID, VIEW_AGENTS, 2, 2, 1)
+    assert one is compiled_runner(WORLD_GRID, VIEW_AGENTS, 1, 1, 1)
+    assert one is not two
+    # processes compiling different sizes at once must not write one index file (numba's index has no lock)
+    assert one._cache._cache_file._index_name != two._cache._cache_file._index_name
