@@ -402,7 +402,8 @@ class TripleQA(BaseAlgorithm):
         Load a model saved by :meth:`save`: SB3's ``BaseAlgorithm.load``, with the same arguments.
 
         A file that is not a complete save (truncated, or without its data or parameters) raises a
-        ``ValueError`` naming the file; SB3 itself reports a missing part by a failed assertion.
+        ``ValueError`` naming the file; SB3 itself reports a missing part by a failed assertion (which
+        ``python -O`` strips: SB3 then fails later, with an error of its own).
 
         :return: the loaded model
         """

@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import importlib.metadata
 import json
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 from sb3_tripleqa import TripleQA
-from sb3_tripleqa.cli import main
+from sb3_tripleqa.cli import _algo_kwargs, build_parser, main
 
 
 def figure(text: str, pattern: str) -> float:
@@ -41,6 +43,7 @@ def test_train_prints_the_learned_figures_beside_the_lp_optimum_and_saves_the_mo
 def test_train_accepts_every_frame_end_mode(tmp_path, capsys, frame_end):
     save = tmp_path / "model"
     argv = ["train", "--steps", "3000", "--no-tensorboard", "--save", str(save), "--frame-end", frame_end]
+    assert _algo_kwargs(build_parser().parse_args(argv))["frame_end"] == frame_end  # passed on, even the default
     assert main(argv) == 0
     assert TripleQA.load(save.with_suffix(".zip")).frame_end == frame_end
     assert "loop: compiled" in capsys.readouterr().out
@@ -88,8 +91,13 @@ def test_reproduce_writes_json_markdown_and_curves(tmp_path, capsys):
     assert "wrote" in capsys.readouterr().out
 
 
-def test_the_module_runs_as_the_console_script():
-    done = subprocess.run(
-        [sys.executable, "-m", "sb3_tripleqa.cli", "solve", "--json"], capture_output=True, text=True, check=True
-    )
-    assert json.loads(done.stdout)["reward"] == pytest.approx(0.1372, abs=5e-5)
+def test_the_console_script_and_the_module_run_the_cli():
+    (script,) = [e for e in importlib.metadata.entry_points(group="console_scripts") if e.name == "sb3-tripleqa"]
+    assert script.load() is main
+    commands = [[sys.executable, "-m", "sb3_tripleqa.cli"]]
+    installed = Path(sys.executable).with_name("sb3-tripleqa")  # where pip puts the script of this environment
+    if installed.exists():
+        commands.append([str(installed)])
+    for command in commands:
+        done = subprocess.run([*command, "solve", "--json"], capture_output=True, text=True, check=True)
+        assert json.loads(done.stdout)["reward"] == pytest.approx(0.1372, abs=5e-5)

@@ -221,7 +221,7 @@ def test_corrupt_save_file_is_refused(tmp_path):
         {0, 10, len(data) // 2, len(data) - 22, len(data) - 1, *range(0, len(data), max(1, len(data) // 40))}
     ):
         bad.write_bytes(data[:n])
-        with pytest.raises(ValueError, match="zip|not a complete TripleQA save file"):
+        with pytest.raises(ValueError, match="wasn't a zip-file|is not a complete TripleQA save file: No data found"):
             TripleQA.load(bad)
     bad.write_bytes(b"this is not a model" * 50)
     with pytest.raises(ValueError, match="zip"):
