@@ -128,15 +128,30 @@ def find_compiled_world(vec_env: Any) -> tuple[CompiledWorld | None, str]:
         return None, f"{type(env).__name__} does not offer compiled dynamics (tripleqa_compiled_world)"
 
 
+@jit
+def _observe(world_state, view: int, n_world: int, n_learn: int, world_n_states: int, out) -> None:
+    """The learner's states of the world's state into ``out[0]``: each agent's, or the joint index."""
+    if view == VIEW_JOINT:
+        index = 0
+        radix = 1
+        for j in range(n_world):
+            index += world_state[j] * radix
+            radix *= world_n_states
+        out[0, 0] = index
+    else:
+        for j in range(n_learn):
+            out[0, j] = world_state[j]
+
+
 @functools.cache
 def compiled_runner(kind: int, view: int, n_world: int, n_learn: int, m: int) -> Callable:
     """
     The compiled loop for one kind of world, view and size: ``run_compiled(...)`` (below).
 
     Each combination is compiled once (and cached on disk): with the numbers of world agents, learner
-    agents and constraints as constants, the compiler unrolls the rule's loops over them (a single-agent
-    step takes 2.3 times less time than in a loop that reads them from the arrays' shapes; CTDE with 3
-    agents 1.6 times less). Each combination has a name of its own, hence its own files in numba's disk
+    agents and constraints as constants, the compiler unrolls the rule's loops over them (measured here:
+    a single-agent step about 2.4 times faster than in a loop that reads them from the arrays' shapes,
+    CTDE with 3 agents about 1.5 times). Each combination has a name of its own, hence its own files in numba's disk
     cache: processes compiling different combinations at once (parallel seeds) do not share an index.
 
     :param kind: ``WORLD_GRID`` or ``WORLD_TABULAR``
@@ -215,16 +230,7 @@ def compiled_runner(kind: int, view: int, n_world: int, n_learn: int, m: int) ->
         progress[2] = 0
         for t in range(n_steps):
             # observe
-            if view == VIEW_JOINT:
-                index = 0
-                radix = 1
-                for j in range(n_world):
-                    index += world_state[j] * radix
-                    radix *= world_n_states
-                states[0, 0] = index
-            else:
-                for j in range(n_learn):
-                    states[0, j] = world_state[j]
+            _observe(world_state, view, n_world, n_learn, world_n_states, states)
             # act
             for j in range(n_learn):
                 uniforms[0, j] = alg_rng.random()
@@ -286,16 +292,7 @@ def compiled_runner(kind: int, view: int, n_world: int, n_learn: int, m: int) ->
                     agent_costs[0, 0, k] = world_costs[k]
                 world_state[0] = s_next
             # learn
-            if view == VIEW_JOINT:
-                index = 0
-                radix = 1
-                for j in range(n_world):
-                    index += world_state[j] * radix
-                    radix *= world_n_states
-                next_states[0, 0] = index
-            else:
-                for j in range(n_learn):
-                    next_states[0, j] = world_state[j]
+            _observe(world_state, view, n_world, n_learn, world_n_states, next_states)
             status = core.process_transitions(
                 q,
                 q_hat,
