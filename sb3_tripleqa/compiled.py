@@ -7,6 +7,13 @@ An environment takes this path when it (or a wrapper around it) offers
 :class:`sb3_tripleqa.envs.TabularCMDPEnv`. The loop steps the environment's own state arrays and draws
 from the environment's own ``np_random`` generator exactly as its Python ``step()`` does, so with the
 same seed both paths produce the same trajectory.
+
+No Python object enters the compiled code: the learner's and the environment's generators (numpy's PCG64)
+are passed as their states (:mod:`sb3_tripleqa._pcg64`), which are written back into the generators after
+every run, also when the run ends in an error or a Ctrl-C. (numba's own support for Generator arguments
+runs Python code while unboxing them, which a Ctrl-C can make it dereference NULL, and leaks a reference
+at every call of code compiled without reference counting.) An environment whose ``np_random`` is another
+bit generator takes the per-step loop.
 """
 
 from __future__ import annotations
@@ -19,7 +26,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from sb3_tripleqa import core
+from sb3_tripleqa import _pcg64, core
 from sb3_tripleqa._jit import jit
 from sb3_tripleqa.envs.grid_world import GridWorldEnv
 from sb3_tripleqa.envs.tabular import TabularCMDPEnv, tabular_step
@@ -44,7 +51,7 @@ class CompiledWorld:
 
     :param kind: ``WORLD_GRID`` or ``WORLD_TABULAR``
     :param state: int64 (N_world,), the environment's live state (positions), mutated in place
-    :param rng: the environment's generator (``env.np_random``), advanced in place
+    :param rng: the environment's generator (``env.np_random``, a PCG64 generator), advanced by each run
     :param observe: returns the observation the Python env would return now (for ``_last_obs``)
     :param view: ``VIEW_AGENTS`` or ``VIEW_JOINT``
     :param n_states: states per world agent (for the joint encoding)
@@ -104,7 +111,14 @@ def find_compiled_world(vec_env: Any) -> tuple[CompiledWorld | None, str]:
         return None, f"the VecEnv is a {type(vec_env).__name__}, not a DummyVecEnv"
     if vec_env.num_envs != 1:
         return None, f"the compiled loop runs one environment, the VecEnv has {vec_env.num_envs}"
-    env = vec_env.envs[0]
+    world, reason = _compiled_world_of(vec_env.envs[0])
+    if world is not None and not _pcg64.is_pcg64(world.rng):
+        name = type(getattr(world.rng, "bit_generator", world.rng)).__name__
+        return None, f"the environment's np_random draws from {name}; the compiled loop draws from PCG64 only"
+    return world, reason
+
+
+def _compiled_world_of(env: gym.Env) -> tuple[CompiledWorld | None, str]:
     pure = _pure_wrappers()
     while True:
         if type(env) is GridWorldEnv:
@@ -180,12 +194,12 @@ def compiled_runner(kind: int, view: int, n_world: int, n_learn: int, m: int) ->
         reward_bounds,
         cost_bounds,
         work,
-        alg_rng,
+        alg_rng_state,
         n_steps: int,
         stop_at_frame_end: bool,
         progress,
         world_state,
-        env_rng,
+        env_rng_state,
         world_n_states: int,
         world_n_actions: int,
         slip_prob: float,
@@ -215,9 +229,11 @@ def compiled_runner(kind: int, view: int, n_world: int, n_learn: int, m: int) ->
         """
         Run up to ``n_steps`` steps of acting, stepping the world and learning.
 
-        Per step: one uniform per learner agent from ``alg_rng`` (as the per-step loop draws them), the
-        world's uniforms from ``env_rng`` (grid: one per world agent; tabular: one), then
-        :func:`core.select_actions` and :func:`core.process_transitions`.
+        Per step: one uniform per learner agent from the learner's generator (as the per-step loop draws
+        them), the world's uniforms from the environment's (grid: one per world agent; tabular: one), then
+        :func:`core.select_actions` and :func:`core.process_transitions`. The two generators are given as
+        their PCG64 states ``alg_rng_state`` and ``env_rng_state`` (:mod:`sb3_tripleqa._pcg64`), advanced in
+        place (one array for both when the learner and the environment share a generator).
 
         ``progress`` (int64 (3,)) receives the steps done, the frames ended and the status (0, or an
         error code of :func:`core.process_transitions` for the last step, which was then not learned).
@@ -233,7 +249,7 @@ def compiled_runner(kind: int, view: int, n_world: int, n_learn: int, m: int) ->
             _observe(world_state, view, n_world, n_learn, world_n_states, states)
             # act
             for j in range(n_learn):
-                uniforms[0, j] = alg_rng.random()
+                uniforms[0, j] = _pcg64.next_double(alg_rng_state)
             status = core.select_actions(
                 q_hat, g_hat, n_states, n_actions, virtual_queue, hp, states, uniforms, actions, 1, n_learn, m
             )
@@ -251,7 +267,7 @@ def compiled_runner(kind: int, view: int, n_world: int, n_learn: int, m: int) ->
             # step the world
             if kind == WORLD_GRID:
                 for j in range(n_world):
-                    env_uniforms[j] = env_rng.random()
+                    env_uniforms[j] = _pcg64.next_double(env_rng_state)
                 world_step(
                     world_state,
                     world_actions,
@@ -285,7 +301,13 @@ def compiled_runner(kind: int, view: int, n_world: int, n_learn: int, m: int) ->
                         agent_costs[0, j, 0] = world_costs[j]
             else:
                 s_next, reward = tabular_step(
-                    world_state[0], world_actions[0], env_rng.random(), cum_p, t_reward, t_cost, world_costs
+                    world_state[0],
+                    world_actions[0],
+                    _pcg64.next_double(env_rng_state),
+                    cum_p,
+                    t_reward,
+                    t_cost,
+                    world_costs,
                 )
                 agent_rewards[0, 0] = np.float32(reward)  # as a VecEnv delivers rewards
                 for k in range(m):
@@ -334,57 +356,109 @@ def compiled_runner(kind: int, view: int, n_world: int, n_learn: int, m: int) ->
     return jit(run_compiled)
 
 
-def world_runner(args: tuple, world: CompiledWorld) -> Callable[[np.random.Generator, int, bool, np.ndarray], None]:
+class WorldRunner:
     """
     The compiled loop bound to the learner's arguments ``args`` (see ``TripleQA._process_args``) and a
     world: ``run(alg_rng, n_steps, stop_at_frame_end, progress)`` calls :func:`compiled_runner`'s
     ``run_compiled``. The checks, the choice of compiled code and the scratch space are done once here,
     so that the many short runs between frame ends and log points cost little in Python.
+
+    :param args: the learner's arguments
+    :param world: the world
     """
-    n_learn, m, n_world = len(args[13]), len(args[7]), len(world.state)
-    if world.n_costs != m:
-        raise ValueError(f"the world has {world.n_costs} cost signal(s) and the learner {m} constraint(s)")
-    if world.scratch_rewards.shape != (1, n_learn) or world.scratch_costs.shape != (1, n_learn, m):
-        world.scratch_rewards = np.zeros((1, n_learn))
-        world.scratch_costs = np.zeros((1, n_learn, m))
-    run_compiled = compiled_runner(world.kind, world.view, n_world, n_learn, m)
-    world_args = (
-        world.state,
-        world.rng,
-        world.n_states,
-        world.n_actions,
-        world.slip_prob,
-        world.move,
-        world.arrival_reward,
-        world.arrival_cost,
-        world.goal_state,
-        world.start_states,
-        world.homes,
-        world.no_overlap,
-        world.cum_p,
-        world.reward,
-        world.cost,
-        np.empty((1, n_learn), dtype=np.int64),
-        np.empty((1, n_learn), dtype=np.int64),
-        np.empty((1, n_learn), dtype=np.int64),
-        np.empty((1, n_learn)),
-        world.scratch_rewards,
-        world.scratch_costs,
-        np.empty(n_world, dtype=np.int64),
-        np.empty(n_world, dtype=np.int64),
-        np.empty(n_world),
-        np.empty(n_world),
-        np.empty(max(n_world, m)),
-    )
-    # The grid world's arrays are copies made for the loop; a tabular world's are the env's own tables,
-    # which a callback could change between two runs: check those again each time.
-    valid_once = world_signals_valid(world, args[15], args[16], n_learn)
 
-    def run(alg_rng: np.random.Generator, n_steps: int, stop_at_frame_end: bool, progress: np.ndarray) -> None:
-        valid = valid_once if world.kind == WORLD_GRID else world_signals_valid(world, args[15], args[16], n_learn)
-        run_compiled(*args, alg_rng, n_steps, stop_at_frame_end, progress, *world_args, not valid)
+    def __init__(self, args: tuple, world: CompiledWorld) -> None:
+        n_learn, m, n_world = len(args[13]), len(args[7]), len(world.state)
+        if world.n_costs != m:
+            raise ValueError(f"the world has {world.n_costs} cost signal(s) and the learner {m} constraint(s)")
+        if world.scratch_rewards.shape != (1, n_learn) or world.scratch_costs.shape != (1, n_learn, m):
+            world.scratch_rewards = np.zeros((1, n_learn))
+            world.scratch_costs = np.zeros((1, n_learn, m))
+        self.world = world
+        self._args = args
+        self._run_compiled = compiled_runner(world.kind, world.view, n_world, n_learn, m)
+        self._alg_state = np.zeros(_pcg64.STATE_SIZE, dtype=np.uint64)
+        self._env_state = np.zeros(_pcg64.STATE_SIZE, dtype=np.uint64)
+        self._world_args = (
+            world.n_states,
+            world.n_actions,
+            world.slip_prob,
+            world.move,
+            world.arrival_reward,
+            world.arrival_cost,
+            world.goal_state,
+            world.start_states,
+            world.homes,
+            world.no_overlap,
+            world.cum_p,
+            world.reward,
+            world.cost,
+            np.zeros((1, n_learn), dtype=np.int64),
+            np.zeros((1, n_learn), dtype=np.int64),
+            np.zeros((1, n_learn), dtype=np.int64),
+            np.zeros((1, n_learn)),
+            world.scratch_rewards,
+            world.scratch_costs,
+            np.zeros(n_world, dtype=np.int64),
+            np.zeros(n_world, dtype=np.int64),
+            np.zeros(n_world),
+            np.zeros(n_world),
+            np.zeros(max(n_world, m)),
+        )
+        # The grid world's arrays are copies made for the loop; a tabular world's are the env's own tables,
+        # which a callback could change between two runs: check those again each time.
+        self._valid_once = world_signals_valid(world, args[15], args[16], n_learn)
 
-    return run
+    def __call__(
+        self, alg_rng: np.random.Generator, n_steps: int, stop_at_frame_end: bool, progress: np.ndarray
+    ) -> None:
+        """
+        Run up to ``n_steps`` steps (see :func:`compiled_runner`), drawing from the learner's generator
+        ``alg_rng`` and the world's; both are advanced by the steps run, also when the run is interrupted.
+        """
+        world, args = self.world, self._args
+        if not _pcg64.is_pcg64(alg_rng):
+            raise ValueError(f"the compiled loop draws from PCG64 generators only; the learner's is {alg_rng!r}")
+        if world.kind == WORLD_GRID:
+            valid = self._valid_once
+        else:
+            valid = world_signals_valid(world, args[15], args[16], len(args[13]))
+        shared = world.rng.bit_generator is alg_rng.bit_generator
+        alg_state = self._alg_state
+        env_state = alg_state if shared else self._env_state
+        alg_full = _pcg64.read_state(alg_rng, alg_state)
+        env_full = alg_full if shared else _pcg64.read_state(world.rng, env_state)
+
+        def write_back() -> None:
+            _pcg64.write_state(alg_rng, alg_state, alg_full)
+            if not shared:
+                _pcg64.write_state(world.rng, env_state, env_full)
+
+        try:
+            self._run_compiled(
+                *args,
+                alg_state,
+                n_steps,
+                stop_at_frame_end,
+                progress,
+                world.state,
+                env_state,
+                *self._world_args,
+                not valid,
+            )
+        finally:
+            # Written here, not in a helper: an interrupt can land at the entry of any Python function,
+            # and one landing in write_back must leave it done.
+            try:
+                write_back()
+            except BaseException:
+                write_back()
+                raise
+
+
+def world_runner(args: tuple, world: CompiledWorld) -> WorldRunner:
+    """The compiled loop bound to the learner's arguments and a world: a :class:`WorldRunner`."""
+    return WorldRunner(args, world)
 
 
 def world_signals_valid(world: CompiledWorld, reward_bounds: np.ndarray, cost_bounds: np.ndarray, n_learn: int) -> bool:

@@ -486,6 +486,12 @@ class TripleQA(BaseAlgorithm):
         run = world_runner(self._process_args(), world)
         progress = np.zeros(3, dtype=np.int64)
         next_log = (self.num_timesteps // log_interval + 1) * log_interval
+        base = self.num_timesteps
+
+        def account() -> None:  # the steps that were learned (idempotent)
+            self.num_timesteps = base + int(progress[0])
+            self._last_obs = world.observe()
+
         callback.on_rollout_start()
         try:
             while self.num_timesteps < total_timesteps:
@@ -495,9 +501,12 @@ class TripleQA(BaseAlgorithm):
                 try:
                     run(self._rng, target - base, True, progress)
                 finally:
-                    # also after an interrupt: account for the steps that were learned
-                    self.num_timesteps = base + int(progress[0])
-                    self._last_obs = world.observe()
+                    # also after an interrupt, and to its end if an interrupt lands in it
+                    try:
+                        account()
+                    except BaseException:
+                        account()
+                        raise
                     if int(progress[0]) > 0:
                         advance_callbacks(callback, int(progress[0]), self.num_timesteps)
                 if progress[2] < 0:

@@ -5,6 +5,7 @@ runs, callback periods, log points) changes nothing; and it steps aside (or refu
 
 from __future__ import annotations
 
+import copy
 import itertools
 
 import gymnasium as gym
@@ -258,3 +259,50 @@ def test_each_size_has_its_own_compiled_code_and_cache_files():
     assert one is not two
     # processes compiling different sizes at once must not write one index file (numba's index has no lock)
     assert one._cache._cache_file._index_name != two._cache._cache_file._index_name
+
+
+# ============================================================================ generators
+
+
+@pytest.mark.parametrize("bit_generator", [np.random.MT19937, np.random.PCG64DXSM])
+def test_an_env_generator_other_than_pcg64_takes_the_per_step_loop(bit_generator):
+    model = TripleQA("TabularPolicy", GridWorldEnv(), seed=0)
+    model.learn(100)
+    assert model.last_loop == "compiled"
+    env = _base_env(model)
+    env.np_random = np.random.Generator(bit_generator(0))  # after reset, which would seed a PCG64 again
+    twin = copy.deepcopy(env.np_random)
+    model.learn(500, reset_num_timesteps=False)
+    assert model.last_loop == "per-step" and f"{bit_generator.__name__}; " in model.last_loop_reason
+    twin.random(500)  # one uniform per step, drawn from the env's generator
+    assert env.np_random.random() == twin.random() and model.num_timesteps == 600
+    model.loop = "compiled"
+    with pytest.raises(ValueError, match=f"{bit_generator.__name__}.*PCG64 only"):
+        model.learn(500, reset_num_timesteps=False)
+    assert model.policy.counters[core.CNT_STEPS] == 600
+
+
+def test_the_generators_are_handed_back_advanced_after_every_run():
+    """Between two runs the Python generators hold the states the compiled loop left (a callback sees them)."""
+
+    class Peek(_Periodic):
+        def _on_step(self):
+            env = self.training_env.envs[0].unwrapped
+            self.seen.append((self.model._rng.bit_generator.state, env.np_random.bit_generator.state))
+            return True
+
+    callbacks = {loop: Peek(1_000) for loop in ("per-step", "compiled")}
+    for loop, callback in callbacks.items():
+        TripleQA("TabularPolicy", GridWorldEnv(), seed=3, loop=loop, **GRID).learn(5_000, callback=callback)
+    assert len(callbacks["per-step"].seen) == 5_000  # called at every step there
+    assert callbacks["compiled"].seen == callbacks["per-step"].seen[999::1_000]
+
+
+def test_a_generator_shared_by_the_learner_and_the_env_is_one_stream():
+    models = {}
+    for loop in ("per-step", "compiled"):
+        model = TripleQA("TabularPolicy", GridWorldEnv(), seed=3, loop=loop, **GRID)
+        model.get_env().envs[0].np_random = model._rng
+        model.learn(5_000)
+        models[loop] = model
+    assert_same_run(models["per-step"], models["compiled"])
