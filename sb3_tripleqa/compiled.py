@@ -59,6 +59,9 @@ class CompiledWorld:
     :param slip_prob: and the fields below: the world's dynamics, the grid world's (``move`` ...
         ``homes``) or the tabular CMDP's (``cum_p``, ``reward``, ``cost``), as :func:`compiled_runner`'s loop
         reads them
+    :param step_signals: the reward and the ``info`` that the Python env's ``step()`` returns, from the
+        world's rewards and costs of a step (float64 ``(N_world,)`` and ``(max(N_world, m),)``), for the
+        step locals of callbacks; default: the single-agent envs' (``{"cost": ...}``)
     """
 
     kind: int
@@ -79,6 +82,7 @@ class CompiledWorld:
     cum_p: np.ndarray = field(default_factory=lambda: np.ones((1, 1, 1)))
     reward: np.ndarray = field(default_factory=lambda: np.zeros((1, 1, 1)))
     cost: np.ndarray = field(default_factory=lambda: np.zeros((1, 1, 1, 1)))
+    step_signals: Callable[[np.ndarray, np.ndarray], tuple[float, dict[str, Any]]] | None = None
     #: The last step's learner signals (scratch space of :func:`world_runner`), for error messages.
     scratch_rewards: np.ndarray = field(default_factory=lambda: np.zeros(0))
     scratch_costs: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -309,6 +313,7 @@ def compiled_runner(kind: int, view: int, n_world: int, n_learn: int, m: int) ->
                     t_cost,
                     world_costs,
                 )
+                world_rewards[0] = reward
                 agent_rewards[0, 0] = np.float32(reward)  # as a VecEnv delivers rewards
                 for k in range(m):
                     agent_costs[0, 0, k] = world_costs[k]
@@ -365,9 +370,10 @@ class WorldRunner:
 
     :param args: the learner's arguments
     :param world: the world
+    :param action_shape: the shape of one action of the environment's action space (``()`` for ``Discrete``)
     """
 
-    def __init__(self, args: tuple, world: CompiledWorld) -> None:
+    def __init__(self, args: tuple, world: CompiledWorld, action_shape: tuple[int, ...] = ()) -> None:
         n_learn, m, n_world = len(args[13]), len(args[7]), len(world.state)
         if world.n_costs != m:
             raise ValueError(f"the world has {world.n_costs} cost signal(s) and the learner {m} constraint(s)")
@@ -376,7 +382,11 @@ class WorldRunner:
             world.scratch_costs = np.zeros((1, n_learn, m))
         self.world = world
         self._args = args
+        self._action_shape = action_shape
         self._run_compiled = compiled_runner(world.kind, world.view, n_world, n_learn, m)
+        self._actions = np.zeros((1, n_learn), dtype=np.int64)
+        self._world_rewards = np.zeros(n_world)
+        self._world_costs = np.zeros(max(n_world, m))
         self._alg_state = np.zeros(_pcg64.STATE_SIZE, dtype=np.uint64)
         self._env_state = np.zeros(_pcg64.STATE_SIZE, dtype=np.uint64)
         self._world_args = (
@@ -395,15 +405,15 @@ class WorldRunner:
             world.cost,
             np.zeros((1, n_learn), dtype=np.int64),
             np.zeros((1, n_learn), dtype=np.int64),
-            np.zeros((1, n_learn), dtype=np.int64),
+            self._actions,
             np.zeros((1, n_learn)),
             world.scratch_rewards,
             world.scratch_costs,
             np.zeros(n_world, dtype=np.int64),
             np.zeros(n_world, dtype=np.int64),
             np.zeros(n_world),
-            np.zeros(n_world),
-            np.zeros(max(n_world, m)),
+            self._world_rewards,
+            self._world_costs,
         )
         # The grid world's arrays are copies made for the loop; a tabular world's are the env's own tables,
         # which a callback could change between two runs: check those again each time.
@@ -455,10 +465,32 @@ class WorldRunner:
                 write_back()
                 raise
 
+    def step_locals(self) -> dict[str, Any]:
+        """
+        The step locals of the last step run, as the per-step loop gives them to callbacks (SB3's names
+        and the VecEnv's shapes): ``new_obs``, ``rewards``, ``dones``, ``infos`` and ``actions``. (A run
+        that stopped at a step it refused to learn, for a signal outside the bounds, leaves that step's.)
+        """
+        signals = self.world.step_signals or _single_agent_signals
+        reward, info = signals(self._world_rewards, self._world_costs)
+        info["TimeLimit.truncated"] = False  # as SB3's DummyVecEnv adds it
+        return {
+            "new_obs": self.world.observe(),
+            "rewards": np.array([reward], dtype=np.float32),
+            "dones": np.zeros(1, dtype=bool),
+            "infos": [info],
+            "actions": self._actions.reshape(1, *self._action_shape).copy(),
+        }
 
-def world_runner(args: tuple, world: CompiledWorld) -> WorldRunner:
+
+def world_runner(args: tuple, world: CompiledWorld, action_shape: tuple[int, ...] = ()) -> WorldRunner:
     """The compiled loop bound to the learner's arguments and a world: a :class:`WorldRunner`."""
-    return WorldRunner(args, world)
+    return WorldRunner(args, world, action_shape)
+
+
+def _single_agent_signals(rewards: np.ndarray, costs: np.ndarray) -> tuple[float, dict[str, Any]]:
+    """A single-agent world's reward and ``info`` of a step (``GridWorldEnv``, one cost)."""
+    return float(rewards[0]), {"cost": float(costs[0])}
 
 
 def world_signals_valid(world: CompiledWorld, reward_bounds: np.ndarray, cost_bounds: np.ndarray, n_learn: int) -> bool:
@@ -483,15 +515,25 @@ def world_signals_valid(world: CompiledWorld, reward_bounds: np.ndarray, cost_bo
     return True
 
 
-def grid_world(env: Any, view: int = VIEW_AGENTS, observe: Callable[[], Any] | None = None) -> CompiledWorld:
+def grid_world(
+    env: Any,
+    view: int = VIEW_AGENTS,
+    observe: Callable[[], Any] | None = None,
+    step_signals: Callable[[np.ndarray, np.ndarray], tuple[float, dict[str, Any]]] | None = None,
+) -> CompiledWorld:
     """
     The compiled description of a grid-world environment (single or multi-agent).
 
     :param env: an environment with ``grid_map``, ``positions``, ``homes``, ``no_overlap`` and ``np_random``
     :param view: how the learner sees the agents
     :param observe: the observation of the Python environment now; default: a copy of the positions
+    :param step_signals: see :class:`CompiledWorld`; default: for a multi-agent env (one with
+        ``possible_agents``) the team reward and info of :class:`sb3_tripleqa.wrappers.PerAgentWrapper` and
+        :class:`sb3_tripleqa.wrappers.JointSpaceWrapper`, else the single agent's
     """
     grid = env.grid_map
+    if step_signals is None and hasattr(env, "possible_agents"):
+        step_signals = functools.partial(_team_signals, list(env.possible_agents))
     return CompiledWorld(
         kind=WORLD_GRID,
         state=env.positions,
@@ -508,7 +550,26 @@ def grid_world(env: Any, view: int = VIEW_AGENTS, observe: Callable[[], Any] | N
         arrival_cost=np.array(grid.arrival_cost, dtype=np.float64),
         start_states=np.array(grid.start_states, dtype=np.int64),
         homes=np.array(env.homes, dtype=np.int64),
+        step_signals=step_signals,
     )
+
+
+def _team_signals(agents: list[Any], rewards: np.ndarray, costs: np.ndarray) -> tuple[float, dict[str, Any]]:
+    """A multi-agent grid world's team reward and ``info`` of a step, as the ParallelEnv wrappers give them."""
+    from sb3_tripleqa.tripleqa import AGENT_COSTS_KEY, AGENT_REWARDS_KEY
+    from sb3_tripleqa.wrappers import AGENT_INFOS_KEY
+
+    n = len(agents)
+    team_reward = team_cost = 0.0
+    for r, c in zip(rewards[:n].tolist(), costs[:n].tolist(), strict=True):  # in agent order, as the wrappers sum
+        team_reward += r
+        team_cost += c
+    return team_reward, {
+        "cost": team_cost,
+        AGENT_REWARDS_KEY: rewards[:n].copy(),
+        AGENT_COSTS_KEY: costs[:n].copy(),
+        AGENT_INFOS_KEY: {agent: {"cost": float(costs[i])} for i, agent in enumerate(agents)},
+    }
 
 
 def tabular_world(env: TabularCMDPEnv) -> CompiledWorld:
@@ -523,7 +584,13 @@ def tabular_world(env: TabularCMDPEnv) -> CompiledWorld:
         cum_p=env.cum_p,
         reward=env.reward_table,
         cost=env.cost_table,
+        step_signals=functools.partial(_tabular_signals, int(env.cost_table.shape[0])),
     )
+
+
+def _tabular_signals(m: int, rewards: np.ndarray, costs: np.ndarray) -> tuple[float, dict[str, Any]]:
+    """A tabular CMDP's reward and ``info`` of a step, as :meth:`TabularCMDPEnv.step` gives them."""
+    return float(rewards[0]), {"cost": float(costs[0]) if m == 1 else costs[:m].copy()}
 
 
 # ---------------------------------------------------------------------------------------- callbacks
@@ -532,7 +599,9 @@ def tabular_world(env: TabularCMDPEnv) -> CompiledWorld:
 # EvalCallback (eval_freq), the progress bar, sb3-tripleqa's own ConstraintLoggerCallback, and any
 # callback with a `compiled_period` attribute. Between two of its calls, n_calls advances as if it
 # had been called at every step, so that `callback.n_calls == model.num_timesteps` holds as on the
-# per-step loop.
+# per-step loop. When it is called, its locals hold the step locals of the last step, as the per-step
+# loop gives them (`new_obs`, `rewards`, `dones`, `infos`, `actions`, shaped as the VecEnv's);
+# the other steps' are not kept. Nothing is set on the callbacks but what SB3's protocol sets.
 
 _NEVER = 2**62
 
@@ -587,36 +656,47 @@ def steps_to_next_call(callback: Any) -> int:
     return steps
 
 
-def advance_callbacks(callback: Any, done: int, num_timesteps: int) -> None:
-    """Account for ``done`` steps of the compiled loop: advance ``n_calls``, call what is due."""
+def advance_callbacks(
+    callback: Any, done: int, num_timesteps: int, step_locals: Callable[[], dict[str, Any]] | None = None
+) -> bool:
+    """
+    Account for ``done`` steps of the compiled loop: advance ``n_calls``, call what is due.
+
+    :param callback: the callback (a ``CallbackList`` of leaves, or one)
+    :param done: the steps run
+    :param num_timesteps: the model's ``num_timesteps`` after them
+    :param step_locals: the last step's locals (e.g. :meth:`WorldRunner.step_locals`), given to each
+        callback called (``update_locals``) before it is called
+    :return: whether every callback called asked to continue
+    """
+    return _advance(callback, done, num_timesteps, functools.cache(step_locals or dict))
+
+
+def _advance(callback: Any, done: int, num_timesteps: int, step_locals: Callable[[], dict[str, Any]]) -> bool:
     from stable_baselines3.common.callbacks import CallbackList, ProgressBarCallback
 
     if isinstance(callback, CallbackList):
         callback.n_calls += done
         callback.num_timesteps = num_timesteps
         children = list(callback.callbacks)
+        go_on = True
         for index, child in enumerate(children):
             try:
-                advance_callbacks(child, done, num_timesteps)
+                go_on = _advance(child, done, num_timesteps, step_locals) and go_on
             except BaseException:
                 for later in children[index + 1 :]:  # an interrupt in one callback: the others still count
                     for leaf in _leaves(later):
                         leaf.n_calls += done
                         leaf.num_timesteps = num_timesteps
                 raise
-        return
-    callback.tripleqa_continue = True
+        return go_on
     period = _period(callback)
     if isinstance(callback, ProgressBarCallback):
         callback.pbar.update(done)
     if period and (callback.n_calls + done) % period == 0:
         callback.n_calls += done - 1
-        callback.tripleqa_continue = bool(callback.on_step())  # increments n_calls, sets num_timesteps
-    else:
-        callback.n_calls += done
-        callback.num_timesteps = num_timesteps
-
-
-def callback_result(callback: Any) -> bool:
-    """Whether every callback called by the last :func:`advance_callbacks` asked to continue."""
-    return all(getattr(leaf, "tripleqa_continue", True) for leaf in _leaves(callback))
+        callback.update_locals(step_locals())
+        return bool(callback.on_step())  # increments n_calls, sets num_timesteps
+    callback.n_calls += done
+    callback.num_timesteps = num_timesteps
+    return True

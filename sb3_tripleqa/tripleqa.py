@@ -26,7 +26,6 @@ from sb3_tripleqa import core
 from sb3_tripleqa.compiled import (
     CompiledWorld,
     advance_callbacks,
-    callback_result,
     compiled_callback_reason,
     find_compiled_world,
     steps_to_next_call,
@@ -483,7 +482,7 @@ class TripleQA(BaseAlgorithm):
     def _run_compiled(
         self, world: CompiledWorld, total_timesteps: int, callback: BaseCallback, log_interval: int
     ) -> None:
-        run = world_runner(self._process_args(), world)
+        run = world_runner(self._process_args(), world, self.action_space.shape)
         progress = np.zeros(3, dtype=np.int64)
         next_log = (self.num_timesteps // log_interval + 1) * log_interval
         base = self.num_timesteps
@@ -498,6 +497,7 @@ class TripleQA(BaseAlgorithm):
                 target = min(total_timesteps, next_log, self.num_timesteps + steps_to_next_call(callback))
                 base = self.num_timesteps
                 progress[:] = 0
+                go_on = True
                 try:
                     run(self._rng, target - base, True, progress)
                 finally:
@@ -508,12 +508,12 @@ class TripleQA(BaseAlgorithm):
                         account()
                         raise
                     if int(progress[0]) > 0:
-                        advance_callbacks(callback, int(progress[0]), self.num_timesteps)
+                        go_on = advance_callbacks(callback, int(progress[0]), self.num_timesteps, run.step_locals)
                 if progress[2] < 0:
                     raise self._signal_error(
                         int(progress[2]), world.scratch_rewards, world.scratch_costs, self._last_obs
                     )
-                if not callback_result(callback):
+                if not go_on:
                     break
                 self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
                 if progress[1] or self.num_timesteps >= next_log:

@@ -306,3 +306,79 @@ def test_a_generator_shared_by_the_learner_and_the_env_is_one_stream():
         model.learn(5_000)
         models[loop] = model
     assert_same_run(models["per-step"], models["compiled"])
+
+
+# ============================================================================ step locals of callbacks
+
+STEP_LOCALS = ("new_obs", "rewards", "dones", "infos", "actions")
+
+
+class _RecordLocals(_Periodic):
+    def _on_step(self):
+        if self.n_calls % self.compiled_period == 0:
+            self.seen.append({key: copy.deepcopy(self.locals[key]) for key in STEP_LOCALS})
+        return True
+
+
+def _assert_same_locals(a, b):
+    assert a.keys() == b.keys()
+    for key in a:
+        x, y = a[key], b[key]
+        assert type(x) is type(y), key
+        if isinstance(x, np.ndarray):
+            assert (x.dtype, x.shape) == (y.dtype, y.shape), key
+            np.testing.assert_array_equal(x, y, err_msg=key)
+        else:  # infos: a list of one dict per env
+            assert [sorted(info) for info in x] == [sorted(info) for info in y]
+            for info_x, info_y in zip(x, y, strict=True):
+                for name in info_x:
+                    assert type(info_x[name]) is type(info_y[name]), name
+                    np.testing.assert_equal(info_x[name], info_y[name], err_msg=name)
+
+
+def _multi_agent(wrapper):
+    from sb3_tripleqa.envs import MultiGridWorldEnv
+
+    def make():
+        return wrapper(MultiGridWorldEnv(n_agents=2))
+
+    return make
+
+
+def _step_locals_cases():
+    from sb3_tripleqa.wrappers import JointSpaceWrapper, PerAgentWrapper
+
+    P, R, C, limit = binding_cmdp()
+    return {
+        "grid": ("TabularPolicy", GridWorldEnv, GRID),
+        "tabular": ("TabularPolicy", lambda: TabularCMDPEnv(P, R, C), dict(cost_limit=limit, frame_length=3_000)),
+        "two costs": ("TabularPolicy", two_cost_env, dict(cost_limit=[0.3, 0.05], frame_length=2_000)),
+        "ctde": ("MultiAgentTabularPolicy", _multi_agent(PerAgentWrapper), dict(cost_limit=0.3, frame_length=2_000)),
+        "joint": (
+            "TabularPolicy",
+            _multi_agent(JointSpaceWrapper),
+            dict(cost_limit=0.3, reward_bounds=(0, 2), cost_bounds=(0, 2), frame_length=2_000),
+        ),
+    }
+
+
+@pytest.mark.parametrize("case", list(_step_locals_cases()))
+def test_callbacks_get_the_step_locals_of_the_per_step_loop(case):
+    policy, make_env, kwargs = _step_locals_cases()[case]
+    seen = {}
+    for loop in ("per-step", "compiled"):
+        callback = _RecordLocals(331)
+        model = TripleQA(policy, make_env(), seed=2, loop=loop, **kwargs)
+        model.learn(3_000, callback=callback)
+        assert model.last_loop == loop
+        seen[loop] = callback.seen
+    assert len(seen["compiled"]) == 3_000 // 331
+    for per_step, compiled in zip(seen["per-step"], seen["compiled"], strict=True):
+        _assert_same_locals(per_step, compiled)
+
+
+def test_callbacks_carry_no_attributes_of_the_loop():
+    callback = _Periodic(500)
+    before = set(vars(callback))
+    TripleQA("TabularPolicy", GridWorldEnv(), seed=0, loop="compiled").learn(2_000, callback=callback)
+    assert set(vars(callback)) - before <= {"model", "training_env", "logger", "locals", "globals", "parent"}
