@@ -149,7 +149,7 @@ def test_a_hundred_thousand_entries_hold_memory_and_references_flat():
     assert model.last_loop == "compiled" and callback.n_calls == 105_000
     assert int(model.policy.counters[core.CNT_STEPS]) == model.num_timesteps == 105_000
     assert [sys.getrefcount(g) for g in generators] == references
-    assert grown < 8 * 2**20, f"resident memory grew by {grown / 2**20:.1f} MiB over 100k entries"
+    assert grown < 4 * 2**20, f"resident memory grew by {grown / 2**20:.1f} MiB over 100k entries"
     # and nothing the Python allocator holds grows either
     tracemalloc.start()
     try:
