@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import math
+import numbers
 import pathlib
 import sys
 import time
@@ -40,6 +41,63 @@ SelfTripleQA = TypeVar("SelfTripleQA", bound="TripleQA")
 AGENT_REWARDS_KEY = "agent_rewards"
 AGENT_COSTS_KEY = "agent_costs"
 
+#: Step counts (``total_timesteps``, ``total_steps``, ``frame_length``) stay below 2**53, the range in which
+#: float64 (the frame length in the hyperparameter vector, the sums of the figures) counts every step exactly.
+MAX_STEPS = 2**53
+
+
+def _bound_text(bound: int) -> str:
+    return f"2**{bound.bit_length() - 1}" if bound > 1024 and bound & (bound - 1) == 0 else str(bound)
+
+
+def _check_integer(value: Any, name: str, low: int = 1, high: int = MAX_STEPS) -> int:
+    """
+    ``value`` as an ``int``: a Python or numpy integer, or a float with an integral value (``1e6``, as in
+    ``learn(1e6)``).
+
+    :param value: the value given by the user
+    :param name: the parameter's name, for the error message
+    :param low: the smallest valid value
+    :param high: the first invalid value above the range
+    :return: the value as an ``int``
+    :raises TypeError: for anything that is not a number (a string, ``None``, a bool)
+    :raises ValueError: for NaN, inf, a fractional value, or a value outside ``low <= value < high``
+    """
+    rule = f"an integer with {low} <= {name} < {_bound_text(high)}"
+    if isinstance(value, numbers.Integral) and not isinstance(value, bool):
+        number = int(value)
+    elif isinstance(value, numbers.Real) and not isinstance(value, bool):
+        real = float(value)
+        if not (math.isfinite(real) and real.is_integer()):
+            raise ValueError(f"{name} must be {rule}, got {value!r}")
+        number = int(real)
+    else:
+        raise TypeError(f"{name} must be {rule}, got {value!r} of type {type(value).__name__}")
+    if not low <= number < high:
+        raise ValueError(f"{name} must be {rule}, got {value!r}")
+    return number
+
+
+def _check_real(value: Any, name: str, rule: str = "", valid: Any = None) -> float:
+    """
+    ``value`` as a finite ``float``.
+
+    :param value: the value given by the user
+    :param name: the parameter's name, for the error message
+    :param rule: the valid range, for the error message (e.g. ``"> 0"``)
+    :param valid: a predicate on the float that the value must satisfy; ``None``: any finite value
+    :return: the value as a ``float``
+    :raises TypeError: for anything that is not a real number
+    :raises ValueError: for NaN, inf, or a value outside the range
+    """
+    what = f"a finite number {rule}".rstrip()
+    if not isinstance(value, numbers.Real) or isinstance(value, bool):
+        raise TypeError(f"{name} must be {what}, got {value!r} of type {type(value).__name__}")
+    real = float(value)
+    if not math.isfinite(real) or (valid is not None and not valid(real)):
+        raise ValueError(f"{name} must be {what}, got {value!r}")
+    return real
+
 
 def _pairs(bounds: Sequence[float] | Sequence[Sequence[float]], count: int, name: str) -> np.ndarray:
     arr = np.asarray(bounds, dtype=np.float64)
@@ -50,6 +108,16 @@ def _pairs(bounds: Sequence[float] | Sequence[Sequence[float]], count: int, name
     if not np.all(np.isfinite(arr)) or np.any(arr[:, 1] <= arr[:, 0]):
         raise ValueError(f"{name} must be finite (low, high) pairs with low < high, got {bounds!r}")
     return arr
+
+
+def _check_seed(seed: Any) -> int | None:
+    """A seed as SB3 and numpy take it: ``None`` or an ``int`` in [0, 2**32) (numpy integers are fine)."""
+    if seed is None:
+        return None
+    try:
+        return _check_integer(seed, "seed", 0, 2**32)
+    except (TypeError, ValueError) as error:
+        raise type(error)(f"{error} (or None for an unseeded run)") from None
 
 
 class TripleQA(BaseAlgorithm):
@@ -116,7 +184,7 @@ class TripleQA(BaseAlgorithm):
     :param stats_window_size: Window size for the rollout logging (episodes, when the env has any)
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param verbose: Verbosity level: 0 for no output, 1 for info messages, 2 for debug messages
-    :param seed: Seed for the pseudo random generators
+    :param seed: Seed for the pseudo random generators: ``None`` or an integer in [0, 2**32)
     :param device: Only ``"cpu"`` (or ``"auto"``, which means the CPU): the tables are numpy-backed
     :param monitor_wrapper: Wrap the env in a ``Monitor`` (off by default: a continuing task has no
         episodes, and ``Monitor`` would keep every reward of an unending episode in memory)
@@ -163,6 +231,7 @@ class TripleQA(BaseAlgorithm):
     ) -> None:
         if str(device) not in ("cpu", "auto"):
             raise ValueError(f"TripleQA keeps its tables on the CPU; got device={device!r}. Use device='cpu'.")
+        seed = _check_seed(seed)
         if isinstance(env, str):
             env = gym.make(env)  # SB3 would ask for render_mode="rgb_array", which tabular envs need not have
         super().__init__(
@@ -179,31 +248,9 @@ class TripleQA(BaseAlgorithm):
             seed=seed,
             supported_action_spaces=None,  # the policy checks the spaces, with a message that names the wrappers
         )
-        limits = np.atleast_1d(np.asarray(cost_limit, dtype=np.float64))
-        if limits.ndim != 1 or not np.all(np.isfinite(limits)):
-            raise ValueError(f"cost_limit must be a finite float or a sequence of them, got {cost_limit!r}")
-        self.cost_limit = limits
-        self.n_constraints = len(limits)
-        self.reward_bounds = _pairs(reward_bounds, 1, "reward_bounds")[0]
-        self.cost_bounds = _pairs(cost_bounds, self.n_constraints, "cost_bounds")
-        team = self.team_size
-        if np.any(limits < team * self.cost_bounds[:, 0]) or np.any(limits > team * self.cost_bounds[:, 1]):
-            what = "cost_bounds" if team == 1 else f"{team} × cost_bounds (a team limit is a sum over agents)"
-            raise ValueError(f"cost_limit {cost_limit!r} is outside {what} {(team * self.cost_bounds).tolist()}.")
-        if frame_end not in core.FRAME_END_MODES:
-            raise ValueError(f"frame_end must be one of {sorted(core.FRAME_END_MODES)}, got {frame_end!r}")
-        if acceptance not in core.ACCEPTANCE_RULES:
-            raise ValueError(f"acceptance must be one of {sorted(core.ACCEPTANCE_RULES)}, got {acceptance!r}")
-        if credit not in core.CREDIT_MODES:
-            raise ValueError(f"credit must be one of {sorted(core.CREDIT_MODES)}, got {credit!r}")
-        if not 0.0 <= exploration <= 1.0:
-            raise ValueError(f"exploration must be a probability, got {exploration}")
-        if loop not in ("auto", "compiled", "per-step"):
-            raise ValueError(f"loop must be 'auto', 'compiled' or 'per-step', got {loop!r}")
-        if isinstance(tightness, str) and tightness != "theory":
-            raise ValueError(f"tightness must be a float or 'theory', got {tightness!r}")
-        if bonus_scale < 0 or frame_bonus < 0:
-            raise ValueError("bonus_scale and frame_bonus must be non-negative")
+        self.cost_limit = cost_limit
+        self.reward_bounds = reward_bounds
+        self.cost_bounds = cost_bounds
         self.total_steps = total_steps
         self.horizon = horizon
         self.eta = eta
@@ -211,26 +258,96 @@ class TripleQA(BaseAlgorithm):
         self.iota = iota
         self.frame_length = frame_length
         self.initial_value = initial_value
-        self.bonus_scale = float(bonus_scale)
+        self.bonus_scale = bonus_scale
         self.tightness = tightness
-        self.exploration = float(exploration)
+        self.exploration = exploration
         self.frame_end = frame_end
-        self.frame_bonus = float(frame_bonus)
+        self.frame_bonus = frame_bonus
         self.acceptance = acceptance
         self.credit = credit
         self.cost_key = cost_key
         self.loop = loop
+        #: Whether the schedule (H, η, χ, ι, frame length) has been fixed by a first ``learn()``.
+        self.schedule_fixed = False
+        self._check_settings()
         #: The loop the last ``learn()`` ran on (``"compiled"`` or ``"per-step"``) and why.
         self.last_loop: str | None = None
         self.last_loop_reason = ""
-        #: Whether the schedule (H, η, χ, ι, frame length) has been fixed by a first ``learn()``.
-        self.schedule_fixed = False
         #: The figures logged at each frame end and log point: a dict of lists.
         self.constraint_history: dict[str, list] = {}
         self._rng = np.random.default_rng(seed)
         self._predict_rng = np.random.default_rng(None if seed is None else [seed, 1])
         if _init_setup_model:
             self._setup_model()
+
+    # ------------------------------------------------------------------ settings
+    #: The schedule's parameters: (name, valid range, predicate) of those given as floats (``None``: derived
+    #: from K by the first ``learn()``).
+    _SCHEDULE_RULES: ClassVar[tuple[tuple[str, str, Any], ...]] = (
+        ("horizon", "> 1 (γ = 1 - 1/H)", lambda x: x > 1.0),
+        ("eta", "> 0", lambda x: x > 0.0),
+        ("chi", "> -1", lambda x: x > -1.0),
+        ("iota", ">= 0", lambda x: x >= 0.0),
+    )
+
+    def _check_settings(self) -> None:
+        """
+        Check every setting and give it its canonical type: the constructor's arguments, and the attributes of a
+        loaded model. Each error names the parameter and its valid range; nothing is changed by a failed check.
+
+        :raises ValueError: for a value outside its range (NaN and inf included)
+        :raises TypeError: for a value of the wrong type
+        """
+        limits = np.atleast_1d(np.asarray(self.cost_limit, dtype=np.float64))
+        if limits.ndim != 1 or not np.all(np.isfinite(limits)):
+            raise ValueError(f"cost_limit must be a finite float or a sequence of them, got {self.cost_limit!r}")
+        reward_bounds = _pairs(self.reward_bounds, 1, "reward_bounds")[0]
+        cost_bounds = _pairs(self.cost_bounds, len(limits), "cost_bounds")
+        team = self.team_size
+        if np.any(limits < team * cost_bounds[:, 0]) or np.any(limits > team * cost_bounds[:, 1]):
+            what = "cost_bounds" if team == 1 else f"{team} × cost_bounds (a team limit is a sum over agents)"
+            raise ValueError(f"cost_limit {self.cost_limit!r} is outside {what} {(team * cost_bounds).tolist()}.")
+        for name, registry in (
+            ("frame_end", core.FRAME_END_MODES),
+            ("acceptance", core.ACCEPTANCE_RULES),
+            ("credit", core.CREDIT_MODES),
+        ):
+            if not isinstance(getattr(self, name), str) or getattr(self, name) not in registry:
+                raise ValueError(f"{name} must be one of {sorted(registry)}, got {getattr(self, name)!r}")
+        if self.loop not in ("auto", "compiled", "per-step"):
+            raise ValueError(f"loop must be 'auto', 'compiled' or 'per-step', got {self.loop!r}")
+        if isinstance(self.tightness, str):
+            if self.tightness != "theory" or self.schedule_fixed:
+                raise ValueError(f"tightness must be a finite float or 'theory', got {self.tightness!r}")
+            tightness: float | str = self.tightness
+        else:
+            tightness = _check_real(self.tightness, "tightness")
+        values = {
+            "exploration": _check_real(
+                self.exploration, "exploration", "in [0, 1] (a probability)", lambda x: 0 <= x <= 1
+            ),
+            "bonus_scale": _check_real(self.bonus_scale, "bonus_scale", ">= 0", lambda x: x >= 0),
+            "frame_bonus": _check_real(self.frame_bonus, "frame_bonus", ">= 0", lambda x: x >= 0),
+            "initial_value": None if self.initial_value is None else _check_real(self.initial_value, "initial_value"),
+        }
+        for name in ("total_steps", "frame_length"):
+            value = getattr(self, name)
+            values[name] = None if value is None else _check_integer(value, name)
+        for name, rule, valid in self._SCHEDULE_RULES:
+            value = getattr(self, name)
+            values[name] = None if value is None else _check_real(value, name, rule, valid)
+        if self.schedule_fixed:
+            missing = [name for name in ("total_steps", "frame_length", *(r[0] for r in self._SCHEDULE_RULES))
+                       if values[name] is None]  # fmt: skip
+            if missing:
+                raise ValueError(f"the schedule is marked as fixed, but {', '.join(missing)} is not set")
+        self.cost_limit = limits
+        self.n_constraints = len(limits)
+        self.reward_bounds = reward_bounds
+        self.cost_bounds = cost_bounds
+        self.tightness = tightness
+        for name, value in values.items():
+            setattr(self, name, value)
 
     # ------------------------------------------------------------------ setup
     def _setup_model(self) -> None:
@@ -249,7 +366,12 @@ class TripleQA(BaseAlgorithm):
             self._write_hyperparameters()
 
     def set_random_seed(self, seed: int | None = None) -> None:
-        """Seed python, numpy, torch, the action space, the env and the learner's own generator."""
+        """
+        Seed python, numpy, torch, the action space, the env and the learner's own generator.
+
+        :param seed: ``None`` (leave every generator as it is) or an integer in [0, 2**32)
+        """
+        seed = _check_seed(seed)
         super().set_random_seed(seed)
         if seed is not None:
             self._rng = np.random.default_rng(seed)
@@ -278,22 +400,29 @@ class TripleQA(BaseAlgorithm):
         return 1.0 - (self.cost_limit / self.team_size - low) / (high - low)
 
     def _fix_schedule(self, total_steps: int) -> None:
-        k = float(self.total_steps if self.total_steps is not None else total_steps)
-        if k < 1:
-            raise ValueError(f"total_steps must be positive, got {k}")
-        self.total_steps = int(k)
-        self.horizon = float(self.horizon if self.horizon is not None else k ** (1 / 6))
-        if self.horizon <= 1.0:
-            raise ValueError(
-                f"horizon H must exceed 1 (γ = 1 - 1/H), got {self.horizon}: use more steps or set horizon"
-            )
-        self.eta = float(self.eta if self.eta is not None else k ** (1 / 6))
-        self.chi = float(self.chi if self.chi is not None else k ** (1 / 3))
-        self.iota = float(self.iota if self.iota is not None else 8.0 * math.log(math.sqrt(2.0) * k))
-        self.frame_length = int(self.frame_length if self.frame_length is not None else max(1, round(k ** (2 / 3))))
+        k = self.total_steps if self.total_steps is not None else _check_integer(total_steps, "total_steps")
+        derived = {
+            "horizon": k ** (1 / 6),
+            "eta": k ** (1 / 6),
+            "chi": k ** (1 / 3),
+            "iota": 8.0 * math.log(math.sqrt(2.0) * k),
+        }
+        schedule: dict[str, Any] = {}
+        for name, rule, valid in self._SCHEDULE_RULES:
+            given = getattr(self, name)
+            try:
+                schedule[name] = _check_real(derived[name] if given is None else given, name, rule, valid)
+            except ValueError as error:
+                hint = "" if given is not None else f" (derived from K = {k} steps): use more steps or set {name}"
+                raise ValueError(f"{error}{hint}") from None
+        frame_length = self.frame_length if self.frame_length is not None else max(1, round(k ** (2 / 3)))
+        schedule["frame_length"] = _check_integer(frame_length, "frame_length")
         if self.tightness == "theory":
             size = float(np.sum(self.policy.n_states * self.policy.n_actions))
-            self.tightness = 9.0 * self.bonus_scale * math.sqrt(size * self.iota) / k ** (1 / 6)
+            schedule["tightness"] = 9.0 * self.bonus_scale * math.sqrt(size * schedule["iota"]) / k ** (1 / 6)
+        self.total_steps = k
+        for name, value in schedule.items():
+            setattr(self, name, value)
         self.schedule_fixed = True
         self._write_hyperparameters()
         self.policy.reset_tables(self.horizon if self.initial_value is None else float(self.initial_value))
@@ -424,7 +553,8 @@ class TripleQA(BaseAlgorithm):
         """
         Learn for ``total_timesteps`` environment steps (summed over the environments of the VecEnv).
 
-        :param total_timesteps: The number of environment steps to train for
+        :param total_timesteps: The number of environment steps to train for: a positive integer (an integral
+            float such as ``1e6`` is taken as the integer) below 2**53
         :param callback: callback(s) called at every step with state of the algorithm
         :param log_interval: dump the logs every ``log_interval`` steps (and at every frame end); a
             continuing task has no episodes to count
@@ -434,8 +564,13 @@ class TripleQA(BaseAlgorithm):
         :param progress_bar: Display a progress bar using tqdm and rich.
         :return: the trained model
         """
-        if log_interval < 1:
-            raise ValueError(f"log_interval must be a positive number of steps, got {log_interval}")
+        total_timesteps = _check_integer(total_timesteps, "total_timesteps")
+        log_interval = _check_integer(log_interval, "log_interval")
+        if not reset_num_timesteps and self.num_timesteps + total_timesteps >= MAX_STEPS:
+            raise ValueError(
+                f"total_timesteps {total_timesteps} after {self.num_timesteps} steps would reach "
+                f"{self.num_timesteps + total_timesteps}: a run counts at most 2**53 - 1 steps."
+            )
         if not self.schedule_fixed:
             self._fix_schedule(total_timesteps)
         total_timesteps, callback = self._setup_learn(

@@ -747,3 +747,129 @@ def test_cost_limit_inside_custom_bounds_is_fine():
     model = TripleQA("TabularPolicy", TabularCMDPEnv(P, R, 4.0 * C), cost_limit=1.0, cost_bounds=(0.0, 4.0), seed=0)
     model.learn(300)
     assert model.rho[0] == pytest.approx(1.0 - 1.0 / 4.0)
+
+
+# ---------------------------------------------------------------------------- total_timesteps, seeds, hyperparameters
+
+
+@pytest.mark.parametrize("loop", LOOPS)
+@pytest.mark.parametrize(
+    "steps, error, match",
+    [
+        (2.5e6 / 3, ValueError, "833333.33"),  # the hang of the compiled loop (D2)
+        (100.5, ValueError, "100.5"),
+        (float("inf"), ValueError, "inf"),
+        (float("nan"), ValueError, "nan"),
+        (0, ValueError, r"got 0\b"),
+        (-5, ValueError, "-5"),
+        (10**30, ValueError, "2\\*\\*53"),
+        ("100", TypeError, "'100' of type str"),
+        (None, TypeError, "None"),
+    ],
+    ids=["2.5e6/3", "100.5", "inf", "nan", "zero", "negative", "1e30", "str", "None"],
+)
+def test_learn_refuses_a_bad_total_timesteps_before_anything_changes(loop, steps, error, match):
+    model = TripleQA("TabularPolicy", tiny_env(), seed=0, loop=loop)
+    before = snapshot(model)
+    with pytest.raises(error, match=match) as raised:
+        model.learn(steps)
+    assert "total_timesteps" in str(raised.value)
+    assert not model.schedule_fixed and model.num_timesteps == 0
+    assert_same_tables(snapshot(model), before)
+
+
+@pytest.mark.parametrize("loop", LOOPS)
+def test_learn_takes_integral_floats_and_numpy_integers(loop):
+    model = TripleQA("TabularPolicy", tiny_env(), seed=0, loop=loop)
+    model.learn(1e3)
+    assert model.num_timesteps == 1_000 and type(model.num_timesteps) is int and model.total_steps == 1_000
+    model.learn(np.int64(500), log_interval=np.int64(100), reset_num_timesteps=False)
+    assert model.num_timesteps == 1_500 and model.policy.counters[core.CNT_STEPS] == 1_500
+    reference = TripleQA("TabularPolicy", tiny_env(), seed=0, loop=loop)
+    reference.learn(1_000)
+    reference.learn(500, reset_num_timesteps=False)
+    assert_same_tables(snapshot(model), snapshot(reference))
+
+
+def test_learn_refuses_a_bad_log_interval():
+    model = TripleQA("TabularPolicy", tiny_env(), seed=0, loop="per-step")  # the compiled loop hung at 2.5
+    for value, error in ((0, ValueError), (2.5, ValueError), ("10", TypeError)):
+        with pytest.raises(error, match="log_interval"):
+            model.learn(100, log_interval=value)
+    assert not model.schedule_fixed and model.num_timesteps == 0
+
+
+def test_seeds_numpy_integers_work_and_wrong_types_are_named():
+    a = TripleQA("TabularPolicy", tiny_env(), seed=np.int64(3))
+    b = TripleQA("TabularPolicy", tiny_env(), seed=3)
+    a.learn(500)
+    b.learn(500)
+    assert a.seed == 3 and type(a.seed) is int
+    assert_same_tables(snapshot(a), snapshot(b))
+    a.set_random_seed(np.uint32(7))
+    b.set_random_seed(7)
+    assert a._rng.bit_generator.state == b._rng.bit_generator.state
+    for seed, error in (("3", TypeError), (3.5, ValueError), (-1, ValueError), (2**32, ValueError), ([3], TypeError)):
+        with pytest.raises(error, match=r"seed must be an integer with 0 <= seed < 2\*\*32"):
+            TripleQA("TabularPolicy", tiny_env(), seed=seed)
+        with pytest.raises(error, match="seed"):
+            b.set_random_seed(seed)
+
+
+@pytest.mark.parametrize(
+    "name, value, match",
+    [
+        ("tightness", float("nan"), "tightness must be a finite number"),
+        ("tightness", float("inf"), "tightness must be a finite number"),
+        ("eta", -1.0, "eta must be a finite number > 0"),
+        ("eta", 0.0, "eta must be a finite number > 0"),
+        ("eta", float("nan"), "eta must be a finite number > 0"),
+        ("horizon", 1.0, "horizon must be a finite number > 1"),
+        ("horizon", float("nan"), "horizon must be a finite number > 1"),
+        ("horizon", float("inf"), "horizon must be a finite number > 1"),
+        ("chi", -1.0, "chi must be a finite number > -1"),
+        ("chi", float("inf"), "chi must be a finite number > -1"),
+        ("iota", -0.5, "iota must be a finite number >= 0"),
+        ("iota", float("nan"), "iota must be a finite number >= 0"),
+        ("initial_value", float("nan"), "initial_value must be a finite number"),
+        ("initial_value", float("-inf"), "initial_value must be a finite number"),
+        ("bonus_scale", float("nan"), "bonus_scale must be a finite number >= 0"),
+        ("bonus_scale", float("inf"), "bonus_scale must be a finite number >= 0"),
+        ("bonus_scale", -0.1, "bonus_scale must be a finite number >= 0"),
+        ("frame_bonus", float("nan"), "frame_bonus must be a finite number >= 0"),
+        ("exploration", float("nan"), r"exploration must be a finite number in \[0, 1\]"),
+        ("frame_length", 0, "frame_length must be an integer with 1 <= frame_length < 2\\*\\*53"),
+        ("frame_length", 0.5, "frame_length must be an integer"),
+        ("frame_length", -10, "frame_length must be an integer"),
+        ("frame_length", 2**63, "frame_length must be an integer"),
+        ("frame_length", float("inf"), "frame_length must be an integer"),
+        ("total_steps", 0, "total_steps must be an integer with 1 <= total_steps"),
+        ("total_steps", 10**30, "total_steps must be an integer"),
+        ("total_steps", 2.5e6 / 3, "total_steps must be an integer"),
+    ],
+)
+def test_bad_hyperparameters_are_refused_with_their_name_and_range(name, value, match):
+    with pytest.raises(ValueError, match=match):
+        TripleQA("TabularPolicy", tiny_env(), **{name: value})
+
+
+@pytest.mark.parametrize("name", ["tightness", "eta", "horizon", "bonus_scale", "frame_length", "initial_value"])
+def test_hyperparameters_of_the_wrong_type_get_a_type_error(name):
+    with pytest.raises(TypeError, match=name):
+        TripleQA("TabularPolicy", tiny_env(), **{name: [1.0] if name != "tightness" else None})
+
+
+def test_derived_schedule_is_checked_before_anything_changes():
+    model = TripleQA("TabularPolicy", tiny_env(), seed=0)
+    with pytest.raises(ValueError, match="horizon must be a finite number > 1.*derived from K = 1 steps"):
+        model.learn(1)  # K = 1: H = K^(1/6) = 1
+    assert not model.schedule_fixed and model.horizon is None and model.total_steps is None
+    model.learn(100)
+    assert model.schedule_fixed and model.total_steps == 100
+
+
+def test_integral_float_hyperparameters_are_taken_as_integers():
+    model = TripleQA("TabularPolicy", tiny_env(), seed=0, frame_length=1e2, total_steps=1e4)
+    assert model.frame_length == 100 and type(model.frame_length) is int and model.total_steps == 10_000
+    model.learn(300)
+    assert model.policy.counters[core.CNT_FRAME_INDEX] == 3
