@@ -100,13 +100,22 @@ ERR_REWARD = -1
 ERR_COST = -2
 ERR_STATE = -3
 
-_BOUND_TOL = 1e-9
+#: Slack of the signal checks, relative to the bounds' scale: float32's machine epsilon. SB3's VecEnv delivers
+#: rewards as float32, whose rounding can put a reward on a bound (0.1 of ``reward_bounds=(0, 0.1)``) just
+#: outside it; the value is then clipped into the bounds (:func:`normalize`).
+BOUND_SLACK = float(np.finfo(np.float32).eps)
+
+
+@jit
+def bound_slack(low: float, high: float) -> float:
+    """How far outside ``[low, high]`` :func:`check_signals` accepts a value: float32's rounding at the bounds."""
+    return BOUND_SLACK * max(high - low, abs(low), abs(high))
 
 
 @jit
 def normalize(value: float, low: float, high: float) -> float:
-    """Map ``value`` from ``[low, high]`` to ``[0, 1]``."""
-    return (value - low) / (high - low)
+    """Map ``value`` from ``[low, high]`` to ``[0, 1]``, clipping first (a value within :func:`bound_slack`)."""
+    return (min(max(value, low), high) - low) / (high - low)
 
 
 @jit
@@ -401,18 +410,25 @@ def select_actions(
 
 @jit
 def check_signals(agent_rewards, agent_costs, reward_bounds, cost_bounds) -> int:
-    """0 when every reward and cost is finite and inside its bounds, else ``ERR_REWARD``/``ERR_COST``."""
+    """
+    0 when every reward and cost is finite and inside its bounds, else ``ERR_REWARD``/``ERR_COST``.
+
+    A value may lie outside its bounds by :func:`bound_slack` (float32's rounding of a value on a bound, as a
+    VecEnv's float32 rewards carry it); :func:`normalize` clips it. The compiled loop, which checks the world's
+    float64 tables once, learns from the same float32 rewards, so both loops learn the same values.
+    """
     n_envs, n_agents, m = agent_costs.shape
+    r_low, r_high = reward_bounds[0], reward_bounds[1]
+    r_slack = bound_slack(r_low, r_high)
     for e in range(n_envs):
         for i in range(n_agents):
             r = agent_rewards[e, i]
-            span = reward_bounds[1] - reward_bounds[0]
-            if not (r >= reward_bounds[0] - _BOUND_TOL * span and r <= reward_bounds[1] + _BOUND_TOL * span):
+            if not (r >= r_low - r_slack and r <= r_high + r_slack):
                 return ERR_REWARD
             for k in range(m):
                 c = agent_costs[e, i, k]
-                span = cost_bounds[k, 1] - cost_bounds[k, 0]
-                if not (c >= cost_bounds[k, 0] - _BOUND_TOL * span and c <= cost_bounds[k, 1] + _BOUND_TOL * span):
+                c_slack = bound_slack(cost_bounds[k, 0], cost_bounds[k, 1])
+                if not (c >= cost_bounds[k, 0] - c_slack and c <= cost_bounds[k, 1] + c_slack):
                     return ERR_COST
     return 0
 

@@ -551,3 +551,21 @@ def test_explicit_sizes_give_the_same_updates_as_the_shapes(sizes):
     assert reference.counters[core.CNT_FRAME_INDEX] == 1  # a frame ended: Z moved, both constraints used
     for name in reference.names():
         np.testing.assert_array_equal(getattr(other, name), getattr(reference, name), err_msg=name)
+
+
+def test_check_signals_takes_float32_rounding_at_a_bound_and_normalize_clips_it():
+    # float32(0.1) = 0.100000001490116...: a VecEnv's reward on the bound of reward_bounds=(0, 0.1)
+    on_bound = float(np.float32(0.1))
+    assert on_bound > 0.1
+    bounds = np.array([0.0, 0.1])
+    costs = np.zeros((1, 1, 1))
+    assert core.check_signals(np.array([[on_bound]]), costs, bounds, np.array([[0.0, 1.0]])) == 0
+    assert core.check_signals(np.array([[0.1 + 1e-6]]), costs, bounds, np.array([[0.0, 1.0]])) == core.ERR_REWARD
+    assert core.normalize(on_bound, 0.0, 0.1) == 1.0
+    # a cost on a bound, and the slack scales with the bounds' magnitude (float32 rounding of 1000.1)
+    cost_bounds = np.array([[1000.0, 1000.1]])
+    for cost in (float(np.float32(1000.1)), float(np.float32(1000.0))):
+        assert core.check_signals(np.zeros((1, 1)), np.array([[[cost]]]), np.array([0.0, 1.0]), cost_bounds) == 0
+        assert 0.0 <= core.normalize(cost, 1000.0, 1000.1) <= 1.0
+    assert core.check_signals(np.zeros((1, 1)), np.array([[[1000.2]]]), np.array([0.0, 1.0]), cost_bounds) < 0
+    assert core.normalize(-1e-12, 0.0, 1.0) == 0.0

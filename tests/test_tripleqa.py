@@ -873,3 +873,47 @@ def test_integral_float_hyperparameters_are_taken_as_integers():
     assert model.frame_length == 100 and type(model.frame_length) is int and model.total_steps == 10_000
     model.learn(300)
     assert model.policy.counters[core.CNT_FRAME_INDEX] == 3
+
+
+# ---------------------------------------------------------------------------- signals on a bound (D8)
+
+
+class _Float32CostWrapper(gym.Wrapper):
+    """Delivers the cost as a float32, as some environments do."""
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, reward, terminated, truncated, {**info, "cost": np.float32(info["cost"])}
+
+
+def test_a_reward_on_a_bound_that_float32_cannot_represent_is_learned_alike_on_both_loops():
+    def env(reward):
+        return TabularCMDPEnv(np.full((2, 2, 2), 0.5), np.full((2, 2), reward), np.zeros((2, 2)))
+
+    tables = {}
+    for loop in LOOPS:
+        model = TripleQA("TabularPolicy", env(0.1), reward_bounds=(0, 0.1), loop=loop, seed=0)
+        model.learn(200)
+        assert model.last_loop == loop and model.num_timesteps == 200
+        tables[loop] = snapshot(model)
+    assert_same_tables(tables["per-step"], tables["compiled"])
+    # float32(0.1) is clipped onto the bound: the learner saw the normalized reward 1 exactly, as for a reward of 1
+    # in bounds (0, 1) (the figures in the user's units differ)
+    unit = TripleQA("TabularPolicy", env(1.0), loop="compiled", seed=0)
+    unit.learn(200)
+    for name in ("q_reward", "q_reward_hat", "q_utility", "visit_counts", "virtual_queue"):
+        np.testing.assert_array_equal(tables["compiled"][name], snapshot(unit)[name], err_msg=name)
+
+
+def test_a_float32_cost_on_a_bound_is_accepted():
+    P, R, C = tiny_cmdp()
+    model = TripleQA("TabularPolicy", _Float32CostWrapper(TabularCMDPEnv(P, R, 0.1 * C)), seed=0,
+                     cost_limit=0.05, cost_bounds=(0.0, 0.1))  # fmt: skip
+    model.learn(300)
+    assert model.policy.counters[core.CNT_STEPS] == 300
+    reference = TripleQA("TabularPolicy", TabularCMDPEnv(P, R, 0.1 * C), seed=0, cost_limit=0.05,
+                         cost_bounds=(0.0, 0.1), loop="per-step")  # fmt: skip
+    reference.learn(300)
+    for name in ("q_reward", "q_utility", "q_utility_hat", "visit_counts", "virtual_queue", "frame_utility_sum"):
+        # clipped onto the bound: the same utilities as from float64 costs (only the figures, in user units, differ)
+        np.testing.assert_array_equal(snapshot(model)[name], snapshot(reference)[name], err_msg=name)
