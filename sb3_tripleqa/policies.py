@@ -69,6 +69,51 @@ def agent_sizes(
     return n_states, n_actions
 
 
+def integral_observation(observation: Any, observation_space: spaces.Space) -> np.ndarray:
+    """
+    An observation (or a batch) as an array of integers, refusing values that are not integers.
+
+    Integer observations are taken as they are, floats only when integral (2.0 is state 2): an observation such
+    as 1.7 is refused rather than truncated to state 1. The range is checked elsewhere
+    (:func:`sb3_tripleqa.core.check_states`).
+
+    :param observation: one observation or a batch of them
+    :param observation_space: the space, for the error message
+    :return: an array of an integer dtype (the input itself when it already is one)
+    :raises ValueError: for an observation that is not an integer
+    """
+    array = np.asarray(observation)
+    if array.dtype.kind in "iub":
+        return array
+    real = None
+    if array.dtype.kind in "fO":
+        try:
+            real = array.astype(np.float64)
+        except (TypeError, ValueError):
+            real = None
+    if real is None or not np.all(np.isfinite(real)) or not np.all(real == np.floor(real)):
+        shown = array.tolist() if array.size <= 16 else f"an array of {array.size} values"
+        raise ValueError(
+            f"Observation {shown!r} is not an integer state of the observation space {observation_space}: a tabular "
+            "policy reads each observation as a table index, and neither rounds nor truncates it."
+        )
+    return real.astype(np.int64)
+
+
+def observation_states(observation: Any, n_agents: int, observation_space: spaces.Space) -> np.ndarray:
+    """
+    Observations as an (E, N) int64 array of table indices (see :func:`integral_observation`).
+
+    :param observation: one observation or a batch of them
+    :param n_agents: N, the entries of one observation
+    :param observation_space: the space, for the error message
+    :return: a C-contiguous int64 array of shape (E, N)
+    :raises ValueError: for an observation that is not an integer
+    """
+    states = integral_observation(observation, observation_space)
+    return np.ascontiguousarray(states.astype(np.int64, copy=False).reshape(-1, n_agents))
+
+
 class TabularPolicy(BasePolicy):
     """
     Tabular Triple-QA policy for a ``Discrete`` observation and action space.
@@ -154,10 +199,8 @@ class TabularPolicy(BasePolicy):
         return self.virtual_queue.numpy() / self.hyperparameters[core.HP_ETA].item()
 
     def _states_from_observation(self, observation: np.ndarray) -> tuple[np.ndarray, bool]:
-        observation = np.asarray(observation)
-        vectorized = is_vectorized_observation(observation, self.observation_space)
-        states = np.ascontiguousarray(observation.astype(np.int64, copy=False).reshape(-1, self.n_agents))
-        return states, vectorized
+        vectorized = is_vectorized_observation(np.asarray(observation), self.observation_space)
+        return observation_states(observation, self.n_agents, self.observation_space), vectorized
 
     def predict(
         self,

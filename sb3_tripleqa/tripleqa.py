@@ -18,10 +18,13 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import is_wrapped
+from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import safe_mean
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+from stable_baselines3.common.vec_env.patch_gym import _patch_env
 
 from sb3_tripleqa import core
 from sb3_tripleqa.compiled import (
@@ -33,7 +36,7 @@ from sb3_tripleqa.compiled import (
     steps_to_next_call,
     world_runner,
 )
-from sb3_tripleqa.policies import MultiAgentTabularPolicy, TabularPolicy
+from sb3_tripleqa.policies import MultiAgentTabularPolicy, TabularPolicy, integral_observation, observation_states
 
 SelfTripleQA = TypeVar("SelfTripleQA", bound="TripleQA")
 
@@ -108,6 +111,19 @@ def _pairs(bounds: Sequence[float] | Sequence[Sequence[float]], count: int, name
     if not np.all(np.isfinite(arr)) or np.any(arr[:, 1] <= arr[:, 0]):
         raise ValueError(f"{name} must be finite (low, high) pairs with low < high, got {bounds!r}")
     return arr
+
+
+class TabularVecEnv(DummyVecEnv):
+    """
+    The ``DummyVecEnv`` that :class:`TripleQA` wraps a gymnasium environment in: the same, except that an
+    observation that is not an integer is refused instead of being truncated into the VecEnv's integer buffers
+    (``DummyVecEnv`` stores 1.7 as state 1). A VecEnv passed by the user is used as it is.
+    """
+
+    def _save_obs(self, env_idx: int, obs: Any) -> None:
+        if not isinstance(obs, (int, np.integer)):
+            obs = integral_observation(obs, self.observation_space)
+        super()._save_obs(env_idx, obs)
 
 
 def _check_seed(seed: Any) -> int | None:
@@ -350,6 +366,16 @@ class TripleQA(BaseAlgorithm):
             setattr(self, name, value)
 
     # ------------------------------------------------------------------ setup
+    @staticmethod
+    def _wrap_env(env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
+        """SB3's wrapping, with a :class:`TabularVecEnv` for a gymnasium environment (SB3: a ``DummyVecEnv``)."""
+        if not isinstance(env, VecEnv):
+            env = _patch_env(env)
+            if monitor_wrapper and not is_wrapped(env, Monitor):
+                env = Monitor(env)
+            env = TabularVecEnv([lambda: env])
+        return BaseAlgorithm._wrap_env(env, verbose, monitor_wrapper)
+
     def _setup_model(self) -> None:
         # Seeds the global generators, the action space and the env; the learner's own generator is left
         # alone, so that a loaded model continues its stream.
@@ -717,8 +743,8 @@ class TripleQA(BaseAlgorithm):
         return frames
 
     def _states(self, obs: Any) -> np.ndarray:
-        """VecEnv observations as an (E, N) int64 array of table indices."""
-        return np.asarray(obs, dtype=np.int64).reshape(-1, self.n_agents)
+        """VecEnv observations as an (E, N) int64 array of table indices (non-integral ones refused)."""
+        return observation_states(obs, self.n_agents, self.observation_space)
 
     # ------------------------------------------------------------------ figures and logging
     def constraint_figures(self) -> dict[str, Any]:

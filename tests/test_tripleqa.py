@@ -917,3 +917,56 @@ def test_a_float32_cost_on_a_bound_is_accepted():
     for name in ("q_reward", "q_utility", "q_utility_hat", "visit_counts", "virtual_queue", "frame_utility_sum"):
         # clipped onto the bound: the same utilities as from float64 costs (only the figures, in user units, differ)
         np.testing.assert_array_equal(snapshot(model)[name], snapshot(reference)[name], err_msg=name)
+
+
+# ---------------------------------------------------------------------------- float observations (D16)
+
+
+class _FloatObsEnv(gym.Env):
+    """A Discrete(3) env whose observations are floats: ``obs`` from ``step()``, ``reset_obs`` from ``reset()``."""
+
+    observation_space = gym.spaces.Discrete(3)
+    action_space = gym.spaces.Discrete(2)
+
+    def __init__(self, obs=1.0, reset_obs=0.0):
+        self.obs, self.reset_obs = obs, reset_obs
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return self.reset_obs, {}
+
+    def step(self, action):
+        return self.obs, 0.5, False, False, {"cost": 0.0}
+
+
+def test_a_float_observation_is_refused_not_truncated_by_the_per_step_loop():
+    env = _FloatObsEnv(obs=2.0)  # integral floats are states
+    model = TripleQA("TabularPolicy", env, seed=0)
+    model.learn(20)
+    assert model.last_loop == "per-step" and model.policy.counters[core.CNT_STEPS] == 20
+    assert model.policy.visit_counts.numpy()[0, 2].sum() == 19  # every step after the first was in state 2
+    before = snapshot(model)
+    env.obs = 1.7
+    with pytest.raises(ValueError, match=r"Observation 1\.7 is not an integer state of the observation space"):
+        model.learn(20, reset_num_timesteps=False)
+    assert_same_tables(snapshot(model), before)
+    assert model.num_timesteps == 20
+    env.reset_obs = np.float32(0.5)
+    with pytest.raises(ValueError, match=r"Observation 0\.5 is not an integer state"):
+        model.learn(20)  # the reset observation too
+    assert_same_tables(snapshot(model), before)
+
+
+def test_predict_refuses_a_float_observation_and_takes_an_integral_one():
+    model = TripleQA("TabularPolicy", tiny_env(), seed=0)
+    model.learn(300)
+    for observation in (2.7, np.float64(1.5), np.array([0.0, 2.5]), float("nan"), "1", None):
+        with pytest.raises(ValueError, match="is not an integer state"):
+            model.predict(observation, deterministic=True)
+        with pytest.raises(ValueError, match="is not an integer state"):
+            model.policy.predict(observation, deterministic=True)
+    assert model.predict(2.0, deterministic=True)[0] == model.predict(2, deterministic=True)[0]
+    np.testing.assert_array_equal(
+        model.predict(np.array([0.0, 1.0, 2.0]), deterministic=True)[0],
+        model.predict(np.array([0, 1, 2]), deterministic=True)[0],
+    )
