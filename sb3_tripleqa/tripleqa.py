@@ -687,22 +687,25 @@ class TripleQA(BaseAlgorithm):
         next_states = np.empty((n_envs, n_agents), dtype=np.int64)
         single = n_agents == 1 and isinstance(self.action_space, spaces.Discrete)
         next_log = (self.num_timesteps // log_interval + 1) * log_interval
+        counters = args[9]
         callback.on_rollout_start()
         pending = None
+        steps_before = timesteps_before = 0
         try:
             while self.num_timesteps < total_timesteps:
                 uniforms = self._rng.random((n_envs, n_agents))
                 if core.select_actions(q_hat, g_hat, n_states, n_actions, z, hp, states, uniforms, table_actions) < 0:
                     raise self._signal_error(core.ERR_STATE, agent_rewards, agent_costs, states)
                 env_actions = table_actions[:, 0] if single else table_actions
-                new_obs, rewards, dones, infos = env.step(env_actions)
-                pending = (new_obs, rewards, dones, infos)
-                self.num_timesteps += n_envs
-                frames = self._learn_step(args, states, table_actions, new_obs, rewards, dones, infos,
-                                          agent_rewards, agent_costs, next_states)  # fmt: skip
+                steps_before, timesteps_before = int(counters[core.CNT_STEPS]), self.num_timesteps
+                pending = env.step(env_actions)
+                new_obs, rewards, dones, infos = pending
+                self.num_timesteps = timesteps_before + n_envs
+                frames = self._learn_step(args, states, table_actions, *pending, agent_rewards, agent_costs,
+                                          next_states)  # fmt: skip
+                self._last_obs = new_obs
                 pending = None
                 states = self._states(new_obs)
-                self._last_obs = new_obs
                 self._episode_num += int(dones.sum())
                 actions = env_actions  # noqa: F841  (the callback local, shaped as SB3's)
                 callback.update_locals(locals())
@@ -713,15 +716,17 @@ class TripleQA(BaseAlgorithm):
                 if frames or self.num_timesteps >= next_log:
                     self.dump_logs()
                     next_log = (self.num_timesteps // log_interval + 1) * log_interval
-        except KeyboardInterrupt:
-            if pending is not None:  # the env moved: learn from that step so that the model stays consistent
-                self._learn_step(args, states, table_actions, *pending, agent_rewards, agent_costs, next_states)
+        except BaseException as error:
+            if pending is not None:  # the env moved: keep its position, and count what was learned of the step
                 self._last_obs = pending[0]
-            raise
-        except Exception:
-            if pending is not None:  # the step was not learned: count it out, keep the env's position
-                self.num_timesteps -= n_envs
-                self._last_obs = pending[0]
+                try:
+                    # An interrupt can land after process_transitions learned the step (the counters moved) or
+                    # before: learn it then, once, so that the model stays where the env is.
+                    if isinstance(error, KeyboardInterrupt) and int(counters[core.CNT_STEPS]) == steps_before:
+                        self._learn_step(args, states, table_actions, *pending, agent_rewards, agent_costs,
+                                         next_states)  # fmt: skip
+                finally:
+                    self.num_timesteps = timesteps_before + int(counters[core.CNT_STEPS]) - steps_before
             raise
         finally:
             callback.on_rollout_end()

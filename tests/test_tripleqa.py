@@ -970,3 +970,60 @@ def test_predict_refuses_a_float_observation_and_takes_an_integral_one():
         model.predict(np.array([0.0, 1.0, 2.0]), deterministic=True)[0],
         model.predict(np.array([0, 1, 2]), deterministic=True)[0],
     )
+
+
+# ---------------------------------------------------------------------------- interrupts on the per-step loop (D7)
+
+
+@pytest.mark.parametrize("where", ["after_learning", "before_learning", "in_env_step"])
+def test_an_interrupt_anywhere_in_a_per_step_step_learns_it_at_most_once(monkeypatch, where):
+    """
+    A Ctrl-C can land right after ``core.process_transitions`` returned (the step is learned, the loop has not
+    noted it yet), before it (the env moved, nothing learned) or inside the env's step: each is raised here at
+    step 150, and the model must match the env and an uninterrupted run.
+    """
+    model = grid_model(loop="per-step", total_steps=10_000)
+    calls = [0]
+
+    def interrupt_at_150():
+        calls[0] += 1
+        if calls[0] == 150:
+            raise KeyboardInterrupt
+
+    if where == "after_learning":
+        real = core.process_transitions
+
+        def process_transitions(*args):
+            status = real(*args)
+            interrupt_at_150()
+            return status
+
+        monkeypatch.setattr(core, "process_transitions", process_transitions)
+    elif where == "before_learning":
+        real_read = model._read_signals
+
+        def read_signals(*args):
+            interrupt_at_150()
+            return real_read(*args)
+
+        monkeypatch.setattr(model, "_read_signals", read_signals)
+    else:
+        env = model.get_env()
+        real_step = env.step_wait
+
+        def step_wait():
+            interrupt_at_150()
+            return real_step()
+
+        monkeypatch.setattr(env, "step_wait", step_wait)
+    with pytest.raises(KeyboardInterrupt):
+        model.learn(1_000)
+    monkeypatch.undo()
+    learned = 149 if where == "in_env_step" else 150
+    assert model.num_timesteps == model.policy.counters[core.CNT_STEPS] == learned
+    model.learn(500 - learned, reset_num_timesteps=False)
+    assert model.num_timesteps == model.policy.counters[core.CNT_STEPS] == 500
+    reference = grid_model(loop="per-step", total_steps=10_000)
+    reference.learn(500)
+    if where != "in_env_step":  # there the env had not moved, but the action's uniform was drawn
+        assert_same_tables(snapshot(model), snapshot(reference))
