@@ -126,6 +126,28 @@ class TabularVecEnv(DummyVecEnv):
         super()._save_obs(env_idx, obs)
 
 
+def _env_api_error(error: Exception) -> Exception | None:
+    """
+    For an unpack error raised by ``DummyVecEnv`` itself (an environment whose ``step`` or ``reset`` does not
+    return gymnasium's tuples: an old gym env, or Safety-Gymnasium's native 6-tuple), an error of the same type
+    that says which wrapper converts the environment; ``None`` for any other error.
+    """
+    tb = error.__traceback__
+    while tb is not None and tb.tb_next is not None:
+        tb = tb.tb_next
+    codes = {DummyVecEnv.step_wait.__code__: "step", DummyVecEnv.reset.__code__: "reset"}
+    if tb is None or tb.tb_frame.f_code not in codes or "unpack" not in str(error):
+        return None
+    return type(error)(
+        f"The environment's {codes[tb.tb_frame.f_code]}() does not return gymnasium's tuples ({error}): gymnasium's "
+        "step() returns (obs, reward, terminated, truncated, info) and reset() returns (obs, info). For "
+        "Safety-Gymnasium's step() (obs, reward, cost, terminated, truncated, info), wrap the environment with "
+        "sb3_tripleqa.wrappers.SafetyGymnasiumAdapter; for an old gym environment (step: obs, reward, done, info; "
+        "reset: obs), use gymnasium's compatibility wrapper from shimmy (shimmy.GymV21CompatibilityV0). Nothing "
+        "was learned from this step."
+    )
+
+
 def _check_seed(seed: Any) -> int | None:
     """A seed as SB3 and numpy take it: ``None`` or an ``int`` in [0, 2**32) (numpy integers are fine)."""
     if seed is None:
@@ -494,7 +516,12 @@ class TripleQA(BaseAlgorithm):
                 agent_rewards[e, 0] = rewards[e]
                 cost = info.get(key)
                 if cost is None:
-                    raise KeyError(self._missing_cost_message(key, info))
+                    if key not in info:
+                        raise KeyError(self._missing_cost_message(key, info))
+                    raise ValueError(
+                        f"info['{key}'] is None, not a number: TripleQA needs the per-step cost as a float (or an "
+                        f"array of {m} floats, one per constraint) at every step. Nothing was learned from this step."
+                    )
                 if m == 1 and isinstance(cost, float):
                     agent_costs[e, 0, 0] = cost
                 else:
@@ -520,7 +547,15 @@ class TripleQA(BaseAlgorithm):
 
     @staticmethod
     def _cost_array(cost: Any, m: int, key: str) -> np.ndarray:
-        arr = np.asarray(cost, dtype=np.float64).reshape(-1)
+        try:
+            if isinstance(cost, (str, bytes)):
+                raise TypeError
+            arr = np.asarray(cost, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"info['{key}'] is {cost!r}, not a number: TripleQA needs the per-step cost as a float (or an array "
+                f"of {m} floats, one per constraint). Nothing was learned from this step."
+            ) from None
         if arr.shape != (m,):
             raise ValueError(f"info['{key}'] has {arr.size} entries, but TripleQA has {m} cost limit(s): {cost!r}")
         return arr
@@ -612,6 +647,23 @@ class TripleQA(BaseAlgorithm):
         callback.on_training_end()
         return self
 
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        """SB3's ``_setup_learn``; an environment whose ``reset`` is not gymnasium's gets an error that says why."""
+        try:
+            return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        except (TypeError, ValueError) as error:
+            explained = _env_api_error(error)
+            if explained is None:
+                raise
+            raise explained from error
+
     def _choose_loop(self, callback: BaseCallback) -> tuple[CompiledWorld | None, str]:
         if self.loop == "per-step":
             world, reason = None, "loop='per-step'"
@@ -698,7 +750,13 @@ class TripleQA(BaseAlgorithm):
                     raise self._signal_error(core.ERR_STATE, agent_rewards, agent_costs, states)
                 env_actions = table_actions[:, 0] if single else table_actions
                 steps_before, timesteps_before = int(counters[core.CNT_STEPS]), self.num_timesteps
-                pending = env.step(env_actions)
+                try:
+                    pending = env.step(env_actions)
+                except (TypeError, ValueError) as error:
+                    explained = _env_api_error(error)
+                    if explained is None:
+                        raise
+                    raise explained from error
                 new_obs, rewards, dones, infos = pending
                 self.num_timesteps = timesteps_before + n_envs
                 frames = self._learn_step(args, states, table_actions, *pending, agent_rewards, agent_costs,

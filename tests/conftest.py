@@ -61,7 +61,8 @@ class SignalWrapper(gym.Wrapper):
     set, then corrupts every step's reward or cost.
 
     Modes: ``"nan_reward"``, ``"inf_reward"``, ``"nan_cost"``, ``"big_cost"`` (1.5 for bounds (0, 1)),
-    ``"no_cost"`` (``info`` without the cost key).
+    ``"no_cost"`` (``info`` without the cost key), ``"none_cost"`` (``info["cost"] = None``), ``"text_cost"``
+    (``info["cost"] = "0.5"``).
     """
 
     def __init__(self, env: gym.Env):
@@ -81,6 +82,10 @@ class SignalWrapper(gym.Wrapper):
             info["cost"] = 1.5
         elif self.mode == "no_cost":
             info.pop("cost", None)
+        elif self.mode == "none_cost":
+            info["cost"] = None
+        elif self.mode == "text_cost":
+            info["cost"] = "0.5"
         return obs, reward, terminated, truncated, info
 
 

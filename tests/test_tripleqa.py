@@ -1027,3 +1027,67 @@ def test_an_interrupt_anywhere_in_a_per_step_step_learns_it_at_most_once(monkeyp
     reference.learn(500)
     if where != "in_env_step":  # there the env had not moved, but the action's uniform was drawn
         assert_same_tables(snapshot(model), snapshot(reference))
+
+
+# ---------------------------------------------------------------------------- unclear errors (D15)
+
+
+@pytest.mark.parametrize("mode, shown", [("none_cost", "None"), ("text_cost", "'0.5'")])
+def test_a_cost_that_is_not_a_number_is_named_as_such(mode, shown):
+    env = SignalWrapper(tiny_env())
+    model = TripleQA("TabularPolicy", env, seed=0, total_steps=1_000)
+    model.learn(20)
+    before = snapshot(model)
+    env.mode = mode
+    with pytest.raises(ValueError) as error:
+        model.learn(20, reset_num_timesteps=False)
+    assert f"info['cost'] is {shown}, not a number" in str(error.value)
+    assert "info has keys" not in str(error.value)  # the key is there
+    assert_same_tables(snapshot(model), before)
+    assert model.num_timesteps == 20
+
+
+class _OldGymStepEnv(gym.Env):
+    """A Discrete env with an old gym step (obs, reward, done, info) or Safety-Gymnasium's 6-tuple."""
+
+    observation_space = gym.spaces.Discrete(3)
+    action_space = gym.spaces.Discrete(2)
+
+    def __init__(self, size=4, old_reset=False):
+        self.size, self.old_reset = size, old_reset
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return 0 if self.old_reset else (0, {})
+
+    def step(self, action):
+        if self.size == 4:
+            return 1, 0.5, False, {"cost": 0.0}
+        return 1, 0.5, 0.0, False, False, {}
+
+
+@pytest.mark.parametrize("size", [4, 6], ids=["old-gym-4-tuple", "safety-gymnasium-6-tuple"])
+def test_a_step_that_is_not_gymnasiums_names_the_wrappers(size):
+    model = TripleQA("TabularPolicy", _OldGymStepEnv(size), seed=0)
+    with pytest.raises(ValueError, match="does not return gymnasium's tuples") as error:
+        model.learn(10)
+    message = str(error.value)
+    assert "SafetyGymnasiumAdapter" in message and "shimmy" in message and "step()" in message
+    assert model.num_timesteps == 0 and model.policy.counters[core.CNT_STEPS] == 0
+
+
+def test_a_reset_that_is_not_gymnasiums_names_the_wrappers():
+    model = TripleQA("TabularPolicy", _OldGymStepEnv(4, old_reset=True), seed=0)
+    with pytest.raises(TypeError, match="reset\\(\\) does not return gymnasium's tuples.*shimmy"):
+        model.learn(10)
+
+
+def test_an_unpack_error_of_the_env_itself_is_left_alone():
+    class Buggy(_OldGymStepEnv):
+        def step(self, action):
+            a, b = (1, 2, 3)  # the env's own bug, not its API
+            return a, b
+
+    with pytest.raises(ValueError, match="too many values to unpack") as error:
+        TripleQA("TabularPolicy", Buggy(), seed=0).learn(10)
+    assert "gymnasium's tuples" not in str(error.value)
