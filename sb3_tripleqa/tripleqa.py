@@ -9,7 +9,7 @@ import pathlib
 import sys
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import Any, ClassVar, TypeVar
 
 import gymnasium as gym
@@ -26,7 +26,7 @@ from stable_baselines3.common.utils import safe_mean
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from stable_baselines3.common.vec_env.patch_gym import _patch_env
 
-from sb3_tripleqa import core
+from sb3_tripleqa import core, saving
 from sb3_tripleqa.compiled import (
     CompiledWorld,
     advance_callbacks,
@@ -576,6 +576,32 @@ class TripleQA(BaseAlgorithm):
             f"Cost {agent_costs.tolist()} is not finite or outside cost_bounds {self.cost_bounds.tolist()}: "
             "pass cost_bounds=(low, high) covering the environment's costs. Nothing was learned from this step."
         )
+
+    # ------------------------------------------------------------------ saving and loading
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """
+        Save the model in SB3's zip format (SB3's ``save``, with the same arguments), atomically.
+
+        A path is resolved as SB3 resolves it (``.zip`` added to a name without a suffix, ``_2`` to a folder's name,
+        missing folders created). The file is written to a temporary file in the same folder, which then replaces
+        the target: a full disk or an interrupt during the save leaves the previous file as it was. A file
+        object is written in place, as SB3 does.
+
+        :param path: path to the file where the model should be saved, or a writable binary file object
+        :param exclude: name of parameters that should be excluded in addition to the default ones
+        :param include: name of parameters that might be excluded but should be included anyway
+        :raises OSError: when the file cannot be written (naming it)
+        """
+        if not isinstance(path, (str, pathlib.Path)):
+            super().save(path, exclude, include)
+            return
+        with saving.atomic_file(saving.save_target(path)) as file:
+            super().save(file, exclude, include)
 
     @classmethod
     def load(  # noqa: D417 (the arguments are SB3's)
