@@ -69,6 +69,13 @@ def agent_sizes(
     return n_states, n_actions
 
 
+def unset_hyperparameters() -> np.ndarray:
+    """The hyperparameter vector of a policy whose schedule is not fixed yet: zeros, and η = 1."""
+    hp = np.zeros(core.HP_SIZE)
+    hp[core.HP_ETA] = 1.0
+    return hp
+
+
 def integral_observation(observation: Any, observation_space: spaces.Space) -> np.ndarray:
     """
     An observation (or a batch) as an array of integers, refusing values that are not integers.
@@ -157,8 +164,7 @@ class TabularPolicy(BasePolicy):
         self.register_buffer("frame_utility_sum", th.zeros(m, dtype=f64))
         self.register_buffer("counters", th.zeros(core.CNT_SIZE, dtype=th.int64))
         self.register_buffer("stats", th.zeros((core.STATS_AGENT0 + n_agents, 1 + m), dtype=f64))
-        self.register_buffer("hyperparameters", th.zeros(core.HP_SIZE, dtype=f64))
-        self.hyperparameters[core.HP_ETA] = 1.0
+        self.register_buffer("hyperparameters", th.as_tensor(unset_hyperparameters()))
         #: Generator of the stochastic ``predict`` (exploration and tie-break); seeded by the algorithm.
         self.rng = np.random.default_rng()
 

@@ -14,6 +14,7 @@ import pathlib
 import secrets
 import stat
 import warnings
+import zipfile
 from collections.abc import Iterator
 
 # ---------------------------------------------------------------------------------------------- writing files
@@ -83,3 +84,16 @@ def atomic_file(target: pathlib.Path) -> Iterator[io.BufferedWriter]:
             os.fsync(directory)
         finally:
             os.close(directory)
+
+
+# ---------------------------------------------------------------------------------------------- reading files
+
+
+def corrupt_zip_message(source: str, error: BaseException) -> str | None:
+    """
+    The message for a zip member whose CRC does not match (``zipfile.BadZipFile("Bad CRC-32 ...")``), which SB3
+    reports as "wasn't a zip-file"; ``None`` for any other error.
+    """
+    if isinstance(error, zipfile.BadZipFile) and "CRC" in str(error):
+        return f"{source} is corrupt: {error} (a CRC mismatch: the file changed after it was written)"
+    return None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import io
 import math
 import numbers
@@ -36,7 +37,14 @@ from sb3_tripleqa.compiled import (
     steps_to_next_call,
     world_runner,
 )
-from sb3_tripleqa.policies import MultiAgentTabularPolicy, TabularPolicy, integral_observation, observation_states
+from sb3_tripleqa.policies import (
+    TABLE_NAMES,
+    MultiAgentTabularPolicy,
+    TabularPolicy,
+    integral_observation,
+    observation_states,
+    unset_hyperparameters,
+)
 
 SelfTripleQA = TypeVar("SelfTripleQA", bound="TripleQA")
 
@@ -47,6 +55,11 @@ AGENT_COSTS_KEY = "agent_costs"
 #: Step counts (``total_timesteps``, ``total_steps``, ``frame_length``) stay below 2**53, the range in which
 #: float64 (the frame length in the hyperparameter vector, the sums of the figures) counts every step exactly.
 MAX_STEPS = 2**53
+
+#: The names of the entries of the hyperparameter vector (``core.HP_*``), for messages.
+_HP_NAMES = {
+    name[3:].lower(): index for name, index in vars(core).items() if name.startswith("HP_") and name != "HP_SIZE"
+}
 
 
 def _bound_text(bound: int) -> str:
@@ -146,6 +159,10 @@ def _env_api_error(error: Exception) -> Exception | None:
         "reset: obs), use gymnasium's compatibility wrapper from shimmy (shimmy.GymV21CompatibilityV0). Nothing "
         "was learned from this step."
     )
+
+
+def _impossible_file(source: str, what: str) -> ValueError:
+    return ValueError(f"{source}: {what}; no run produces this (the file was edited or damaged)")
 
 
 def _check_seed(seed: Any) -> int | None:
@@ -399,6 +416,12 @@ class TripleQA(BaseAlgorithm):
         return BaseAlgorithm._wrap_env(env, verbose, monitor_wrapper)
 
     def _setup_model(self) -> None:
+        source = self.__dict__.pop("_loading_from", None)
+        if source is not None:  # in load(): the settings come from the file
+            try:
+                self._check_settings()
+            except (TypeError, ValueError) as error:
+                raise _impossible_file(source, str(error)) from None
         # Seeds the global generators, the action space and the env; the learner's own generator is left
         # alone, so that a loaded model continues its stream.
         BaseAlgorithm.set_random_seed(self, self.seed)
@@ -476,6 +499,12 @@ class TripleQA(BaseAlgorithm):
         self.policy.reset_tables(self.horizon if self.initial_value is None else float(self.initial_value))
 
     def _write_hyperparameters(self) -> None:
+        self.policy.hyperparameters.copy_(th.as_tensor(self._hyperparameter_vector(), dtype=th.float64))
+
+    def _hyperparameter_vector(self) -> np.ndarray:
+        """The rule's hyperparameter vector (``core.HP_*``) of the model's settings."""
+        if not self.schedule_fixed:
+            return unset_hyperparameters()
         hp = np.zeros(core.HP_SIZE)
         hp[core.HP_HORIZON] = self.horizon
         hp[core.HP_GAMMA] = 1.0 - 1.0 / self.horizon
@@ -491,7 +520,7 @@ class TripleQA(BaseAlgorithm):
         hp[core.HP_FRAME_MODE] = core.FRAME_END_MODES[self.frame_end]
         hp[core.HP_CREDIT] = core.CREDIT_MODES[self.credit]
         hp[core.HP_INITIAL] = self.horizon if self.initial_value is None else float(self.initial_value)
-        self.policy.hyperparameters.copy_(th.as_tensor(hp, dtype=th.float64))
+        return hp
 
     # ------------------------------------------------------------------ learning
     def _process_args(self) -> tuple:
@@ -624,9 +653,62 @@ class TripleQA(BaseAlgorithm):
         :return: the loaded model
         """
         try:
-            return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+            model = super().load(
+                path, env, device, custom_objects, print_system_info, force_reset, **kwargs, _loading_from=str(path)
+            )
         except AssertionError as error:
             raise ValueError(f"{path} is not a complete TripleQA save file: {error}") from error
+        except ValueError as error:
+            corrupt = saving.corrupt_zip_message(str(path), error.__cause__)  # SB3 says "wasn't a zip-file"
+            if corrupt is None:
+                raise
+            raise ValueError(corrupt) from error
+        model._check_loaded(str(path))
+        return model
+
+    def _check_loaded(self, source: str) -> None:
+        """
+        Refuse a loaded model that no run can produce: a file edited, or damaged with valid zip CRCs (its settings
+        were checked by ``_setup_model``). Refused: a table with NaN or inf; negative visit counts, Z or counters;
+        counters that contradict each other, ``frame_length`` or ``num_timesteps``; a hyperparameter buffer that
+        contradicts the settings (``_setup_model`` writes the buffer from the settings, then the file's buffer is
+        loaded over it: the rule reads the buffer, the user the settings, so the two must agree).
+
+        :param source: the file's name, for the messages
+        :raises ValueError: naming the file and the field
+        """
+        refuse = functools.partial(_impossible_file, source)
+        for name in ("_rng", "_predict_rng"):
+            if not isinstance(getattr(self, name, None), np.random.Generator):
+                raise refuse(f"{name} is a {type(getattr(self, name, None)).__name__}, not a numpy Generator")
+        tables = dict(zip(TABLE_NAMES, self.policy.arrays(), strict=True))
+        for name, array in tables.items():
+            if array.dtype.kind == "f" and not np.all(np.isfinite(array)):
+                raise refuse(f"the table {name} has NaN or infinite entries")
+        for name in ("visit_counts", "virtual_queue", "counters"):
+            if np.any(tables[name] < 0):
+                raise refuse(f"{name} has negative entries")
+        steps, frame_step, frames = (
+            int(c) for c in tables["counters"][[core.CNT_STEPS, core.CNT_FRAME_STEP, core.CNT_FRAME_INDEX]]
+        )
+        counters = f"the counters (steps {steps}, step in frame {frame_step}, frames {frames})"
+        if self.schedule_fixed:
+            if frame_step >= self.frame_length or steps != frames * self.frame_length + frame_step:
+                raise refuse(f"{counters} contradict frame_length {self.frame_length}")
+        elif steps or frame_step or frames:
+            raise refuse(f"{counters} are not 0, but no learn() fixed the schedule")
+        if not isinstance(self.num_timesteps, int) or not 0 <= self.num_timesteps <= steps:
+            raise refuse(f"num_timesteps {self.num_timesteps!r} contradicts the {steps} transitions learned")
+        if np.any(tables["visit_counts"].reshape(len(tables["visit_counts"]), -1).sum(axis=1) > steps):
+            raise refuse(f"visit_counts add up to more than the {steps} transitions learned")
+        expected, found = self._hyperparameter_vector(), tables["hyperparameters"]
+        differ = [
+            f"{name} {float(found[index])!r} (settings: {float(expected[index])!r})"
+            for name, index in _HP_NAMES.items()
+            if not expected[index] == found[index]
+        ]
+        if differ:
+            raise refuse(f"the hyperparameter buffer contradicts the model's settings: {', '.join(differ)}")
 
     def learn(
         self: SelfTripleQA,

@@ -7,15 +7,18 @@ from __future__ import annotations
 
 import errno
 import io
+import json
 import os
+import pathlib
 import stat
 import zipfile
 
 import pytest
 import stable_baselines3.common.save_util as sb3_save_util
+import torch as th
 from conftest import assert_same_tables, snapshot, tiny_env
 
-from sb3_tripleqa import TripleQA
+from sb3_tripleqa import TripleQA, core
 
 
 def _trained(steps=300, seed=0, **kwargs):
@@ -102,3 +105,123 @@ def test_save_resolves_paths_as_sb3_and_keeps_permissions(tmp_path):
 def test_a_path_that_cannot_be_written_gets_an_os_error_naming_it():
     with pytest.raises(OSError, match="Cannot save the model.*/proc/x.zip"):
         _trained(100).save("/proc/x.zip")
+
+
+# ============================================================================ loads that no run can produce (D10)
+
+
+def _rewrite(source, target, data=None, params=None):
+    """A copy of the save file ``source`` with its data JSON and/or policy state edited, with valid CRCs."""
+    out = io.BytesIO()
+    with zipfile.ZipFile(source) as src, zipfile.ZipFile(out, "w") as dst:
+        for name in src.namelist():
+            content = src.read(name)
+            if name == "data" and data is not None:
+                loaded = json.loads(content)
+                data(loaded)
+                content = json.dumps(loaded).encode()
+            elif name == "policy.pth" and params is not None:
+                state = th.load(io.BytesIO(content), weights_only=True)
+                params(state)
+                buffer = io.BytesIO()
+                th.save(state, buffer)
+                content = buffer.getvalue()
+            dst.writestr(name, content)
+    target.write_bytes(out.getvalue())
+
+
+def _set(name, index, value):
+    def edit(state):
+        state[name].view(-1)[index] = value
+
+    return edit
+
+
+def _set_data(name, value):
+    def edit(data):
+        data[name] = value
+
+    return edit
+
+
+@pytest.mark.parametrize(
+    "params, data, match",
+    [
+        (_set("q_reward", 0, float("nan")), None, "the table q_reward has NaN or infinite entries"),
+        (_set("q_utility_hat", 3, float("inf")), None, "the table q_utility_hat has NaN or infinite entries"),
+        (_set("stats", 0, float("nan")), None, "the table stats has NaN or infinite entries"),
+        (_set("visit_counts", 1, -3), None, "visit_counts has negative entries"),
+        (_set("virtual_queue", 0, -0.5), None, "virtual_queue has negative entries"),
+        (_set("counters", core.CNT_STEPS, 301), None, r"counters \(steps 301.*contradict frame_length 45"),
+        (_set("counters", core.CNT_FRAME_STEP, 45), None, "contradict frame_length"),
+        (_set("counters", core.CNT_STEPS, -1), None, "counters has negative entries"),
+        (_set("visit_counts", 0, 10_000), None, "visit_counts add up to more than the 300 transitions"),
+        (None, _set_data("num_timesteps", 301), "num_timesteps 301 contradicts the 300 transitions learned"),
+        (None, _set_data("num_timesteps", "300"), "num_timesteps '300' contradicts"),
+        (_set("hyperparameters", core.HP_FRAME_LENGTH, 0.0), None,
+         r"hyperparameter buffer contradicts the model's settings: frame_length 0\.0 \(settings: 45\.0\)"),
+        (None, _set_data("frame_length", 208), r"contradict frame_length 208"),
+        (None, _set_data("exploration", 0.5), r"the hyperparameter buffer contradicts.*explore 0\.0 \(settings: 0\.5\)"),
+        (None, _set_data("eta", -1.0), "eta must be a finite number > 0"),
+        (None, _set_data("tightness", None), "tightness must be a finite number"),
+        (None, _set_data("schedule_fixed", False), "are not 0, but no learn\\(\\) fixed the schedule"),
+    ],
+    ids=["nan-q", "inf-c-hat", "nan-stats", "negative-count", "negative-z", "steps+1", "frame-step", "negative-steps",
+         "counts>steps", "num_timesteps", "num_timesteps-str", "hp-buffer", "frame_length", "hp-exploration", "eta",
+         "tightness", "unfixed"],
+)  # fmt: skip
+def test_a_file_no_run_can_produce_is_refused_naming_file_and_field(tmp_path, params, data, match):
+    path = tmp_path / "good.zip"
+    _trained(300).save(path)  # K = 300: frames of 45 steps
+    bad = tmp_path / "edited.zip"
+    _rewrite(path, bad, data=data, params=params)
+    with pytest.raises(ValueError, match=match) as error:
+        TripleQA.load(bad)
+    assert str(bad) in str(error.value)
+
+
+def test_files_a_run_produces_load(tmp_path):
+    unfitted = TripleQA("TabularPolicy", tiny_env(), seed=0)
+    unfitted.save(tmp_path / "unfitted.zip")
+    assert not TripleQA.load(tmp_path / "unfitted.zip").schedule_fixed
+    model = _trained(300, tightness="theory", initial_value=2.0)
+    model.learn(100)  # num_timesteps 100 after 400 transitions
+    model.save(tmp_path / "second.zip")
+    loaded = TripleQA.load(tmp_path / "second.zip")
+    assert loaded.num_timesteps == 100 and loaded.policy.counters[core.CNT_STEPS] == 400
+
+
+def test_a_crc_mismatch_is_reported_as_a_corrupt_file(tmp_path):
+    path = tmp_path / "model.zip"
+    _trained(200).save(path)
+    content = bytearray(path.read_bytes())
+    with zipfile.ZipFile(path) as archive:
+        for name in ("data", "policy.pth"):
+            info = archive.getinfo(name)
+            assert info.compress_type == zipfile.ZIP_STORED
+            header = info.header_offset
+            start = header + 30 + int.from_bytes(content[header + 26 : header + 28], "little")
+            start += int.from_bytes(content[header + 28 : header + 30], "little")
+            damaged = bytearray(content)
+            damaged[start + info.compress_size // 2] ^= 0x01
+            bad = tmp_path / f"damaged_{name}.zip"
+            bad.write_bytes(damaged)
+            with pytest.raises(ValueError, match=f"{bad} is corrupt: Bad CRC-32 for file '{name}'.*CRC mismatch"):
+                TripleQA.load(bad)
+
+
+#: A save file written by sb3-tripleqa at commit a7124cf (before the plain-data description): the tiny CMDP of
+#: conftest after ``TripleQA("TabularPolicy", tiny_env(), seed=0).learn(300)``.
+OLD_FILE = pathlib.Path(__file__).parent / "data" / "tiny_saved_by_a7124cf.zip"
+
+
+def test_a_file_of_the_previous_version_loads_and_continues(tmp_path):
+    old = TripleQA.load(OLD_FILE, env=tiny_env())
+    fresh = _trained(300)
+    assert_same_tables(snapshot(old), snapshot(fresh))
+    assert old._rng.bit_generator.state == fresh._rng.bit_generator.state
+    fresh.save(tmp_path / "new.zip")
+    new = TripleQA.load(tmp_path / "new.zip", env=tiny_env())
+    old.learn(200, reset_num_timesteps=False)
+    new.learn(200, reset_num_timesteps=False)
+    assert_same_tables(snapshot(old), snapshot(new))
