@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import io
 import math
@@ -22,6 +23,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import is_wrapped
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.save_util import is_json_serializable
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import safe_mean
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
@@ -619,18 +621,40 @@ class TripleQA(BaseAlgorithm):
         A path is resolved as SB3 resolves it (``.zip`` added to a name without a suffix, ``_2`` to a folder's name,
         missing folders created). The file is written to a temporary file in the same folder, which then replaces
         the target: a full disk or an interrupt during the save leaves the previous file as it was. A file
-        object is written in place, as SB3 does.
+        object is written in place, as SB3 does. Beside SB3's fields, the data holds a plain-data description of
+        those that SB3 pickles, for ``load(path, safe=True)``.
 
         :param path: path to the file where the model should be saved, or a writable binary file object
         :param exclude: name of parameters that should be excluded in addition to the default ones
         :param include: name of parameters that might be excluded but should be included anyway
         :raises OSError: when the file cannot be written (naming it)
         """
-        if not isinstance(path, (str, pathlib.Path)):
-            super().save(path, exclude, include)
-            return
-        with saving.atomic_file(saving.save_target(path)) as file:
-            super().save(file, exclude, include)
+        self.__dict__[saving.PLAIN_DATA_KEY] = self._describe_fields(exclude, include)
+        try:
+            if not isinstance(path, (str, pathlib.Path)):
+                super().save(path, exclude, include)
+                return
+            with saving.atomic_file(saving.save_target(path)) as file:
+                super().save(file, exclude, include)
+        finally:
+            del self.__dict__[saving.PLAIN_DATA_KEY]
+
+    def _describe_fields(self, exclude: Iterable[str] | None, include: Iterable[str] | None) -> dict[str, Any]:
+        """
+        The plain-data description (:func:`sb3_tripleqa.saving.to_plain`) of every field that SB3's ``save`` will
+        cloudpickle, for the safe load. A field without one (an attribute of a type it does not know) is left out:
+        the safe load then refuses the file, naming the field.
+        """
+        excluded = set(exclude or ()).union(self._excluded_save_params())
+        if include is not None:
+            excluded = excluded.difference(include)
+        excluded.update(name.split(".")[0] for names in self._get_torch_save_params() for name in names)
+        fields = {}
+        for key, value in self.__dict__.items():
+            if key not in excluded and not is_json_serializable(value):
+                with contextlib.suppress(TypeError):
+                    fields[key] = saving.to_plain(value, self.policy_aliases)
+        return {"format": saving.PLAIN_DATA_FORMAT, "fields": fields}
 
     @classmethod
     def load(  # noqa: D417 (the arguments are SB3's)
@@ -641,30 +665,107 @@ class TripleQA(BaseAlgorithm):
         custom_objects: dict[str, Any] | None = None,
         print_system_info: bool = False,
         force_reset: bool = True,
+        *,
+        safe: bool = False,
         **kwargs: Any,
     ) -> SelfTripleQA:
         """
-        Load a model saved by :meth:`save`: SB3's ``BaseAlgorithm.load``, with the same arguments.
+        Load a model saved by :meth:`save`: SB3's ``BaseAlgorithm.load``, with the same arguments, and ``safe``.
 
-        A file that is not a complete save (truncated, or without its data or parameters) raises a
-        ``ValueError`` naming the file; SB3 itself reports a missing part by a failed assertion (which
-        ``python -O`` strips: SB3 then fails later, with an error of its own).
+        .. warning::
+            Load only files you trust. SB3's format cloudpickles every field that is not plain JSON, and SB3's
+            ``load`` unpickles them: a crafted file runs any code it likes, under any field name (``custom_objects``
+            cannot protect names you do not know about). For a file from elsewhere, use ``safe=True``.
 
+        With ``safe=True`` nothing is unpickled: every field is rebuilt from the plain-data description that
+        :meth:`save` writes beside SB3's fields (spaces from their sizes, generators from their bit generator's
+        state, arrays from their values); a field stored only as a pickle is refused, naming it, unless
+        ``custom_objects`` gives it; the parameters are read with ``torch.load(weights_only=True)`` (as always).
+        The file is read once, into memory. Files written before the description existed (by an earlier
+        sb3-tripleqa) are refused by the safe load; load them normally if you trust them, and save them again.
+
+        A file that is not a complete save (truncated, or without its data or parameters) raises a ``ValueError``
+        naming the file (SB3 itself reports a missing part by a failed assertion, which ``python -O`` strips);
+        so does a file that no run can produce (NaN tables, negative counts, inconsistent counters, a
+        hyperparameter buffer that contradicts the settings) and a corrupt one (CRC mismatch).
+
+        :param path: path to the file (or a file-like) where to load the agent from
+        :param env: the new environment to run the loaded model on (can be None if you only need prediction
+            from a trained model); has priority over any saved environment
+        :param device: Device on which the code should run (only the CPU)
+        :param custom_objects: Dictionary of objects to replace upon loading: a key present in it is not read
+            from the file
+        :param print_system_info: Whether to print system info from the saved model and the current system info
+        :param force_reset: Force a call to ``reset()`` before training (SB3 issue 597)
+        :param safe: ``True``: unpickle nothing (see above)
+        :param kwargs: extra arguments to change the model when loading
         :return: the loaded model
         """
+        source = str(path) if isinstance(path, (str, pathlib.Path)) else repr(path)
+        if safe:
+            content = saving.read_save_file(path)
+            custom_objects = cls._safe_objects(content, source, custom_objects, device)
+            path = io.BytesIO(content)
         try:
             model = super().load(
-                path, env, device, custom_objects, print_system_info, force_reset, **kwargs, _loading_from=str(path)
+                path, env, device, custom_objects, print_system_info, force_reset, **kwargs, _loading_from=source
             )
         except AssertionError as error:
-            raise ValueError(f"{path} is not a complete TripleQA save file: {error}") from error
+            raise ValueError(f"{source} is not a complete TripleQA save file: {error}") from error
         except ValueError as error:
-            corrupt = saving.corrupt_zip_message(str(path), error.__cause__)  # SB3 says "wasn't a zip-file"
+            corrupt = saving.corrupt_zip_message(source, error.__cause__)  # SB3 says "wasn't a zip-file"
             if corrupt is None:
                 raise
             raise ValueError(corrupt) from error
-        model._check_loaded(str(path))
+        model.__dict__.pop(saving.PLAIN_DATA_KEY, None)
+        model._check_loaded(source)
         return model
+
+    @classmethod
+    def _safe_objects(
+        cls, content: bytes, source: str, custom_objects: dict[str, Any] | None, device: th.device | str
+    ) -> dict[str, Any]:
+        """
+        For the safe load: the ``custom_objects`` that give SB3's ``load`` every field the file cloudpickled, each
+        rebuilt from the file's plain-data description, so that SB3 unpickles nothing.
+
+        :raises ValueError: for a file without a description, a field stored only as a pickle, a description that
+            does not rebuild, or a field that a TripleQA model does not have
+        """
+        data = saving.read_data_json(content, source)
+        plain = data.get(saving.PLAIN_DATA_KEY)
+        if not (isinstance(plain, dict) and plain.get("format") == saving.PLAIN_DATA_FORMAT):
+            raise ValueError(
+                f"{source} has no plain-data description of its fields (it was saved by an earlier sb3-tripleqa, or "
+                "by another program), so the safe load cannot restore it without unpickling. If you trust the file, "
+                "load it with TripleQA.load(path) and save it again."
+            )
+        fields = plain.get("fields")
+        given = dict(custom_objects or {})
+        objects: dict[str, Any] = {}
+        for key, item in data.items():
+            if key in given or not (isinstance(item, dict) and ":serialized:" in item):
+                continue
+            if not isinstance(fields, dict) or key not in fields:
+                raise ValueError(
+                    f"{source}: the field {key!r} ({item.get(':type:', 'of unknown type')}) is stored only as a pickle, "
+                    "which the safe load does not run. If the file is yours and the field too, pass it in "
+                    "custom_objects; if you trust the file, load it without safe=True."
+                )
+            try:
+                objects[key] = saving.from_plain(fields[key], cls.policy_aliases)
+            except ValueError as error:
+                raise ValueError(f"{source}: the field {key!r} does not rebuild: {error}") from None
+        policy = objects.get("policy_class", given.get("policy_class", data.get("policy_class")))
+        if not (isinstance(policy, str) and policy in cls.policy_aliases) and policy not in cls.policy_aliases.values():
+            raise ValueError(f"{source}: unknown policy class {policy!r} (known: {', '.join(cls.policy_aliases)})")
+        # What SB3's load sets on the model: the attributes a model has, and the spaces and number of envs.
+        known = set(cls(policy=policy, env=None, device=device, _init_setup_model=False).__dict__)
+        known.update(("observation_space", "action_space", "n_envs", saving.PLAIN_DATA_KEY))
+        unknown = sorted(set(data) - known - set(given))
+        if unknown:
+            raise ValueError(f"{source}: unknown field(s) {unknown}, which a TripleQA model does not have")
+        return {**objects, **given}
 
     def _check_loaded(self, source: str) -> None:
         """

@@ -5,20 +5,29 @@ files no run can produce.
 
 from __future__ import annotations
 
+import base64
+import copy
 import errno
 import io
 import json
 import os
 import pathlib
+import pickle
 import stat
 import zipfile
+from collections import deque
 
+import gymnasium as gym
+import numpy as np
 import pytest
 import stable_baselines3.common.save_util as sb3_save_util
 import torch as th
 from conftest import assert_same_tables, snapshot, tiny_env
+from stable_baselines3.common.monitor import Monitor
 
 from sb3_tripleqa import TripleQA, core
+from sb3_tripleqa.envs import GRID_WORLD_ID, GridWorldEnv
+from sb3_tripleqa.saving import PLAIN_DATA_KEY, from_plain, to_plain
 
 
 def _trained(steps=300, seed=0, **kwargs):
@@ -225,3 +234,186 @@ def test_a_file_of_the_previous_version_loads_and_continues(tmp_path):
     old.learn(200, reset_num_timesteps=False)
     new.learn(200, reset_num_timesteps=False)
     assert_same_tables(snapshot(old), snapshot(new))
+
+
+# ============================================================================ the safe load (D3)
+
+
+class _Payload:
+    """Unpickling it writes a marker file: the stand-in for whatever code a crafted file runs."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (exec, (f"open({self.marker!r}, 'w').write('ran')",))
+
+
+def _pickled(marker):
+    return {":type:": "<class 'int'>", ":serialized:": base64.b64encode(pickle.dumps(_Payload(marker))).decode()}
+
+
+def test_the_safe_load_refuses_a_pickle_under_an_unknown_key_and_runs_nothing(tmp_path):
+    path, bad, marker = tmp_path / "good.zip", tmp_path / "crafted.zip", tmp_path / "marker"
+    _trained(200).save(path)
+    _rewrite(path, bad, data=_set_data("innocent_looking_key", _pickled(marker)))
+    with pytest.raises(
+        ValueError, match="'innocent_looking_key'.*stored only as a pickle, which the safe load does not run"
+    ):
+        TripleQA.load(bad, safe=True)
+    assert not marker.exists()
+    TripleQA.load(bad)  # the ordinary load is SB3's: it runs the payload (hence "load only files you trust")
+    assert marker.read_text() == "ran"
+
+
+def test_the_safe_load_never_unpickles_a_known_field(tmp_path):
+    path, bad, marker = tmp_path / "good.zip", tmp_path / "crafted.zip", tmp_path / "marker"
+    model = _trained(200)
+    model.save(path)
+    _rewrite(path, bad, data=_set_data("_rng", _pickled(marker)))  # a field every load reads
+    loaded = TripleQA.load(bad, safe=True)
+    assert not marker.exists()
+    assert loaded._rng.bit_generator.state == model._rng.bit_generator.state  # rebuilt from the plain description
+    with pytest.raises(ValueError, match="_rng is a NoneType, not a numpy Generator"):
+        TripleQA.load(bad)  # SB3's load ran the payload, and the check after it refuses what it produced
+    assert marker.exists()
+
+
+def test_a_pickle_in_the_parameters_is_refused_by_both_loads(tmp_path):
+    path, bad, marker = tmp_path / "good.zip", tmp_path / "crafted.zip", tmp_path / "marker"
+    _trained(200).save(path)
+    _rewrite(path, bad, params=lambda state: state.update(q_reward=_Payload(marker)))
+    for safe in (True, False):
+        with pytest.raises(pickle.UnpicklingError, match="Weights only load failed"):
+            TripleQA.load(bad, safe=safe)
+    assert not marker.exists()
+
+
+def _edit_plain(field, edit):
+    def change(data):
+        edit(data[PLAIN_DATA_KEY]["fields"][field])
+
+    return change
+
+
+@pytest.mark.parametrize(
+    "data, match",
+    [
+        (
+            _edit_plain("_rng", lambda d: d["state"]["items"].update(bit_generator="Evil")),
+            "unknown bit generator 'Evil'",
+        ),
+        (_edit_plain("cost_limit", lambda d: d.update(dtype="object")), "bad dtype 'object'"),
+        (_edit_plain("cost_limit", lambda d: d.update(shape=[7])), "cannot reshape|bad ndarray"),
+        (_edit_plain("observation_space", lambda d: d.update(kind="os.system")), "unknown kind 'os.system'"),
+        (_edit_plain("policy_class", lambda d: d.update(name="builtins.eval")), "unknown policy 'builtins.eval'"),
+        (_edit_plain("ep_info_buffer", lambda d: d.update(items=[["not", "tagged"]])), "not a plain description"),
+        (lambda data: data[PLAIN_DATA_KEY]["fields"].pop("cost_bounds"), "'cost_bounds'.*stored only as a pickle"),
+        (lambda data: data.pop(PLAIN_DATA_KEY), "has no plain-data description"),
+        (_set_data("surprise", 1), r"unknown field\(s\) \['surprise'\]"),
+    ],
+    ids=["bit-generator", "dtype", "shape", "kind", "policy", "untagged", "missing", "no-description", "unknown"],
+)
+def test_the_safe_load_refuses_a_description_it_cannot_rebuild(tmp_path, data, match):
+    path, bad = tmp_path / "good.zip", tmp_path / "edited.zip"
+    _trained(200).save(path)
+    _rewrite(path, bad, data=data)
+    with pytest.raises(ValueError, match=match) as error:
+        TripleQA.load(bad, safe=True)
+    assert str(bad) in str(error.value)
+
+
+def test_the_safe_load_refuses_a_file_of_the_previous_version():
+    with pytest.raises(ValueError, match="has no plain-data description.*TripleQA.load\\(path\\) and save it again"):
+        TripleQA.load(OLD_FILE, safe=True)
+
+
+def test_custom_objects_stand_in_for_a_pickled_field(tmp_path):
+    model = _trained(200)
+    model.note = object()  # an attribute of the user's, which only a pickle can hold
+    model.save(tmp_path / "m.zip")
+    with pytest.raises(ValueError, match="'note'.*stored only as a pickle"):
+        TripleQA.load(tmp_path / "m.zip", safe=True)
+    assert TripleQA.load(tmp_path / "m.zip", safe=True, custom_objects={"note": "mine"}).note == "mine"
+
+
+def _same(a, b):
+    if isinstance(a, np.ndarray):
+        return isinstance(b, np.ndarray) and a.dtype == b.dtype and np.array_equal(a, b)
+    if isinstance(a, np.random.Generator):
+        return isinstance(b, np.random.Generator) and a.bit_generator.state == b.bit_generator.state
+    if isinstance(a, gym.spaces.Space):
+        rngs = (a._np_random, b._np_random)
+        return a == b and (rngs == (None, None) or _same(*rngs))
+    if isinstance(a, deque):
+        return isinstance(b, deque) and a.maxlen == b.maxlen and list(a) == list(b)
+    return type(a) is type(b) and a == b
+
+
+def _saved_fields(path):
+    with zipfile.ZipFile(path) as archive:
+        return [key for key in json.loads(archive.read("data")) if key != PLAIN_DATA_KEY]
+
+
+@pytest.mark.parametrize("case", ["grid-compiled-seeded", "time-limit-per-step-unseeded"])
+def test_a_safe_load_is_exactly_the_ordinary_load(tmp_path, case):
+    if case == "grid-compiled-seeded":
+        model = TripleQA(
+            "TabularPolicy", GridWorldEnv(), seed=3, total_steps=20_000, frame_length=700, exploration=0.05
+        )
+    else:
+        env = Monitor(gym.make(GRID_WORLD_ID, max_episode_steps=50))
+        model = TripleQA("TabularPolicy", env, total_steps=20_000, frame_length=700, cost_limit=[0.1], tightness=0.1)
+        model.action_space.sample()  # the space's generator is saved too
+    model.learn(3_000)
+    assert model.policy.counters[core.CNT_FRAME_STEP] > 0
+    model.save(tmp_path / "m.zip")
+    env_copy = copy.deepcopy(model.get_env())
+    ordinary = TripleQA.load(tmp_path / "m.zip", env=copy.deepcopy(env_copy), force_reset=False)
+    safe = TripleQA.load(tmp_path / "m.zip", env=env_copy, force_reset=False, safe=True)
+    assert_same_tables(snapshot(safe), snapshot(ordinary))
+    assert_same_tables(snapshot(safe), snapshot(model))
+    fields = _saved_fields(tmp_path / "m.zip")
+    assert {"_rng", "_predict_rng", "observation_space", "action_space", "policy_class", "cost_limit"} <= set(fields)
+    for key in fields:
+        assert _same(getattr(safe, key), getattr(ordinary, key)), key
+        assert _same(getattr(safe, key), getattr(model, key)), key
+    if case != "grid-compiled-seeded":
+        assert len(safe.ep_info_buffer) == 60 and safe.action_space._np_random is not None
+    assert safe.policy.rng is safe._predict_rng
+    for loaded in (ordinary, safe):
+        loaded.learn(2_000, reset_num_timesteps=False)
+    assert safe.last_loop == ordinary.last_loop == ("compiled" if case == "grid-compiled-seeded" else "per-step")
+    assert_same_tables(snapshot(safe), snapshot(ordinary))
+    np.testing.assert_array_equal(safe._last_obs, ordinary._last_obs)
+    assert safe._rng.bit_generator.state == ordinary._rng.bit_generator.state
+
+
+def test_plain_descriptions_round_trip():
+    rng = np.random.default_rng(5)
+    space = gym.spaces.MultiDiscrete([3, 4], seed=1)
+    space.sample()
+    values = [
+        np.arange(6, dtype=np.int32).reshape(2, 3),
+        np.array([0.1, np.nan, -np.inf]),
+        np.array([True, False]),
+        np.float32(0.25),
+        deque([{"r": 1.5, "l": 3, "t": 0.1}], maxlen=4),
+        (1, "a", None, [2.0]),
+        gym.spaces.Discrete(5, start=0),
+        np.random.Generator(np.random.MT19937(3)),
+    ]
+    for value in values:
+        plain = json.loads(json.dumps(to_plain(value, TripleQA.policy_aliases)))
+        rebuilt = from_plain(plain, TripleQA.policy_aliases)
+        if isinstance(value, np.ndarray) and value.dtype.kind == "f":
+            np.testing.assert_array_equal(rebuilt, value)
+        elif isinstance(value, np.random.Generator):
+            assert rebuilt.random() == value.random()
+        else:
+            assert _same(value, rebuilt), value
+    rebuilt = from_plain(json.loads(json.dumps(to_plain(space, {}))), {})
+    assert rebuilt == space and rebuilt.sample().tolist() == space.sample().tolist()
+    assert from_plain(to_plain(rng, {}), {}).random() == rng.random()
+    with pytest.raises(TypeError):
+        to_plain(object(), {})
