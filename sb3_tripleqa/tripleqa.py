@@ -163,6 +163,22 @@ def _env_api_error(error: Exception) -> Exception | None:
     )
 
 
+class _ExplainEnvApiErrors:
+    """A context that re-raises an unpack error of ``DummyVecEnv`` with what to do (:func:`_env_api_error`)."""
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, kind: type | None, error: BaseException | None, traceback: Any) -> bool:
+        explained = _env_api_error(error) if isinstance(error, (TypeError, ValueError)) else None
+        if explained is not None:
+            raise explained from error
+        return False
+
+
+_EXPLAIN_ENV_API_ERRORS = _ExplainEnvApiErrors()
+
+
 def _impossible_file(source: str, what: str) -> ValueError:
     return ValueError(f"{source}: {what}; no run produces this (the file was edited or damaged)")
 
@@ -865,13 +881,8 @@ class TripleQA(BaseAlgorithm):
         progress_bar: bool = False,
     ) -> tuple[int, BaseCallback]:
         """SB3's ``_setup_learn``; an environment whose ``reset`` is not gymnasium's gets an error that says why."""
-        try:
+        with _EXPLAIN_ENV_API_ERRORS:
             return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
-        except (TypeError, ValueError) as error:
-            explained = _env_api_error(error)
-            if explained is None:
-                raise
-            raise explained from error
 
     def _choose_loop(self, callback: BaseCallback) -> tuple[CompiledWorld | None, str]:
         if self.loop == "per-step":
@@ -959,13 +970,8 @@ class TripleQA(BaseAlgorithm):
                     raise self._signal_error(core.ERR_STATE, agent_rewards, agent_costs, states)
                 env_actions = table_actions[:, 0] if single else table_actions
                 steps_before, timesteps_before = int(counters[core.CNT_STEPS]), self.num_timesteps
-                try:
+                with _EXPLAIN_ENV_API_ERRORS:
                     pending = env.step(env_actions)
-                except (TypeError, ValueError) as error:
-                    explained = _env_api_error(error)
-                    if explained is None:
-                        raise
-                    raise explained from error
                 new_obs, rewards, dones, infos = pending
                 self.num_timesteps = timesteps_before + n_envs
                 frames = self._learn_step(args, states, table_actions, *pending, agent_rewards, agent_costs,
