@@ -387,6 +387,8 @@ class TripleQA(BaseAlgorithm):
         ):
             if not isinstance(getattr(self, name), str) or getattr(self, name) not in registry:
                 raise ValueError(f"{name} must be one of {sorted(registry)}, got {getattr(self, name)!r}")
+        if not isinstance(self.schedule_fixed, bool):
+            raise ValueError(f"schedule_fixed must be True or False, got {self.schedule_fixed!r}")
         if self.loop not in ("auto", "compiled", "per-step"):
             raise ValueError(f"loop must be 'auto', 'compiled' or 'per-step', got {self.loop!r}")
         if isinstance(self.tightness, str):
@@ -414,8 +416,10 @@ class TripleQA(BaseAlgorithm):
                        if values[name] is None]  # fmt: skip
             if missing:
                 raise ValueError(f"the schedule is marked as fixed, but {', '.join(missing)} is not set")
+        seed = _check_seed(self.seed)
         self.cost_limit = limits
         self.n_constraints = len(limits)
+        self.seed = seed
         self.reward_bounds = reward_bounds
         self.cost_bounds = cost_bounds
         self.tightness = tightness

@@ -174,10 +174,12 @@ def _set_data(name, value):
         (None, _set_data("eta", -1.0), "eta must be a finite number > 0"),
         (None, _set_data("tightness", None), "tightness must be a finite number"),
         (None, _set_data("schedule_fixed", False), "are not 0, but no learn\\(\\) fixed the schedule"),
+        (None, _set_data("schedule_fixed", "yes"), "schedule_fixed must be True or False, got 'yes'"),
+        (None, _set_data("seed", "0"), "seed must be an integer with 0 <= seed < 2\\*\\*32, got '0'"),
     ],
     ids=["nan-q", "inf-c-hat", "nan-stats", "negative-count", "negative-z", "steps+1", "frame-step", "negative-steps",
          "counts>steps", "num_timesteps", "num_timesteps-str", "hp-buffer", "frame_length", "hp-exploration", "eta",
-         "tightness", "unfixed"],
+         "tightness", "unfixed", "unfixed-str", "seed"],
 )  # fmt: skip
 def test_a_file_no_run_can_produce_is_refused_naming_file_and_field(tmp_path, params, data, match):
     path = tmp_path / "good.zip"
