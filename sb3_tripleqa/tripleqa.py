@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import io
 import math
+import numbers
 import pathlib
 import sys
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import Any, ClassVar, TypeVar
 
 import gymnasium as gym
@@ -17,12 +20,16 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import is_wrapped
+from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.save_util import is_json_serializable
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import safe_mean
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+from stable_baselines3.common.vec_env.patch_gym import _patch_env
 
-from sb3_tripleqa import core
+from sb3_tripleqa import core, saving
 from sb3_tripleqa.compiled import (
     CompiledWorld,
     advance_callbacks,
@@ -31,13 +38,82 @@ from sb3_tripleqa.compiled import (
     steps_to_next_call,
     world_runner,
 )
-from sb3_tripleqa.policies import MultiAgentTabularPolicy, TabularPolicy
+from sb3_tripleqa.policies import (
+    TABLE_NAMES,
+    MultiAgentTabularPolicy,
+    TabularPolicy,
+    integral_observation,
+    observation_states,
+    unset_hyperparameters,
+)
 
 SelfTripleQA = TypeVar("SelfTripleQA", bound="TripleQA")
 
 #: ``info`` keys of per-agent signals (set by :class:`sb3_tripleqa.wrappers.PerAgentWrapper`).
 AGENT_REWARDS_KEY = "agent_rewards"
 AGENT_COSTS_KEY = "agent_costs"
+
+#: Step counts (``total_timesteps``, ``total_steps``, ``frame_length``) stay below 2**53, the range in which
+#: float64 (the frame length in the hyperparameter vector, the sums of the figures) counts every step exactly.
+MAX_STEPS = 2**53
+
+#: The names of the entries of the hyperparameter vector (``core.HP_*``), for messages.
+_HP_NAMES = {
+    name[3:].lower(): index for name, index in vars(core).items() if name.startswith("HP_") and name != "HP_SIZE"
+}
+
+
+def _bound_text(bound: int) -> str:
+    return f"2**{bound.bit_length() - 1}" if bound > 1024 and bound & (bound - 1) == 0 else str(bound)
+
+
+def _check_integer(value: Any, name: str, low: int = 1, high: int = MAX_STEPS) -> int:
+    """
+    ``value`` as an ``int``: a Python or numpy integer, or a float with an integral value (``1e6``, as in
+    ``learn(1e6)``).
+
+    :param value: the value given by the user
+    :param name: the parameter's name, for the error message
+    :param low: the smallest valid value
+    :param high: the first invalid value above the range
+    :return: the value as an ``int``
+    :raises TypeError: for anything that is not a number (a string, ``None``, a bool)
+    :raises ValueError: for NaN, inf, a fractional value, or a value outside ``low <= value < high``
+    """
+    rule = f"an integer with {low} <= {name} < {_bound_text(high)}"
+    if isinstance(value, numbers.Integral) and not isinstance(value, bool):
+        number = int(value)
+    elif isinstance(value, numbers.Real) and not isinstance(value, bool):
+        real = float(value)
+        if not (math.isfinite(real) and real.is_integer()):
+            raise ValueError(f"{name} must be {rule}, got {value!r}")
+        number = int(real)
+    else:
+        raise TypeError(f"{name} must be {rule}, got {value!r} of type {type(value).__name__}")
+    if not low <= number < high:
+        raise ValueError(f"{name} must be {rule}, got {value!r}")
+    return number
+
+
+def _check_real(value: Any, name: str, rule: str = "", valid: Any = None) -> float:
+    """
+    ``value`` as a finite ``float``.
+
+    :param value: the value given by the user
+    :param name: the parameter's name, for the error message
+    :param rule: the valid range, for the error message (e.g. ``"> 0"``)
+    :param valid: a predicate on the float that the value must satisfy; ``None``: any finite value
+    :return: the value as a ``float``
+    :raises TypeError: for anything that is not a real number
+    :raises ValueError: for NaN, inf, or a value outside the range
+    """
+    what = f"a finite number {rule}".rstrip()
+    if not isinstance(value, numbers.Real) or isinstance(value, bool):
+        raise TypeError(f"{name} must be {what}, got {value!r} of type {type(value).__name__}")
+    real = float(value)
+    if not math.isfinite(real) or (valid is not None and not valid(real)):
+        raise ValueError(f"{name} must be {what}, got {value!r}")
+    return real
 
 
 def _pairs(bounds: Sequence[float] | Sequence[Sequence[float]], count: int, name: str) -> np.ndarray:
@@ -49,6 +125,71 @@ def _pairs(bounds: Sequence[float] | Sequence[Sequence[float]], count: int, name
     if not np.all(np.isfinite(arr)) or np.any(arr[:, 1] <= arr[:, 0]):
         raise ValueError(f"{name} must be finite (low, high) pairs with low < high, got {bounds!r}")
     return arr
+
+
+class TabularVecEnv(DummyVecEnv):
+    """
+    The ``DummyVecEnv`` that :class:`TripleQA` wraps a gymnasium environment in: the same, except that an
+    observation that is not an integer is refused instead of being truncated into the VecEnv's integer buffers
+    (``DummyVecEnv`` stores 1.7 as state 1). A VecEnv passed by the user is used as it is.
+    """
+
+    def _save_obs(self, env_idx: int, obs: Any) -> None:
+        if not isinstance(obs, (int, np.integer)):
+            obs = integral_observation(obs, self.observation_space)
+        super()._save_obs(env_idx, obs)
+
+
+def _env_api_error(error: Exception) -> Exception | None:
+    """
+    For an unpack error raised by ``DummyVecEnv`` itself (an environment whose ``step`` or ``reset`` does not
+    return gymnasium's tuples: an old gym env, or Safety-Gymnasium's native 6-tuple), an error of the same type
+    that says which wrapper converts the environment; ``None`` for any other error.
+    """
+    tb = error.__traceback__
+    while tb is not None and tb.tb_next is not None:
+        tb = tb.tb_next
+    codes = {DummyVecEnv.step_wait.__code__: "step", DummyVecEnv.reset.__code__: "reset"}
+    if tb is None or tb.tb_frame.f_code not in codes or "unpack" not in str(error):
+        return None
+    return type(error)(
+        f"The environment's {codes[tb.tb_frame.f_code]}() does not return gymnasium's tuples ({error}): gymnasium's "
+        "step() returns (obs, reward, terminated, truncated, info) and reset() returns (obs, info). For "
+        "Safety-Gymnasium's step() (obs, reward, cost, terminated, truncated, info), wrap the environment with "
+        "sb3_tripleqa.wrappers.SafetyGymnasiumAdapter; for an old gym environment (step: obs, reward, done, info; "
+        "reset: obs), use gymnasium's compatibility wrapper from shimmy (shimmy.GymV21CompatibilityV0). Nothing "
+        "was learned from this step."
+    )
+
+
+class _ExplainEnvApiErrors:
+    """A context that re-raises an unpack error of ``DummyVecEnv`` with what to do (:func:`_env_api_error`)."""
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, kind: type | None, error: BaseException | None, traceback: Any) -> bool:
+        explained = _env_api_error(error) if isinstance(error, (TypeError, ValueError)) else None
+        if explained is not None:
+            raise explained from error
+        return False
+
+
+_EXPLAIN_ENV_API_ERRORS = _ExplainEnvApiErrors()
+
+
+def _impossible_file(source: str, what: str) -> ValueError:
+    return ValueError(f"{source}: {what}; no run produces this (the file was edited or damaged)")
+
+
+def _check_seed(seed: Any) -> int | None:
+    """A seed as SB3 and numpy take it: ``None`` or an ``int`` in [0, 2**32) (numpy integers are fine)."""
+    if seed is None:
+        return None
+    try:
+        return _check_integer(seed, "seed", 0, 2**32)
+    except (TypeError, ValueError) as error:
+        raise type(error)(f"{error} (or None for an unseeded run)") from None
 
 
 class TripleQA(BaseAlgorithm):
@@ -115,7 +256,7 @@ class TripleQA(BaseAlgorithm):
     :param stats_window_size: Window size for the rollout logging (episodes, when the env has any)
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param verbose: Verbosity level: 0 for no output, 1 for info messages, 2 for debug messages
-    :param seed: Seed for the pseudo random generators
+    :param seed: Seed for the pseudo random generators: ``None`` or an integer in [0, 2**32)
     :param device: Only ``"cpu"`` (or ``"auto"``, which means the CPU): the tables are numpy-backed
     :param monitor_wrapper: Wrap the env in a ``Monitor`` (off by default: a continuing task has no
         episodes, and ``Monitor`` would keep every reward of an unending episode in memory)
@@ -162,6 +303,7 @@ class TripleQA(BaseAlgorithm):
     ) -> None:
         if str(device) not in ("cpu", "auto"):
             raise ValueError(f"TripleQA keeps its tables on the CPU; got device={device!r}. Use device='cpu'.")
+        seed = _check_seed(seed)
         if isinstance(env, str):
             env = gym.make(env)  # SB3 would ask for render_mode="rgb_array", which tabular envs need not have
         super().__init__(
@@ -178,31 +320,9 @@ class TripleQA(BaseAlgorithm):
             seed=seed,
             supported_action_spaces=None,  # the policy checks the spaces, with a message that names the wrappers
         )
-        limits = np.atleast_1d(np.asarray(cost_limit, dtype=np.float64))
-        if limits.ndim != 1 or not np.all(np.isfinite(limits)):
-            raise ValueError(f"cost_limit must be a finite float or a sequence of them, got {cost_limit!r}")
-        self.cost_limit = limits
-        self.n_constraints = len(limits)
-        self.reward_bounds = _pairs(reward_bounds, 1, "reward_bounds")[0]
-        self.cost_bounds = _pairs(cost_bounds, self.n_constraints, "cost_bounds")
-        team = self.team_size
-        if np.any(limits < team * self.cost_bounds[:, 0]) or np.any(limits > team * self.cost_bounds[:, 1]):
-            what = "cost_bounds" if team == 1 else f"{team} × cost_bounds (a team limit is a sum over agents)"
-            raise ValueError(f"cost_limit {cost_limit!r} is outside {what} {(team * self.cost_bounds).tolist()}.")
-        if frame_end not in core.FRAME_END_MODES:
-            raise ValueError(f"frame_end must be one of {sorted(core.FRAME_END_MODES)}, got {frame_end!r}")
-        if acceptance not in core.ACCEPTANCE_RULES:
-            raise ValueError(f"acceptance must be one of {sorted(core.ACCEPTANCE_RULES)}, got {acceptance!r}")
-        if credit not in core.CREDIT_MODES:
-            raise ValueError(f"credit must be one of {sorted(core.CREDIT_MODES)}, got {credit!r}")
-        if not 0.0 <= exploration <= 1.0:
-            raise ValueError(f"exploration must be a probability, got {exploration}")
-        if loop not in ("auto", "compiled", "per-step"):
-            raise ValueError(f"loop must be 'auto', 'compiled' or 'per-step', got {loop!r}")
-        if isinstance(tightness, str) and tightness != "theory":
-            raise ValueError(f"tightness must be a float or 'theory', got {tightness!r}")
-        if bonus_scale < 0 or frame_bonus < 0:
-            raise ValueError("bonus_scale and frame_bonus must be non-negative")
+        self.cost_limit = cost_limit
+        self.reward_bounds = reward_bounds
+        self.cost_bounds = cost_bounds
         self.total_steps = total_steps
         self.horizon = horizon
         self.eta = eta
@@ -210,20 +330,21 @@ class TripleQA(BaseAlgorithm):
         self.iota = iota
         self.frame_length = frame_length
         self.initial_value = initial_value
-        self.bonus_scale = float(bonus_scale)
+        self.bonus_scale = bonus_scale
         self.tightness = tightness
-        self.exploration = float(exploration)
+        self.exploration = exploration
         self.frame_end = frame_end
-        self.frame_bonus = float(frame_bonus)
+        self.frame_bonus = frame_bonus
         self.acceptance = acceptance
         self.credit = credit
         self.cost_key = cost_key
         self.loop = loop
+        #: Whether the schedule (H, η, χ, ι, frame length) has been fixed by a first ``learn()``.
+        self.schedule_fixed = False
+        self._check_settings()
         #: The loop the last ``learn()`` ran on (``"compiled"`` or ``"per-step"``) and why.
         self.last_loop: str | None = None
         self.last_loop_reason = ""
-        #: Whether the schedule (H, η, χ, ι, frame length) has been fixed by a first ``learn()``.
-        self.schedule_fixed = False
         #: The figures logged at each frame end and log point: a dict of lists.
         self.constraint_history: dict[str, list] = {}
         self._rng = np.random.default_rng(seed)
@@ -231,8 +352,97 @@ class TripleQA(BaseAlgorithm):
         if _init_setup_model:
             self._setup_model()
 
+    # ------------------------------------------------------------------ settings
+    #: The schedule's parameters: (name, valid range, predicate) of those given as floats (``None``: derived
+    #: from K by the first ``learn()``).
+    _SCHEDULE_RULES: ClassVar[tuple[tuple[str, str, Any], ...]] = (
+        ("horizon", "> 1 (γ = 1 - 1/H)", lambda x: x > 1.0),
+        ("eta", "> 0", lambda x: x > 0.0),
+        ("chi", "> -1", lambda x: x > -1.0),
+        ("iota", ">= 0", lambda x: x >= 0.0),
+    )
+
+    def _check_settings(self) -> None:
+        """
+        Check every setting and give it its canonical type: the constructor's arguments, and the attributes of a
+        loaded model. Each error names the parameter and its valid range; nothing is changed by a failed check.
+
+        :raises ValueError: for a value outside its range (NaN and inf included)
+        :raises TypeError: for a value of the wrong type
+        """
+        limits = np.atleast_1d(np.asarray(self.cost_limit, dtype=np.float64))
+        if limits.ndim != 1 or not np.all(np.isfinite(limits)):
+            raise ValueError(f"cost_limit must be a finite float or a sequence of them, got {self.cost_limit!r}")
+        reward_bounds = _pairs(self.reward_bounds, 1, "reward_bounds")[0]
+        cost_bounds = _pairs(self.cost_bounds, len(limits), "cost_bounds")
+        team = self.team_size
+        if np.any(limits < team * cost_bounds[:, 0]) or np.any(limits > team * cost_bounds[:, 1]):
+            what = "cost_bounds" if team == 1 else f"{team} × cost_bounds (a team limit is a sum over agents)"
+            raise ValueError(f"cost_limit {self.cost_limit!r} is outside {what} {(team * cost_bounds).tolist()}.")
+        for name, registry in (
+            ("frame_end", core.FRAME_END_MODES),
+            ("acceptance", core.ACCEPTANCE_RULES),
+            ("credit", core.CREDIT_MODES),
+        ):
+            if not isinstance(getattr(self, name), str) or getattr(self, name) not in registry:
+                raise ValueError(f"{name} must be one of {sorted(registry)}, got {getattr(self, name)!r}")
+        if not isinstance(self.schedule_fixed, bool):
+            raise ValueError(f"schedule_fixed must be True or False, got {self.schedule_fixed!r}")
+        if self.loop not in ("auto", "compiled", "per-step"):
+            raise ValueError(f"loop must be 'auto', 'compiled' or 'per-step', got {self.loop!r}")
+        if isinstance(self.tightness, str):
+            if self.tightness != "theory" or self.schedule_fixed:
+                raise ValueError(f"tightness must be a finite float or 'theory', got {self.tightness!r}")
+            tightness: float | str = self.tightness
+        else:
+            tightness = _check_real(self.tightness, "tightness")
+        values = {
+            "exploration": _check_real(
+                self.exploration, "exploration", "in [0, 1] (a probability)", lambda x: 0 <= x <= 1
+            ),
+            "bonus_scale": _check_real(self.bonus_scale, "bonus_scale", ">= 0", lambda x: x >= 0),
+            "frame_bonus": _check_real(self.frame_bonus, "frame_bonus", ">= 0", lambda x: x >= 0),
+            "initial_value": None if self.initial_value is None else _check_real(self.initial_value, "initial_value"),
+        }
+        for name in ("total_steps", "frame_length"):
+            value = getattr(self, name)
+            values[name] = None if value is None else _check_integer(value, name)
+        for name, rule, valid in self._SCHEDULE_RULES:
+            value = getattr(self, name)
+            values[name] = None if value is None else _check_real(value, name, rule, valid)
+        if self.schedule_fixed:
+            missing = [name for name in ("total_steps", "frame_length", *(r[0] for r in self._SCHEDULE_RULES))
+                       if values[name] is None]  # fmt: skip
+            if missing:
+                raise ValueError(f"the schedule is marked as fixed, but {', '.join(missing)} is not set")
+        seed = _check_seed(self.seed)
+        self.cost_limit = limits
+        self.n_constraints = len(limits)
+        self.seed = seed
+        self.reward_bounds = reward_bounds
+        self.cost_bounds = cost_bounds
+        self.tightness = tightness
+        for name, value in values.items():
+            setattr(self, name, value)
+
     # ------------------------------------------------------------------ setup
+    @staticmethod
+    def _wrap_env(env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
+        """SB3's wrapping, with a :class:`TabularVecEnv` for a gymnasium environment (SB3: a ``DummyVecEnv``)."""
+        if not isinstance(env, VecEnv):
+            env = _patch_env(env)
+            if monitor_wrapper and not is_wrapped(env, Monitor):
+                env = Monitor(env)
+            env = TabularVecEnv([lambda: env])
+        return BaseAlgorithm._wrap_env(env, verbose, monitor_wrapper)
+
     def _setup_model(self) -> None:
+        source = self.__dict__.pop("_loading_from", None)
+        if source is not None:  # in load(): the settings come from the file
+            try:
+                self._check_settings()
+            except (TypeError, ValueError) as error:
+                raise _impossible_file(source, str(error)) from None
         # Seeds the global generators, the action space and the env; the learner's own generator is left
         # alone, so that a loaded model continues its stream.
         BaseAlgorithm.set_random_seed(self, self.seed)
@@ -248,7 +458,12 @@ class TripleQA(BaseAlgorithm):
             self._write_hyperparameters()
 
     def set_random_seed(self, seed: int | None = None) -> None:
-        """Seed python, numpy, torch, the action space, the env and the learner's own generator."""
+        """
+        Seed python, numpy, torch, the action space, the env and the learner's own generator.
+
+        :param seed: ``None`` (leave every generator as it is) or an integer in [0, 2**32)
+        """
+        seed = _check_seed(seed)
         super().set_random_seed(seed)
         if seed is not None:
             self._rng = np.random.default_rng(seed)
@@ -277,27 +492,40 @@ class TripleQA(BaseAlgorithm):
         return 1.0 - (self.cost_limit / self.team_size - low) / (high - low)
 
     def _fix_schedule(self, total_steps: int) -> None:
-        k = float(self.total_steps if self.total_steps is not None else total_steps)
-        if k < 1:
-            raise ValueError(f"total_steps must be positive, got {k}")
-        self.total_steps = int(k)
-        self.horizon = float(self.horizon if self.horizon is not None else k ** (1 / 6))
-        if self.horizon <= 1.0:
-            raise ValueError(
-                f"horizon H must exceed 1 (γ = 1 - 1/H), got {self.horizon}: use more steps or set horizon"
-            )
-        self.eta = float(self.eta if self.eta is not None else k ** (1 / 6))
-        self.chi = float(self.chi if self.chi is not None else k ** (1 / 3))
-        self.iota = float(self.iota if self.iota is not None else 8.0 * math.log(math.sqrt(2.0) * k))
-        self.frame_length = int(self.frame_length if self.frame_length is not None else max(1, round(k ** (2 / 3))))
+        k = self.total_steps if self.total_steps is not None else _check_integer(total_steps, "total_steps")
+        derived = {
+            "horizon": k ** (1 / 6),
+            "eta": k ** (1 / 6),
+            "chi": k ** (1 / 3),
+            "iota": 8.0 * math.log(math.sqrt(2.0) * k),
+        }
+        schedule: dict[str, Any] = {}
+        for name, rule, valid in self._SCHEDULE_RULES:
+            given = getattr(self, name)
+            try:
+                schedule[name] = _check_real(derived[name] if given is None else given, name, rule, valid)
+            except ValueError as error:
+                hint = "" if given is not None else f" (derived from K = {k} steps): use more steps or set {name}"
+                raise ValueError(f"{error}{hint}") from None
+        frame_length = self.frame_length if self.frame_length is not None else max(1, round(k ** (2 / 3)))
+        schedule["frame_length"] = _check_integer(frame_length, "frame_length")
         if self.tightness == "theory":
             size = float(np.sum(self.policy.n_states * self.policy.n_actions))
-            self.tightness = 9.0 * self.bonus_scale * math.sqrt(size * self.iota) / k ** (1 / 6)
+            schedule["tightness"] = 9.0 * self.bonus_scale * math.sqrt(size * schedule["iota"]) / k ** (1 / 6)
+        self.total_steps = k
+        for name, value in schedule.items():
+            setattr(self, name, value)
         self.schedule_fixed = True
         self._write_hyperparameters()
         self.policy.reset_tables(self.horizon if self.initial_value is None else float(self.initial_value))
 
     def _write_hyperparameters(self) -> None:
+        self.policy.hyperparameters.copy_(th.as_tensor(self._hyperparameter_vector(), dtype=th.float64))
+
+    def _hyperparameter_vector(self) -> np.ndarray:
+        """The rule's hyperparameter vector (``core.HP_*``) of the model's settings."""
+        if not self.schedule_fixed:
+            return unset_hyperparameters()
         hp = np.zeros(core.HP_SIZE)
         hp[core.HP_HORIZON] = self.horizon
         hp[core.HP_GAMMA] = 1.0 - 1.0 / self.horizon
@@ -313,7 +541,7 @@ class TripleQA(BaseAlgorithm):
         hp[core.HP_FRAME_MODE] = core.FRAME_END_MODES[self.frame_end]
         hp[core.HP_CREDIT] = core.CREDIT_MODES[self.credit]
         hp[core.HP_INITIAL] = self.horizon if self.initial_value is None else float(self.initial_value)
-        self.policy.hyperparameters.copy_(th.as_tensor(hp, dtype=th.float64))
+        return hp
 
     # ------------------------------------------------------------------ learning
     def _process_args(self) -> tuple:
@@ -338,7 +566,12 @@ class TripleQA(BaseAlgorithm):
                 agent_rewards[e, 0] = rewards[e]
                 cost = info.get(key)
                 if cost is None:
-                    raise KeyError(self._missing_cost_message(key, info))
+                    if key not in info:
+                        raise KeyError(self._missing_cost_message(key, info))
+                    raise ValueError(
+                        f"info['{key}'] is None, not a number: TripleQA needs the per-step cost as a float (or an "
+                        f"array of {m} floats, one per constraint) at every step. Nothing was learned from this step."
+                    )
                 if m == 1 and isinstance(cost, float):
                     agent_costs[e, 0, 0] = cost
                 else:
@@ -364,7 +597,15 @@ class TripleQA(BaseAlgorithm):
 
     @staticmethod
     def _cost_array(cost: Any, m: int, key: str) -> np.ndarray:
-        arr = np.asarray(cost, dtype=np.float64).reshape(-1)
+        try:
+            if isinstance(cost, (str, bytes)):
+                raise TypeError
+            arr = np.asarray(cost, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"info['{key}'] is {cost!r}, not a number: TripleQA needs the per-step cost as a float (or an array "
+                f"of {m} floats, one per constraint). Nothing was learned from this step."
+            ) from None
         if arr.shape != (m,):
             raise ValueError(f"info['{key}'] has {arr.size} entries, but TripleQA has {m} cost limit(s): {cost!r}")
         return arr
@@ -386,6 +627,54 @@ class TripleQA(BaseAlgorithm):
             "pass cost_bounds=(low, high) covering the environment's costs. Nothing was learned from this step."
         )
 
+    # ------------------------------------------------------------------ saving and loading
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """
+        Save the model in SB3's zip format (SB3's ``save``, with the same arguments), atomically.
+
+        A path is resolved as SB3 resolves it (``.zip`` added to a name without a suffix, ``_2`` to a folder's name,
+        missing folders created). The file is written to a temporary file in the same folder, which then replaces
+        the target: a full disk or an interrupt during the save leaves the previous file as it was. A file
+        object is written in place, as SB3 does. Beside SB3's fields, the data holds a plain-data description of
+        those that SB3 pickles, for ``load(path, safe=True)``.
+
+        :param path: path to the file where the model should be saved, or a writable binary file object
+        :param exclude: name of parameters that should be excluded in addition to the default ones
+        :param include: name of parameters that might be excluded but should be included anyway
+        :raises OSError: when the file cannot be written (naming it)
+        """
+        self.__dict__[saving.PLAIN_DATA_KEY] = self._describe_fields(exclude, include)
+        try:
+            if not isinstance(path, (str, pathlib.Path)):
+                super().save(path, exclude, include)
+                return
+            with saving.atomic_file(saving.save_target(path)) as file:
+                super().save(file, exclude, include)
+        finally:
+            del self.__dict__[saving.PLAIN_DATA_KEY]
+
+    def _describe_fields(self, exclude: Iterable[str] | None, include: Iterable[str] | None) -> dict[str, Any]:
+        """
+        The plain-data description (:func:`sb3_tripleqa.saving.to_plain`) of every field that SB3's ``save`` will
+        cloudpickle, for the safe load. A field without one (an attribute of a type it does not know) is left out:
+        the safe load then refuses the file, naming the field.
+        """
+        excluded = set(exclude or ()).union(self._excluded_save_params())
+        if include is not None:
+            excluded = excluded.difference(include)
+        excluded.update(name.split(".")[0] for names in self._get_torch_save_params() for name in names)
+        fields = {}
+        for key, value in self.__dict__.items():
+            if key not in excluded and not is_json_serializable(value):
+                with contextlib.suppress(TypeError):
+                    fields[key] = saving.to_plain(value, self.policy_aliases)
+        return {"format": saving.PLAIN_DATA_FORMAT, "fields": fields}
+
     @classmethod
     def load(  # noqa: D417 (the arguments are SB3's)
         cls: type[SelfTripleQA],
@@ -395,21 +684,151 @@ class TripleQA(BaseAlgorithm):
         custom_objects: dict[str, Any] | None = None,
         print_system_info: bool = False,
         force_reset: bool = True,
+        *,
+        safe: bool = False,
         **kwargs: Any,
     ) -> SelfTripleQA:
         """
-        Load a model saved by :meth:`save`: SB3's ``BaseAlgorithm.load``, with the same arguments.
+        Load a model saved by :meth:`save`: SB3's ``BaseAlgorithm.load``, with the same arguments, and ``safe``.
 
-        A file that is not a complete save (truncated, or without its data or parameters) raises a
-        ``ValueError`` naming the file; SB3 itself reports a missing part by a failed assertion (which
-        ``python -O`` strips: SB3 then fails later, with an error of its own).
+        .. warning::
+            Load only files you trust. SB3's format cloudpickles every field that is not plain JSON, and SB3's
+            ``load`` unpickles them: a crafted file runs any code it likes, under any field name (``custom_objects``
+            cannot protect names you do not know about). For a file from elsewhere, use ``safe=True``.
 
+        With ``safe=True`` nothing is unpickled: every field is rebuilt from the plain-data description that
+        :meth:`save` writes beside SB3's fields (spaces from their sizes, generators from their bit generator's
+        state, arrays from their values); a field stored only as a pickle is refused, naming it, unless
+        ``custom_objects`` gives it; the parameters are read with ``torch.load(weights_only=True)`` (as always).
+        The file is read once, into memory. Files written before the description existed (by an earlier
+        sb3-tripleqa) are refused by the safe load; load them normally if you trust them, and save them again.
+
+        A file that is not a complete save (truncated, or without its data or parameters) raises a ``ValueError``
+        naming the file (SB3 itself reports a missing part by a failed assertion, which ``python -O`` strips);
+        so does a file that no run can produce (NaN tables, negative counts, inconsistent counters, a
+        hyperparameter buffer that contradicts the settings) and a corrupt one (CRC mismatch).
+
+        :param path: path to the file (or a file-like) where to load the agent from
+        :param env: the new environment to run the loaded model on (can be None if you only need prediction
+            from a trained model); has priority over any saved environment
+        :param device: Device on which the code should run (only the CPU)
+        :param custom_objects: Dictionary of objects to replace upon loading: a key present in it is not read
+            from the file
+        :param print_system_info: Whether to print system info from the saved model and the current system info
+        :param force_reset: Force a call to ``reset()`` before training (SB3 issue 597)
+        :param safe: ``True``: unpickle nothing (see above)
+        :param kwargs: extra arguments to change the model when loading
         :return: the loaded model
         """
+        source = str(path) if isinstance(path, (str, pathlib.Path)) else repr(path)
+        if safe:
+            content = saving.read_save_file(path)
+            custom_objects = cls._safe_objects(content, source, custom_objects, device)
+            path = io.BytesIO(content)
         try:
-            return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+            model = super().load(
+                path, env, device, custom_objects, print_system_info, force_reset, **kwargs, _loading_from=source
+            )
         except AssertionError as error:
-            raise ValueError(f"{path} is not a complete TripleQA save file: {error}") from error
+            raise ValueError(f"{source} is not a complete TripleQA save file: {error}") from error
+        except ValueError as error:
+            corrupt = saving.corrupt_zip_message(source, error.__cause__)  # SB3 says "wasn't a zip-file"
+            if corrupt is None:
+                raise
+            raise ValueError(corrupt) from error
+        model.__dict__.pop(saving.PLAIN_DATA_KEY, None)
+        model._check_loaded(source)
+        return model
+
+    @classmethod
+    def _safe_objects(
+        cls, content: bytes, source: str, custom_objects: dict[str, Any] | None, device: th.device | str
+    ) -> dict[str, Any]:
+        """
+        For the safe load: the ``custom_objects`` that give SB3's ``load`` every field the file cloudpickled, each
+        rebuilt from the file's plain-data description, so that SB3 unpickles nothing.
+
+        :raises ValueError: for a file without a description, a field stored only as a pickle, a description that
+            does not rebuild, or a field that a TripleQA model does not have
+        """
+        data = saving.read_data_json(content, source)
+        plain = data.get(saving.PLAIN_DATA_KEY)
+        if not (isinstance(plain, dict) and plain.get("format") == saving.PLAIN_DATA_FORMAT):
+            raise ValueError(
+                f"{source} has no plain-data description of its fields (it was saved by an earlier sb3-tripleqa, or "
+                "by another program), so the safe load cannot restore it without unpickling. If you trust the file, "
+                "load it with TripleQA.load(path) and save it again."
+            )
+        fields = plain.get("fields")
+        given = dict(custom_objects or {})
+        objects: dict[str, Any] = {}
+        for key, item in data.items():
+            if key in given or not (isinstance(item, dict) and ":serialized:" in item):
+                continue
+            if not isinstance(fields, dict) or key not in fields:
+                raise ValueError(
+                    f"{source}: the field {key!r} ({item.get(':type:', 'of unknown type')}) is stored only as a pickle, "
+                    "which the safe load does not run. If the file is yours and the field too, pass it in "
+                    "custom_objects; if you trust the file, load it without safe=True."
+                )
+            try:
+                objects[key] = saving.from_plain(fields[key], cls.policy_aliases)
+            except ValueError as error:
+                raise ValueError(f"{source}: the field {key!r} does not rebuild: {error}") from None
+        policy = objects.get("policy_class", given.get("policy_class", data.get("policy_class")))
+        if not (isinstance(policy, str) and policy in cls.policy_aliases) and policy not in cls.policy_aliases.values():
+            raise ValueError(f"{source}: unknown policy class {policy!r} (known: {', '.join(cls.policy_aliases)})")
+        # What SB3's load sets on the model: the attributes a model has, and the spaces and number of envs.
+        known = set(cls(policy=policy, env=None, device=device, _init_setup_model=False).__dict__)
+        known.update(("observation_space", "action_space", "n_envs", saving.PLAIN_DATA_KEY))
+        unknown = sorted(set(data) - known - set(given))
+        if unknown:
+            raise ValueError(f"{source}: unknown field(s) {unknown}, which a TripleQA model does not have")
+        return {**objects, **given}
+
+    def _check_loaded(self, source: str) -> None:
+        """
+        Refuse a loaded model that no run can produce: a file edited, or damaged with valid zip CRCs (its settings
+        were checked by ``_setup_model``). Refused: a table with NaN or inf; negative visit counts, Z or counters;
+        counters that contradict each other, ``frame_length`` or ``num_timesteps``; a hyperparameter buffer that
+        contradicts the settings (``_setup_model`` writes the buffer from the settings, then the file's buffer is
+        loaded over it: the rule reads the buffer, the user the settings, so the two must agree).
+
+        :param source: the file's name, for the messages
+        :raises ValueError: naming the file and the field
+        """
+        refuse = functools.partial(_impossible_file, source)
+        for name in ("_rng", "_predict_rng"):
+            if not isinstance(getattr(self, name, None), np.random.Generator):
+                raise refuse(f"{name} is a {type(getattr(self, name, None)).__name__}, not a numpy Generator")
+        tables = dict(zip(TABLE_NAMES, self.policy.arrays(), strict=True))
+        for name, array in tables.items():
+            if array.dtype.kind == "f" and not np.all(np.isfinite(array)):
+                raise refuse(f"the table {name} has NaN or infinite entries")
+        for name in ("visit_counts", "virtual_queue", "counters"):
+            if np.any(tables[name] < 0):
+                raise refuse(f"{name} has negative entries")
+        steps, frame_step, frames = (
+            int(c) for c in tables["counters"][[core.CNT_STEPS, core.CNT_FRAME_STEP, core.CNT_FRAME_INDEX]]
+        )
+        counters = f"the counters (steps {steps}, step in frame {frame_step}, frames {frames})"
+        if self.schedule_fixed:
+            if frame_step >= self.frame_length or steps != frames * self.frame_length + frame_step:
+                raise refuse(f"{counters} contradict frame_length {self.frame_length}")
+        elif steps or frame_step or frames:
+            raise refuse(f"{counters} are not 0, but no learn() fixed the schedule")
+        if not isinstance(self.num_timesteps, int) or not 0 <= self.num_timesteps <= steps:
+            raise refuse(f"num_timesteps {self.num_timesteps!r} contradicts the {steps} transitions learned")
+        if np.any(tables["visit_counts"].reshape(len(tables["visit_counts"]), -1).sum(axis=1) > steps):
+            raise refuse(f"visit_counts add up to more than the {steps} transitions learned")
+        expected, found = self._hyperparameter_vector(), tables["hyperparameters"]
+        differ = [
+            f"{name} {float(found[index])!r} (settings: {float(expected[index])!r})"
+            for name, index in _HP_NAMES.items()
+            if not expected[index] == found[index]
+        ]
+        if differ:
+            raise refuse(f"the hyperparameter buffer contradicts the model's settings: {', '.join(differ)}")
 
     def learn(
         self: SelfTripleQA,
@@ -423,7 +842,8 @@ class TripleQA(BaseAlgorithm):
         """
         Learn for ``total_timesteps`` environment steps (summed over the environments of the VecEnv).
 
-        :param total_timesteps: The number of environment steps to train for
+        :param total_timesteps: The number of environment steps to train for: a positive integer (an integral
+            float such as ``1e6`` is taken as the integer) below 2**53
         :param callback: callback(s) called at every step with state of the algorithm
         :param log_interval: dump the logs every ``log_interval`` steps (and at every frame end); a
             continuing task has no episodes to count
@@ -433,8 +853,13 @@ class TripleQA(BaseAlgorithm):
         :param progress_bar: Display a progress bar using tqdm and rich.
         :return: the trained model
         """
-        if log_interval < 1:
-            raise ValueError(f"log_interval must be a positive number of steps, got {log_interval}")
+        total_timesteps = _check_integer(total_timesteps, "total_timesteps")
+        log_interval = _check_integer(log_interval, "log_interval")
+        if not reset_num_timesteps and self.num_timesteps + total_timesteps >= MAX_STEPS:
+            raise ValueError(
+                f"total_timesteps {total_timesteps} after {self.num_timesteps} steps would reach "
+                f"{self.num_timesteps + total_timesteps}: a run counts at most 2**53 - 1 steps."
+            )
         if not self.schedule_fixed:
             self._fix_schedule(total_timesteps)
         total_timesteps, callback = self._setup_learn(
@@ -449,6 +874,18 @@ class TripleQA(BaseAlgorithm):
             self._run_per_step(total_timesteps, callback, log_interval)
         callback.on_training_end()
         return self
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        """SB3's ``_setup_learn``; an environment whose ``reset`` is not gymnasium's gets an error that says why."""
+        with _EXPLAIN_ENV_API_ERRORS:
+            return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
 
     def _choose_loop(self, callback: BaseCallback) -> tuple[CompiledWorld | None, str]:
         if self.loop == "per-step":
@@ -535,22 +972,26 @@ class TripleQA(BaseAlgorithm):
         next_states = np.empty((n_envs, n_agents), dtype=np.int64)
         single = n_agents == 1 and isinstance(self.action_space, spaces.Discrete)
         next_log = (self.num_timesteps // log_interval + 1) * log_interval
+        counters = args[9]
         callback.on_rollout_start()
         pending = None
+        steps_before = timesteps_before = 0
         try:
             while self.num_timesteps < total_timesteps:
                 uniforms = self._rng.random((n_envs, n_agents))
                 if core.select_actions(q_hat, g_hat, n_states, n_actions, z, hp, states, uniforms, table_actions) < 0:
                     raise self._signal_error(core.ERR_STATE, agent_rewards, agent_costs, states)
                 env_actions = table_actions[:, 0] if single else table_actions
-                new_obs, rewards, dones, infos = env.step(env_actions)
-                pending = (new_obs, rewards, dones, infos)
-                self.num_timesteps += n_envs
-                frames = self._learn_step(args, states, table_actions, new_obs, rewards, dones, infos,
-                                          agent_rewards, agent_costs, next_states)  # fmt: skip
+                steps_before, timesteps_before = int(counters[core.CNT_STEPS]), self.num_timesteps
+                with _EXPLAIN_ENV_API_ERRORS:
+                    pending = env.step(env_actions)
+                new_obs, rewards, dones, infos = pending
+                self.num_timesteps = timesteps_before + n_envs
+                frames = self._learn_step(args, states, table_actions, *pending, agent_rewards, agent_costs,
+                                          next_states)  # fmt: skip
+                self._last_obs = new_obs
                 pending = None
                 states = self._states(new_obs)
-                self._last_obs = new_obs
                 self._episode_num += int(dones.sum())
                 actions = env_actions  # noqa: F841  (the callback local, shaped as SB3's)
                 callback.update_locals(locals())
@@ -561,15 +1002,17 @@ class TripleQA(BaseAlgorithm):
                 if frames or self.num_timesteps >= next_log:
                     self.dump_logs()
                     next_log = (self.num_timesteps // log_interval + 1) * log_interval
-        except KeyboardInterrupt:
-            if pending is not None:  # the env moved: learn from that step so that the model stays consistent
-                self._learn_step(args, states, table_actions, *pending, agent_rewards, agent_costs, next_states)
+        except BaseException as error:
+            if pending is not None:  # the env moved: keep its position, and count what was learned of the step
                 self._last_obs = pending[0]
-            raise
-        except Exception:
-            if pending is not None:  # the step was not learned: count it out, keep the env's position
-                self.num_timesteps -= n_envs
-                self._last_obs = pending[0]
+                try:
+                    # An interrupt can land after process_transitions learned the step (the counters moved) or
+                    # before: learn it then, once, so that the model stays where the env is.
+                    if isinstance(error, KeyboardInterrupt) and int(counters[core.CNT_STEPS]) == steps_before:
+                        self._learn_step(args, states, table_actions, *pending, agent_rewards, agent_costs,
+                                         next_states)  # fmt: skip
+                finally:
+                    self.num_timesteps = timesteps_before + int(counters[core.CNT_STEPS]) - steps_before
             raise
         finally:
             callback.on_rollout_end()
@@ -591,8 +1034,8 @@ class TripleQA(BaseAlgorithm):
         return frames
 
     def _states(self, obs: Any) -> np.ndarray:
-        """VecEnv observations as an (E, N) int64 array of table indices."""
-        return np.asarray(obs, dtype=np.int64).reshape(-1, self.n_agents)
+        """VecEnv observations as an (E, N) int64 array of table indices (non-integral ones refused)."""
+        return observation_states(obs, self.n_agents, self.observation_space)
 
     # ------------------------------------------------------------------ figures and logging
     def constraint_figures(self) -> dict[str, Any]:

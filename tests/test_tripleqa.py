@@ -747,3 +747,347 @@ def test_cost_limit_inside_custom_bounds_is_fine():
     model = TripleQA("TabularPolicy", TabularCMDPEnv(P, R, 4.0 * C), cost_limit=1.0, cost_bounds=(0.0, 4.0), seed=0)
     model.learn(300)
     assert model.rho[0] == pytest.approx(1.0 - 1.0 / 4.0)
+
+
+# ---------------------------------------------------------------------------- total_timesteps, seeds, hyperparameters
+
+
+@pytest.mark.parametrize("loop", LOOPS)
+@pytest.mark.parametrize(
+    "steps, error, match",
+    [
+        (2.5e6 / 3, ValueError, "833333.33"),  # the hang of the compiled loop (D2)
+        (100.5, ValueError, "100.5"),
+        (float("inf"), ValueError, "inf"),
+        (float("nan"), ValueError, "nan"),
+        (0, ValueError, r"got 0\b"),
+        (-5, ValueError, "-5"),
+        (10**30, ValueError, "2\\*\\*53"),
+        ("100", TypeError, "'100' of type str"),
+        (None, TypeError, "None"),
+    ],
+    ids=["2.5e6/3", "100.5", "inf", "nan", "zero", "negative", "1e30", "str", "None"],
+)
+def test_learn_refuses_a_bad_total_timesteps_before_anything_changes(loop, steps, error, match):
+    model = TripleQA("TabularPolicy", tiny_env(), seed=0, loop=loop)
+    before = snapshot(model)
+    with pytest.raises(error, match=match) as raised:
+        model.learn(steps)
+    assert "total_timesteps" in str(raised.value)
+    assert not model.schedule_fixed and model.num_timesteps == 0
+    assert_same_tables(snapshot(model), before)
+
+
+@pytest.mark.parametrize("loop", LOOPS)
+def test_learn_takes_integral_floats_and_numpy_integers(loop):
+    model = TripleQA("TabularPolicy", tiny_env(), seed=0, loop=loop)
+    model.learn(1e3)
+    assert model.num_timesteps == 1_000 and type(model.num_timesteps) is int and model.total_steps == 1_000
+    model.learn(np.int64(500), log_interval=np.int64(100), reset_num_timesteps=False)
+    assert model.num_timesteps == 1_500 and model.policy.counters[core.CNT_STEPS] == 1_500
+    reference = TripleQA("TabularPolicy", tiny_env(), seed=0, loop=loop)
+    reference.learn(1_000)
+    reference.learn(500, reset_num_timesteps=False)
+    assert_same_tables(snapshot(model), snapshot(reference))
+
+
+def test_learn_refuses_a_bad_log_interval():
+    model = TripleQA("TabularPolicy", tiny_env(), seed=0, loop="per-step")  # the compiled loop hung at 2.5
+    for value, error in ((0, ValueError), (2.5, ValueError), ("10", TypeError)):
+        with pytest.raises(error, match="log_interval"):
+            model.learn(100, log_interval=value)
+    assert not model.schedule_fixed and model.num_timesteps == 0
+
+
+def test_seeds_numpy_integers_work_and_wrong_types_are_named():
+    a = TripleQA("TabularPolicy", tiny_env(), seed=np.int64(3))
+    b = TripleQA("TabularPolicy", tiny_env(), seed=3)
+    a.learn(500)
+    b.learn(500)
+    assert a.seed == 3 and type(a.seed) is int
+    assert_same_tables(snapshot(a), snapshot(b))
+    a.set_random_seed(np.uint32(7))
+    b.set_random_seed(7)
+    assert a._rng.bit_generator.state == b._rng.bit_generator.state
+    for seed, error in (("3", TypeError), (3.5, ValueError), (-1, ValueError), (2**32, ValueError), ([3], TypeError)):
+        with pytest.raises(error, match=r"seed must be an integer with 0 <= seed < 2\*\*32"):
+            TripleQA("TabularPolicy", tiny_env(), seed=seed)
+        with pytest.raises(error, match="seed"):
+            b.set_random_seed(seed)
+
+
+@pytest.mark.parametrize(
+    "name, value, match",
+    [
+        ("tightness", float("nan"), "tightness must be a finite number"),
+        ("tightness", float("inf"), "tightness must be a finite number"),
+        ("eta", -1.0, "eta must be a finite number > 0"),
+        ("eta", 0.0, "eta must be a finite number > 0"),
+        ("eta", float("nan"), "eta must be a finite number > 0"),
+        ("horizon", 1.0, "horizon must be a finite number > 1"),
+        ("horizon", float("nan"), "horizon must be a finite number > 1"),
+        ("horizon", float("inf"), "horizon must be a finite number > 1"),
+        ("chi", -1.0, "chi must be a finite number > -1"),
+        ("chi", float("inf"), "chi must be a finite number > -1"),
+        ("iota", -0.5, "iota must be a finite number >= 0"),
+        ("iota", float("nan"), "iota must be a finite number >= 0"),
+        ("initial_value", float("nan"), "initial_value must be a finite number"),
+        ("initial_value", float("-inf"), "initial_value must be a finite number"),
+        ("bonus_scale", float("nan"), "bonus_scale must be a finite number >= 0"),
+        ("bonus_scale", float("inf"), "bonus_scale must be a finite number >= 0"),
+        ("bonus_scale", -0.1, "bonus_scale must be a finite number >= 0"),
+        ("frame_bonus", float("nan"), "frame_bonus must be a finite number >= 0"),
+        ("exploration", float("nan"), r"exploration must be a finite number in \[0, 1\]"),
+        ("frame_length", 0, "frame_length must be an integer with 1 <= frame_length < 2\\*\\*53"),
+        ("frame_length", 0.5, "frame_length must be an integer"),
+        ("frame_length", -10, "frame_length must be an integer"),
+        ("frame_length", 2**63, "frame_length must be an integer"),
+        ("frame_length", float("inf"), "frame_length must be an integer"),
+        ("total_steps", 0, "total_steps must be an integer with 1 <= total_steps"),
+        ("total_steps", 10**30, "total_steps must be an integer"),
+        ("total_steps", 2.5e6 / 3, "total_steps must be an integer"),
+    ],
+)
+def test_bad_hyperparameters_are_refused_with_their_name_and_range(name, value, match):
+    with pytest.raises(ValueError, match=match):
+        TripleQA("TabularPolicy", tiny_env(), **{name: value})
+
+
+@pytest.mark.parametrize("name", ["tightness", "eta", "horizon", "bonus_scale", "frame_length", "initial_value"])
+def test_hyperparameters_of_the_wrong_type_get_a_type_error(name):
+    with pytest.raises(TypeError, match=name):
+        TripleQA("TabularPolicy", tiny_env(), **{name: [1.0] if name != "tightness" else None})
+
+
+def test_derived_schedule_is_checked_before_anything_changes():
+    model = TripleQA("TabularPolicy", tiny_env(), seed=0)
+    with pytest.raises(ValueError, match="horizon must be a finite number > 1.*derived from K = 1 steps"):
+        model.learn(1)  # K = 1: H = K^(1/6) = 1
+    assert not model.schedule_fixed and model.horizon is None and model.total_steps is None
+    model.learn(100)
+    assert model.schedule_fixed and model.total_steps == 100
+
+
+def test_integral_float_hyperparameters_are_taken_as_integers():
+    model = TripleQA("TabularPolicy", tiny_env(), seed=0, frame_length=1e2, total_steps=1e4)
+    assert model.frame_length == 100 and type(model.frame_length) is int and model.total_steps == 10_000
+    model.learn(300)
+    assert model.policy.counters[core.CNT_FRAME_INDEX] == 3
+
+
+# ---------------------------------------------------------------------------- signals on a bound (D8)
+
+
+class _Float32CostWrapper(gym.Wrapper):
+    """Delivers the cost as a float32, as some environments do."""
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, reward, terminated, truncated, {**info, "cost": np.float32(info["cost"])}
+
+
+def test_a_reward_on_a_bound_that_float32_cannot_represent_is_learned_alike_on_both_loops():
+    def env(reward):
+        return TabularCMDPEnv(np.full((2, 2, 2), 0.5), np.full((2, 2), reward), np.zeros((2, 2)))
+
+    tables = {}
+    for loop in LOOPS:
+        model = TripleQA("TabularPolicy", env(0.1), reward_bounds=(0, 0.1), loop=loop, seed=0)
+        model.learn(200)
+        assert model.last_loop == loop and model.num_timesteps == 200
+        tables[loop] = snapshot(model)
+    assert_same_tables(tables["per-step"], tables["compiled"])
+    # float32(0.1) is clipped onto the bound: the learner saw the normalized reward 1 exactly, as for a reward of 1
+    # in bounds (0, 1) (the figures in the user's units differ)
+    unit = TripleQA("TabularPolicy", env(1.0), loop="compiled", seed=0)
+    unit.learn(200)
+    for name in ("q_reward", "q_reward_hat", "q_utility", "visit_counts", "virtual_queue"):
+        np.testing.assert_array_equal(tables["compiled"][name], snapshot(unit)[name], err_msg=name)
+
+
+def test_a_float32_cost_on_a_bound_is_accepted():
+    P, R, C = tiny_cmdp()
+    model = TripleQA("TabularPolicy", _Float32CostWrapper(TabularCMDPEnv(P, R, 0.1 * C)), seed=0,
+                     cost_limit=0.05, cost_bounds=(0.0, 0.1))  # fmt: skip
+    model.learn(300)
+    assert model.policy.counters[core.CNT_STEPS] == 300
+    reference = TripleQA("TabularPolicy", TabularCMDPEnv(P, R, 0.1 * C), seed=0, cost_limit=0.05,
+                         cost_bounds=(0.0, 0.1), loop="per-step")  # fmt: skip
+    reference.learn(300)
+    for name in ("q_reward", "q_utility", "q_utility_hat", "visit_counts", "virtual_queue", "frame_utility_sum"):
+        # clipped onto the bound: the same utilities as from float64 costs (only the figures, in user units, differ)
+        np.testing.assert_array_equal(snapshot(model)[name], snapshot(reference)[name], err_msg=name)
+
+
+# ---------------------------------------------------------------------------- float observations (D16)
+
+
+class _FloatObsEnv(gym.Env):
+    """A Discrete(3) env whose observations are floats: ``obs`` from ``step()``, ``reset_obs`` from ``reset()``."""
+
+    observation_space = gym.spaces.Discrete(3)
+    action_space = gym.spaces.Discrete(2)
+
+    def __init__(self, obs=1.0, reset_obs=0.0):
+        self.obs, self.reset_obs = obs, reset_obs
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return self.reset_obs, {}
+
+    def step(self, action):
+        return self.obs, 0.5, False, False, {"cost": 0.0}
+
+
+def test_a_float_observation_is_refused_not_truncated_by_the_per_step_loop():
+    env = _FloatObsEnv(obs=2.0)  # integral floats are states
+    model = TripleQA("TabularPolicy", env, seed=0)
+    model.learn(20)
+    assert model.last_loop == "per-step" and model.policy.counters[core.CNT_STEPS] == 20
+    assert model.policy.visit_counts.numpy()[0, 2].sum() == 19  # every step after the first was in state 2
+    before = snapshot(model)
+    env.obs = 1.7
+    with pytest.raises(ValueError, match=r"Observation 1\.7 is not an integer state of the observation space"):
+        model.learn(20, reset_num_timesteps=False)
+    assert_same_tables(snapshot(model), before)
+    assert model.num_timesteps == 20
+    env.reset_obs = np.float32(0.5)
+    with pytest.raises(ValueError, match=r"Observation 0\.5 is not an integer state"):
+        model.learn(20)  # the reset observation too
+    assert_same_tables(snapshot(model), before)
+
+
+def test_predict_refuses_a_float_observation_and_takes_an_integral_one():
+    model = TripleQA("TabularPolicy", tiny_env(), seed=0)
+    model.learn(300)
+    for observation in (2.7, np.float64(1.5), np.array([0.0, 2.5]), float("nan"), "1", None):
+        with pytest.raises(ValueError, match="is not an integer state"):
+            model.predict(observation, deterministic=True)
+        with pytest.raises(ValueError, match="is not an integer state"):
+            model.policy.predict(observation, deterministic=True)
+    assert model.predict(2.0, deterministic=True)[0] == model.predict(2, deterministic=True)[0]
+    np.testing.assert_array_equal(
+        model.predict(np.array([0.0, 1.0, 2.0]), deterministic=True)[0],
+        model.predict(np.array([0, 1, 2]), deterministic=True)[0],
+    )
+
+
+# ---------------------------------------------------------------------------- interrupts on the per-step loop (D7)
+
+
+@pytest.mark.parametrize("where", ["after_learning", "before_learning", "in_env_step"])
+def test_an_interrupt_anywhere_in_a_per_step_step_learns_it_at_most_once(monkeypatch, where):
+    """
+    A Ctrl-C can land right after ``core.process_transitions`` returned (the step is learned, the loop has not
+    noted it yet), before it (the env moved, nothing learned) or inside the env's step: each is raised here at
+    step 150, and the model must match the env and an uninterrupted run.
+    """
+    model = grid_model(loop="per-step", total_steps=10_000)
+    calls = [0]
+
+    def interrupt_at_150():
+        calls[0] += 1
+        if calls[0] == 150:
+            raise KeyboardInterrupt
+
+    if where == "after_learning":
+        real = core.process_transitions
+
+        def process_transitions(*args):
+            status = real(*args)
+            interrupt_at_150()
+            return status
+
+        monkeypatch.setattr(core, "process_transitions", process_transitions)
+    elif where == "before_learning":
+        real_read = model._read_signals
+
+        def read_signals(*args):
+            interrupt_at_150()
+            return real_read(*args)
+
+        monkeypatch.setattr(model, "_read_signals", read_signals)
+    else:
+        env = model.get_env()
+        real_step = env.step_wait
+
+        def step_wait():
+            interrupt_at_150()
+            return real_step()
+
+        monkeypatch.setattr(env, "step_wait", step_wait)
+    with pytest.raises(KeyboardInterrupt):
+        model.learn(1_000)
+    monkeypatch.undo()
+    learned = 149 if where == "in_env_step" else 150
+    assert model.num_timesteps == model.policy.counters[core.CNT_STEPS] == learned
+    model.learn(500 - learned, reset_num_timesteps=False)
+    assert model.num_timesteps == model.policy.counters[core.CNT_STEPS] == 500
+    reference = grid_model(loop="per-step", total_steps=10_000)
+    reference.learn(500)
+    if where != "in_env_step":  # there the env had not moved, but the action's uniform was drawn
+        assert_same_tables(snapshot(model), snapshot(reference))
+
+
+# ---------------------------------------------------------------------------- unclear errors (D15)
+
+
+@pytest.mark.parametrize("mode, shown", [("none_cost", "None"), ("text_cost", "'0.5'")])
+def test_a_cost_that_is_not_a_number_is_named_as_such(mode, shown):
+    env = SignalWrapper(tiny_env())
+    model = TripleQA("TabularPolicy", env, seed=0, total_steps=1_000)
+    model.learn(20)
+    before = snapshot(model)
+    env.mode = mode
+    with pytest.raises(ValueError) as error:
+        model.learn(20, reset_num_timesteps=False)
+    assert f"info['cost'] is {shown}, not a number" in str(error.value)
+    assert "info has keys" not in str(error.value)  # the key is there
+    assert_same_tables(snapshot(model), before)
+    assert model.num_timesteps == 20
+
+
+class _OldGymStepEnv(gym.Env):
+    """A Discrete env with an old gym step (obs, reward, done, info) or Safety-Gymnasium's 6-tuple."""
+
+    observation_space = gym.spaces.Discrete(3)
+    action_space = gym.spaces.Discrete(2)
+
+    def __init__(self, size=4, old_reset=False):
+        self.size, self.old_reset = size, old_reset
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return 0 if self.old_reset else (0, {})
+
+    def step(self, action):
+        if self.size == 4:
+            return 1, 0.5, False, {"cost": 0.0}
+        return 1, 0.5, 0.0, False, False, {}
+
+
+@pytest.mark.parametrize("size", [4, 6], ids=["old-gym-4-tuple", "safety-gymnasium-6-tuple"])
+def test_a_step_that_is_not_gymnasiums_names_the_wrappers(size):
+    model = TripleQA("TabularPolicy", _OldGymStepEnv(size), seed=0)
+    with pytest.raises(ValueError, match="does not return gymnasium's tuples") as error:
+        model.learn(10)
+    message = str(error.value)
+    assert "SafetyGymnasiumAdapter" in message and "shimmy" in message and "step()" in message
+    assert model.num_timesteps == 0 and model.policy.counters[core.CNT_STEPS] == 0
+
+
+def test_a_reset_that_is_not_gymnasiums_names_the_wrappers():
+    model = TripleQA("TabularPolicy", _OldGymStepEnv(4, old_reset=True), seed=0)
+    with pytest.raises(TypeError, match="reset\\(\\) does not return gymnasium's tuples.*shimmy"):
+        model.learn(10)
+
+
+def test_an_unpack_error_of_the_env_itself_is_left_alone():
+    class Buggy(_OldGymStepEnv):
+        def step(self, action):
+            a, b = (1, 2, 3)  # the env's own bug, not its API
+            return a, b
+
+    with pytest.raises(ValueError, match="too many values to unpack") as error:
+        TripleQA("TabularPolicy", Buggy(), seed=0).learn(10)
+    assert "gymnasium's tuples" not in str(error.value)
