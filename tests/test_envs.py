@@ -6,11 +6,15 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
-from pettingzoo.test import parallel_api_test, parallel_seed_test
+from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
+from pettingzoo.utils import parallel_to_aec
+from stable_baselines3 import A2C, DQN
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from sb3_tripleqa.envs import (
     GRID_WORLD_ID,
+    MULTI_GRID_CTDE_ID,
+    MULTI_GRID_JOINT_ID,
     UP,
     GridWorldEnv,
     MultiGridWorldEnv,
@@ -77,6 +81,53 @@ def test_grid_world_render():
     picture = env.render()
     lines = picture.splitlines()
     assert len(lines) == 12 and lines[1] == "#.X.X.GX...#" and lines[10] == "#SSSSSASSSS#"
+
+
+def _cell_pixels(frame: np.ndarray, cell: tuple[int, int], cell_size: int = 24) -> np.ndarray:
+    row, col = cell
+    return frame[row * cell_size : (row + 1) * cell_size, col * cell_size : (col + 1) * cell_size]
+
+
+@pytest.mark.parametrize("make", [GridWorldEnv, lambda **kw: MultiGridWorldEnv(n_agents=2, **kw)])
+def test_rgb_array_frames_show_the_map_and_follow_the_agents(make):
+    env = make(render_mode="rgb_array")
+    assert "rgb_array" in env.metadata["render_modes"] and "ansi" in env.metadata["render_modes"]
+    env.reset(seed=0)
+    frame = env.render()
+    assert isinstance(frame, np.ndarray) and frame.dtype == np.uint8 and frame.shape == (288, 288, 3)
+    # walls, an obstacle, the goal and a free cell have different colors; the home cell shows an agent
+    wall, obstacle = _cell_pixels(frame, (0, 0)), _cell_pixels(frame, (1, 2))
+    goal, free = _cell_pixels(frame, GM.goal), _cell_pixels(frame, (5, 5))
+    centre = (12, 12)
+    colors = {tuple(block[centre]) for block in (wall, obstacle, goal, free, _cell_pixels(frame, (10, 6)))}
+    assert len(colors) == 5
+    agent_color = tuple(_cell_pixels(frame, (10, 6))[centre])
+    actions = {"robot_0": UP, "robot_1": UP} if isinstance(env, MultiGridWorldEnv) else UP
+    while int(env.positions[0]) == GM.state_of((10, 6)):  # up, unless it slips
+        env.step(actions)
+    moved = env.render()
+    assert moved.shape == frame.shape and not np.array_equal(moved, frame)
+    assert tuple(_cell_pixels(moved, GM.cell_of(int(env.positions[0])))[centre]) == agent_color
+    assert tuple(_cell_pixels(moved, (10, 6))[centre]) != agent_color
+    np.testing.assert_array_equal(_cell_pixels(moved, GM.goal), goal)  # the map itself is unchanged
+    # the text picture is as before
+    text_env = make(render_mode="ansi")
+    text_env.reset(seed=0)
+    assert isinstance(text_env.render(), str)
+
+
+@pytest.mark.parametrize("env_id", [GRID_WORLD_ID, MULTI_GRID_CTDE_ID, MULTI_GRID_JOINT_ID])
+def test_sb3_one_liner_builds_every_registered_id_and_learns(env_id):
+    """SB3 makes an env given by id with ``render_mode="rgb_array"`` (for video recording)."""
+    env = gym.make(env_id, render_mode="rgb_array")
+    algorithm = DQN if isinstance(env.action_space, gym.spaces.Discrete) else A2C  # DQN: Discrete actions only
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = algorithm("MlpPolicy", env_id, seed=0)
+        model.learn(300)
+    assert model.num_timesteps >= 300
+    frames = model.get_env().get_images()
+    assert len(frames) == 1 and frames[0].dtype == np.uint8 and frames[0].shape == (288, 288, 3)
 
 
 def test_grid_world_randomness_contract():
@@ -180,6 +231,18 @@ def test_pettingzoo_conformance(n_agents, interaction):
         warnings.simplefilter("error")  # the API test reports problems as warnings
         parallel_api_test(MultiGridWorldEnv(n_agents=n_agents, interaction=interaction), num_cycles=300)
         parallel_seed_test(lambda: parallel_env(n_agents=n_agents, interaction=interaction), num_cycles=300)
+
+
+@pytest.mark.parametrize("n_agents", [1, 3])
+@pytest.mark.parametrize("interaction", ["none", "no-overlap"])
+def test_pettingzoo_aec_conformance_after_parallel_to_aec(n_agents, interaction):
+    env = MultiGridWorldEnv(n_agents=n_agents, interaction=interaction)
+    observations, _ = env.reset(seed=0)
+    space = env.observation_space("robot_0")
+    assert all(type(obs) is np.int64 and space.contains(obs) for obs in observations.values())
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        api_test(parallel_to_aec(MultiGridWorldEnv(n_agents=n_agents, interaction=interaction)), num_cycles=300)
 
 
 def test_multi_grid_max_cycles_truncates():

@@ -5,7 +5,7 @@ Importing this package registers ``"sb3_tripleqa/GridWorld-v0"`` with gymnasium.
 
 import gymnasium
 
-from sb3_tripleqa.envs.grid_world import GridWorldEnv
+from sb3_tripleqa.envs.grid_world import GridWorldEnv, render_rgb_array
 from sb3_tripleqa.envs.multi_grid import INTERACTIONS, MultiGridWorldEnv, parallel_env
 from sb3_tripleqa.envs.tabular import TabularCMDPEnv, from_toy_text, sample_next_state, tabular_step
 from sb3_tripleqa.envs.world import (
@@ -85,6 +85,7 @@ __all__ = [
     "joint_model",
     "parallel_env",
     "render_ansi",
+    "render_rgb_array",
     "sample_actual_actions",
     "sample_next_state",
     "single_agent_model",

@@ -11,7 +11,74 @@ from gymnasium import spaces
 from sb3_tripleqa.envs.world import GridMap, agent_model, default_grid_map, render_ansi
 from sb3_tripleqa.oracle import TabularCMDP
 
-__all__ = ["GridWorldEnv"]
+__all__ = ["GridWorldEnv", "render_rgb_array"]
+
+#: Colors (RGB) of the ``rgb_array`` picture.
+WALL_COLOR = (64, 64, 64)
+FLOOR_COLOR = (235, 235, 235)
+OBSTACLE_COLOR = (200, 60, 50)
+GOAL_COLOR = (60, 170, 80)
+START_COLOR = (170, 200, 235)
+GRID_LINE_COLOR = (200, 200, 200)
+#: Agent ``i`` is drawn in ``AGENT_COLORS[i % len(AGENT_COLORS)]``.
+AGENT_COLORS = (
+    (30, 90, 200), (240, 150, 20), (140, 60, 170), (20, 160, 170), (220, 50, 140),
+    (110, 110, 20), (90, 50, 20), (0, 0, 0), (120, 200, 40), (250, 210, 0),
+)  # fmt: skip
+
+
+def render_rgb_array(grid_map: GridMap, positions: np.ndarray, cell_size: int = 24) -> np.ndarray:
+    """Picture of the grid as an RGB image: walls, floor, start cells, obstacles, the goal and the agents.
+
+    Each cell is a ``cell_size`` square; the outer wall is one cell wide. Agents are discs in
+    :data:`AGENT_COLORS` (agent ``i`` in color ``i``); several agents on one cell are drawn as nested
+    discs, agent 0 outermost, so that each stays visible.
+
+    :param grid_map: the map
+    :param positions: state of each agent, shape ``(N,)``
+    :param cell_size: pixels per cell (at least 4)
+    :return: uint8 ``((n_rows + 2) * cell_size, (n_cols + 2) * cell_size, 3)``
+    """
+    if cell_size < 4:
+        raise ValueError(f"cell_size must be at least 4 pixels, got {cell_size}")
+    gm = grid_map
+    c = int(cell_size)
+    image = np.empty(((gm.n_rows + 2) * c, (gm.n_cols + 2) * c, 3), dtype=np.uint8)
+    image[:] = WALL_COLOR
+
+    def fill(row: int, col: int, color: tuple[int, int, int]) -> None:
+        # a cell (1-based, as the map's) with a one-pixel grid line on its top and left edges
+        block = image[row * c : (row + 1) * c, col * c : (col + 1) * c]
+        block[:] = GRID_LINE_COLOR
+        block[1:, 1:] = color
+
+    starts = {gm.cell_of(s) for s in gm.start_states.tolist()}
+    obstacles = set(gm.obstacles)
+    for row in range(1, gm.n_rows + 1):
+        for col in range(1, gm.n_cols + 1):
+            cell = (row, col)
+            if cell == gm.goal:
+                color = GOAL_COLOR
+            elif cell in obstacles:
+                color = OBSTACLE_COLOR
+            elif cell in starts:
+                color = START_COLOR
+            else:
+                color = FLOOR_COLOR
+            fill(row, col, color)
+
+    offsets = np.arange(c) - (c - 1) / 2.0
+    distance = np.hypot(offsets[:, None], offsets[None, :])  # from the cell's centre, in pixels
+    on_cell: dict[tuple[int, int], list[int]] = {}
+    for i, state in enumerate(np.asarray(positions).reshape(-1).tolist()):
+        on_cell.setdefault(gm.cell_of(state), []).append(i)
+    for (row, col), agents in on_cell.items():
+        block = image[row * c : (row + 1) * c, col * c : (col + 1) * c]
+        outer = 0.4 * c
+        for k, i in enumerate(agents):
+            radius = outer * (len(agents) - k) / len(agents)
+            block[distance <= radius] = AGENT_COLORS[i % len(AGENT_COLORS)]
+    return image
 
 
 class GridWorldEnv(gym.Env[int, int]):
@@ -34,6 +101,9 @@ class GridWorldEnv(gym.Env[int, int]):
     Cost limit        0.15, a long-run average per step (``grid_map.cost_limit``)
     Episode end       never: ``terminated`` and ``truncated`` are always ``False``; pass
                       ``max_episode_steps`` to ``gymnasium.make`` for finite evaluation episodes
+    Rendering         ``"ansi"``: the text picture below; ``"rgb_array"``: a uint8 ``(288, 288, 3)`` image
+                      (:func:`render_rgb_array`; what SB3 asks for when given the env's id, and what
+                      ``VecVideoRecorder`` records); ``"human"`` is not offered
     ================  ==========================================================================
 
     Map (``render_mode="ansi"``): ``X`` obstacle, ``G`` goal, ``S`` start cell, ``A`` the agent::
@@ -59,12 +129,12 @@ class GridWorldEnv(gym.Env[int, int]):
     ``positions`` (int64 ``(1,)``, the current state, updated in place), ``homes`` (int64 ``(1,)``),
     ``no_overlap`` (``False``).
 
-    :param render_mode: ``None`` or ``"ansi"``
+    :param render_mode: ``None``, ``"ansi"`` or ``"rgb_array"``
     :param grid_map: the map; ``None`` for the paper's map
     :param home_index: which start cell is the agent's home (index into ``grid_map.start_states``)
     """
 
-    metadata = {"render_modes": ["ansi"], "render_fps": 4}
+    metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
 
     def __init__(
         self,
@@ -123,17 +193,20 @@ class GridWorldEnv(gym.Env[int, int]):
         self.last_action = a
         return int(self.positions[0]), float(self._rewards[0]), False, False, {"cost": float(self._costs[0])}
 
-    def render(self) -> str | None:
-        """Text picture of the grid (``render_mode="ansi"``).
+    def render(self) -> str | np.ndarray | None:
+        """Picture of the grid: text (``render_mode="ansi"``) or an RGB image (``"rgb_array"``).
 
-        :return: the picture, or ``None`` without a render mode
+        :return: the text, a uint8 ``(H, W, 3)`` array (:func:`render_rgb_array`), or ``None`` without a
+            render mode
         """
         if self.render_mode is None:
             gym.logger.warn(
                 "You are calling render method without specifying any render mode. "
-                'Construct the env with render_mode="ansi".'
+                'Construct the env with render_mode="ansi" or "rgb_array".'
             )
             return None
+        if self.render_mode == "rgb_array":
+            return render_rgb_array(self.grid_map, self.positions)
         return render_ansi(self.grid_map, self.positions)
 
     def transition_model(self) -> TabularCMDP:

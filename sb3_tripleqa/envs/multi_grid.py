@@ -11,6 +11,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
+from sb3_tripleqa.envs.grid_world import render_rgb_array
 from sb3_tripleqa.envs.world import (
     GridMap,
     agent_model,
@@ -45,7 +46,13 @@ class MultiGridWorldEnv(ParallelEnv):
     Cost              ``infos[agent]["cost"]``: 1 for arriving on an obstacle (team cost: the sum)
     Cost limit        ``0.15 * N`` on the team's long-run average per-step cost (``cost_limit``)
     Episode end       never terminates; truncated after ``max_cycles`` steps if it is not ``None``
+    Rendering         ``"ansi"``: text, agents drawn as their index; ``"rgb_array"``: a uint8
+                      ``(288, 288, 3)`` image, agent ``i`` a disc of color ``i``
+                      (:func:`~sb3_tripleqa.envs.grid_world.render_rgb_array`)
     ================  ==========================================================================
+
+    Observations are numpy ``int64`` scalars, the dtype of the ``Discrete`` observation spaces (what
+    PettingZoo's ``api_test`` asks of an env converted by ``parallel_to_aec``).
 
     Randomness: each step draws exactly ``self.np_random.random(N)`` (agent ``i`` uses entry
     ``i``) and calls :func:`~sb3_tripleqa.envs.world.world_step`; with ``N = 1`` and the same seed
@@ -58,10 +65,15 @@ class MultiGridWorldEnv(ParallelEnv):
     :param interaction: ``"none"`` or ``"no-overlap"``
     :param grid_map: the map; ``None`` for the paper's map
     :param max_cycles: truncate after this many steps; ``None`` never truncates
-    :param render_mode: ``None`` or ``"ansi"``
+    :param render_mode: ``None``, ``"ansi"`` or ``"rgb_array"``
     """
 
-    metadata = {"name": "multi_grid_world_v0", "render_modes": ["ansi"], "is_parallelizable": True}
+    metadata = {
+        "name": "multi_grid_world_v0",
+        "render_modes": ["ansi", "rgb_array"],
+        "render_fps": 4,
+        "is_parallelizable": True,
+    }
 
     def __init__(
         self,
@@ -118,7 +130,7 @@ class MultiGridWorldEnv(ParallelEnv):
 
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[dict[str, int], dict[str, dict]]:
+    ) -> tuple[dict[str, np.int64], dict[str, dict]]:
         """Put every agent at its home cell.
 
         :param seed: seed of ``self.np_random`` (``gymnasium.utils.seeding.np_random``)
@@ -130,13 +142,12 @@ class MultiGridWorldEnv(ParallelEnv):
         self.agents = self.possible_agents[:]
         self.positions[:] = self.homes
         self.num_cycles = 0
-        observations = {agent: int(self.positions[i]) for i, agent in enumerate(self.agents)}
         infos: dict[str, dict] = {agent: {} for agent in self.agents}
-        return observations, infos
+        return self._observations(self.agents), infos
 
     def step(
         self, actions: dict[str, int]
-    ) -> tuple[dict[str, int], dict[str, float], dict[str, bool], dict[str, bool], dict[str, dict]]:
+    ) -> tuple[dict[str, np.int64], dict[str, float], dict[str, bool], dict[str, bool], dict[str, dict]]:
         """Move every agent one step.
 
         :param actions: an action for every agent
@@ -162,7 +173,7 @@ class MultiGridWorldEnv(ParallelEnv):
         self.num_cycles += 1
         truncated = self.max_cycles is not None and self.num_cycles >= self.max_cycles
         agents = self.agents
-        observations = {agent: int(self.positions[i]) for i, agent in enumerate(agents)}
+        observations = self._observations(agents)
         rewards = {agent: float(self._rewards[i]) for i, agent in enumerate(agents)}
         infos = {agent: {"cost": float(self._costs[i])} for i, agent in enumerate(agents)}
         terminations = dict.fromkeys(agents, False)
@@ -170,6 +181,10 @@ class MultiGridWorldEnv(ParallelEnv):
         if truncated:
             self.agents = []
         return observations, rewards, terminations, truncations, infos
+
+    def _observations(self, agents: list[str]) -> dict[str, np.int64]:
+        # numpy scalars of the observation spaces' dtype (int64), agent i's at entry i of ``positions``
+        return {agent: np.int64(self.positions[i]) for i, agent in enumerate(agents)}
 
     def state(self) -> np.ndarray:
         """Global state: every agent's cell.
@@ -185,14 +200,19 @@ class MultiGridWorldEnv(ParallelEnv):
         """
         return encode_joint_state(self.positions, self.grid_map.n_states)
 
-    def render(self) -> str | None:
-        """Text picture of the grid (``render_mode="ansi"``), agents drawn as their index.
+    def render(self) -> str | np.ndarray | None:
+        """Picture of the grid: text with agents drawn as their index (``render_mode="ansi"``) or an RGB
+        image (``"rgb_array"``).
 
-        :return: the picture, or ``None`` without a render mode
+        :return: the text, a uint8 ``(H, W, 3)`` array, or ``None`` without a render mode
         """
         if self.render_mode is None:
-            gymnasium.logger.warn('You are calling render without a render mode; use render_mode="ansi".')
+            gymnasium.logger.warn(
+                'You are calling render without a render mode; use render_mode="ansi" or "rgb_array".'
+            )
             return None
+        if self.render_mode == "rgb_array":
+            return render_rgb_array(self.grid_map, self.positions)
         return render_ansi(self.grid_map, self.positions)
 
     def close(self) -> None:
