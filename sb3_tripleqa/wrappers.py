@@ -38,6 +38,8 @@ __all__ = [
     "JointSpaceWrapper",
     "PerAgentWrapper",
     "SafetyGymnasiumAdapter",
+    "TablesTooLargeError",
+    "check_memory_budget",
     "decode_joint_index",
     "encode_joint_index",
     "tripleqa_table_bytes",
@@ -144,6 +146,17 @@ class CostFunctionWrapper(gym.Wrapper):
         desc = env.unwrapped.desc.ravel()
         env = CostFunctionWrapper(env, lambda obs, action, next_obs, reward, info: float(desc[next_obs] == b"H"))
 
+    The environment has already stepped when ``cost_fn`` runs, so a failure there cannot undo the step:
+
+    - A ``KeyboardInterrupt`` (Ctrl-C) inside ``cost_fn`` is held back: ``cost_fn`` is called again for
+      the same transition, the step is returned as usual, and the interrupt is raised at the start of the
+      next ``step`` or ``reset``, before the environment moves again. A learner that is interrupted there
+      has learned every step the environment made, and continues consistently. A second interrupt during
+      the repeated call propagates at once. ``cost_fn`` should therefore be a function of its arguments.
+    - Any other exception propagates. The wrapper then computes the next cost from the environment's new
+      observation; reset the environment before stepping on, since whoever called ``step`` did not receive
+      that observation.
+
     :param env: the environment
     :param cost_fn: ``cost_fn(obs, action, next_obs, reward, info) -> float | array``, with ``obs`` the
         observation before the step and ``info`` the environment's info of the step
@@ -164,6 +177,12 @@ class CostFunctionWrapper(gym.Wrapper):
         self.cost_fn = cost_fn
         self.cost_key = cost_key
         self._last_obs: Any = None
+        self._held_interrupt = False
+
+    def _raise_held_interrupt(self) -> None:
+        if self._held_interrupt:
+            self._held_interrupt = False
+            raise KeyboardInterrupt("interrupted during the previous step's cost function (the step was completed)")
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         """
@@ -173,6 +192,7 @@ class CostFunctionWrapper(gym.Wrapper):
         :param options: passed to the environment
         :return: the environment's ``(obs, info)``
         """
+        self._raise_held_interrupt()
         obs, info = self.env.reset(seed=seed, options=options)
         self._last_obs = _snapshot(obs)
         return obs, info
@@ -184,18 +204,30 @@ class CostFunctionWrapper(gym.Wrapper):
         :param action: the action
         :return: ``(obs, reward, terminated, truncated, info)`` with ``info[cost_key]``
         """
+        self._raise_held_interrupt()
         if self._last_obs is None:
             raise RuntimeError("CostFunctionWrapper: call reset() before step()")
         obs, reward, terminated, truncated, info = self.env.step(action)
-        cost = _cost_value(self.cost_fn(self._last_obs, action, obs, reward, info), "cost_fn's return value")
+        # The environment has moved: the next cost starts from here, whatever happens below.
+        previous, self._last_obs = self._last_obs, _snapshot(obs)
+        try:
+            value = self.cost_fn(previous, action, obs, reward, info)
+        except KeyboardInterrupt:
+            value = self.cost_fn(previous, action, obs, reward, info)  # a second interrupt propagates
+            self._held_interrupt = True
+        cost = _cost_value(value, "cost_fn's return value")
         info = dict(info)
         _put_cost(info, cost, self.cost_key)
-        self._last_obs = _snapshot(obs)
         return obs, reward, terminated, truncated, info
 
 
 # ------------------------------------------------------------------------------------ joint indices
-def tripleqa_table_bytes(n_states: int, n_actions: int, n_constraints: int = 1, n_agents: int = 1) -> int:
+def tripleqa_table_bytes(
+    n_states: int | Sequence[int] | np.ndarray,
+    n_actions: int | Sequence[int] | np.ndarray,
+    n_constraints: int = 1,
+    n_agents: int = 1,
+) -> int:
     """
     Bytes of the tables of a tabular Triple-QA learner (the buffers of
     :class:`sb3_tripleqa.policies.TabularPolicy`, all 8-byte float64/int64 entries)::
@@ -204,16 +236,47 @@ def tripleqa_table_bytes(n_states: int, n_actions: int, n_constraints: int = 1, 
             + N*S*(1 + m)          V̂, and Ŵ per constraint
             + 2m + counters + (rows + N)*(1 + m) + hyperparameters )    Z, C̄ and the small bookkeeping
 
-    :param n_states: S, states per table (per-agent tables are padded to the largest agent)
-    :param n_actions: A, actions per table (padded likewise)
+    Per-agent tables (:class:`sb3_tripleqa.policies.MultiAgentTabularPolicy`) are padded to the largest agent:
+    give each agent's sizes as sequences, and ``S``, ``A`` are their maxima and ``N`` their length. One agent
+    with a large space makes every agent's table that large.
+
+    :param n_states: S, states per table; or each agent's number of states
+    :param n_actions: A, actions per table; or each agent's number of actions
     :param n_constraints: m, number of cost constraints
-    :param n_agents: N, number of tables (1 for ``TabularPolicy``, one per agent for ``MultiAgentTabularPolicy``)
+    :param n_agents: N, number of tables (1 for ``TabularPolicy``, one per agent for ``MultiAgentTabularPolicy``);
+        with per-agent sizes, 1 or their length
     :return: the number of bytes (a Python int: no overflow)
     """
+    if np.ndim(n_states) or np.ndim(n_actions):
+        states = [int(x) for x in np.asarray(n_states).reshape(-1).tolist()]
+        actions = [int(x) for x in np.asarray(n_actions).reshape(-1).tolist()]
+        if len(states) != len(actions) or not states or int(n_agents) not in (1, len(states)):
+            raise ValueError(
+                f"per-agent sizes need one number of states and of actions per agent, got {len(states)} and "
+                f"{len(actions)} for n_agents={n_agents}"
+            )
+        return tripleqa_table_bytes(max(states), max(actions), n_constraints, len(states))
     s, a, m, n = int(n_states), int(n_actions), int(n_constraints), int(n_agents)
     entries = n * s * a * (3 + 2 * m) + n * s * (1 + m)
     entries += 2 * m + core.CNT_SIZE + (core.STATS_AGENT0 + n) * (1 + m) + core.HP_SIZE
     return 8 * entries
+
+
+def check_memory_budget(memory_budget: float) -> float:
+    """
+    A memory budget in bytes, checked: a finite positive number (NaN would switch a size guard off).
+
+    :param memory_budget: the budget
+    :return: the budget as a float
+    :raises ValueError: if it is not a finite positive number
+    """
+    try:
+        value = float(memory_budget)
+    except (TypeError, ValueError):
+        value = math.nan
+    if not math.isfinite(value) or value <= 0:
+        raise ValueError(f"memory_budget must be a finite positive number of bytes, got {memory_budget!r}")
+    return value
 
 
 def _format_bytes(n: int) -> str:
@@ -225,9 +288,9 @@ def _format_bytes(n: int) -> str:
     raise AssertionError("unreachable")
 
 
-class JointSpaceTooLargeError(ValueError):
+class TablesTooLargeError(ValueError):
     """
-    The tables of one Triple-QA learner over a joint state and action space would exceed the memory budget.
+    The tables of a tabular Triple-QA learner would exceed the memory budget.
 
     :param message: what is too large and what to do instead
     :param table_bytes: bytes the tables would need
@@ -238,6 +301,16 @@ class JointSpaceTooLargeError(ValueError):
         super().__init__(message)
         self.table_bytes = table_bytes
         self.memory_budget = memory_budget
+
+
+class JointSpaceTooLargeError(TablesTooLargeError):
+    """
+    The tables of one Triple-QA learner over a joint state and action space would exceed the memory budget.
+
+    :param message: what is too large and what to do instead
+    :param table_bytes: bytes the tables would need
+    :param memory_budget: the budget in bytes
+    """
 
 
 # ------------------------------------------------------------------------------------ multi-agent
@@ -309,37 +382,50 @@ class _ParallelEnvAdapter(gym.Env):
         rng = getattr(self.par_env, "np_random", None)
         if isinstance(rng, np.random.Generator):
             self._np_random = rng  # np_random is the generator that drives the dynamics
-        self._agent_states[:] = 0
+        missing = [agent for agent in self.agents if agent not in observations]
+        if missing:
+            raise RuntimeError(
+                f"{type(self).__name__}: the ParallelEnv's reset gave no observation for agent(s) {missing} of "
+                "possible_agents. The learner keeps a table for every possible agent: every one must be live "
+                "from reset to the end of the episode."
+            )
         self._read_observations(observations)
         return {AGENT_INFOS_KEY: infos}
 
     def _read_observations(self, observations: dict[Any, Any]) -> None:
-        # An agent absent from the observations (not live) keeps its previous observation.
         for i, agent in enumerate(self.agents):
-            if agent in observations:
-                self._agent_states[i] = int(observations[agent]) - self._obs_start[i]
+            self._agent_states[i] = int(observations[agent]) - self._obs_start[i]
 
     def _step_agents(self, agent_actions: np.ndarray) -> tuple[float, bool, bool, dict[str, Any]]:
         """Step the ParallelEnv with one action per agent: the team reward, terminated, truncated, the info."""
+        name = type(self).__name__
         live = set(self.par_env.agents)
         if not live:
+            raise RuntimeError(f"{name}: the ParallelEnv has no live agents (its episode is over): call reset()")
+        gone = [agent for agent in self.agents if agent not in live]
+        if gone:
             raise RuntimeError(
-                f"{type(self).__name__}: the ParallelEnv has no live agents (its episode is over): call reset()"
+                f"{name}: agent(s) {gone} of possible_agents are no longer live (terminated, truncated or "
+                f"removed). The learner keeps a table for every possible agent and would learn made-up "
+                "transitions for them (a stale state, reward 0, cost 0). Call reset() once an agent is done (the "
+                f"wrapper reports terminated or truncated at that step, and SB3's VecEnv then resets), or keep every "
+                "agent live for the whole episode."
             )
-        actions = {
-            agent: int(agent_actions[i]) + self._act_start[i] for i, agent in enumerate(self.agents) if agent in live
-        }
+        actions = {agent: int(agent_actions[i]) + self._act_start[i] for i, agent in enumerate(self.agents)}
         observations, rewards, terminations, truncations, infos = self.par_env.step(actions)
+        for results, what in ((observations, "observations"), (rewards, "rewards"), (infos, "infos")):
+            missing = [agent for agent in self.agents if agent not in results]
+            if missing:
+                raise RuntimeError(
+                    f"{name}: the ParallelEnv's step left agent(s) {missing} out of its {what}, though they were "
+                    "live. Every live agent needs an observation, a reward and an info at every step (an agent "
+                    "that is done is reported with terminations or truncations True in that step's dicts)."
+                )
         self._read_observations(observations)
         agent_rewards = np.zeros(self.n_agents, dtype=np.float64)
-        costs: list[float | np.ndarray | None] = []
+        costs: list[float | np.ndarray] = []
         for i, agent in enumerate(self.agents):
-            present = agent in rewards or agent in infos
-            if agent in rewards:
-                agent_rewards[i] = float(rewards[agent])
-            if not present:
-                costs.append(None)  # not live this step: no reward, no cost
-                continue
+            agent_rewards[i] = float(rewards[agent])
             agent_info = infos.get(agent)
             if agent_info is None or self.cost_key not in agent_info:
                 keys = sorted(agent_info) if isinstance(agent_info, dict) else agent_info
@@ -375,19 +461,17 @@ class _ParallelEnvAdapter(gym.Env):
         truncated = any(bool(truncations.get(agent, False)) for agent in self.agents)
         return team_reward, terminated, truncated, info
 
-    def _stack_costs(self, costs: list[float | np.ndarray | None]) -> np.ndarray:
-        shapes = {np.shape(c) for c in costs if c is not None}
+    def _stack_costs(self, costs: list[float | np.ndarray]) -> np.ndarray:
+        shapes = {np.shape(c) for c in costs}
         if len(shapes) > 1:
             detail = ", ".join(f"{agent!r}: {np.shape(c)}" for agent, c in zip(self.agents, costs, strict=True))
             raise ValueError(
                 f"{type(self).__name__}: every agent's cost must have the same shape (one entry per constraint); "
                 f"got {detail}"
             )
-        shape = shapes.pop() if shapes else ()
-        out = np.zeros((self.n_agents, *shape), dtype=np.float64)
+        out = np.zeros((self.n_agents, *shapes.pop()), dtype=np.float64)
         for i, c in enumerate(costs):
-            if c is not None:
-                out[i] = c
+            out[i] = c
         return out
 
     def render(self) -> Any:
@@ -430,19 +514,54 @@ class PerAgentWrapper(_ParallelEnvAdapter):
     Episode end       terminated when any agent terminates, truncated when any agent is truncated
     ================  ==========================================================================
 
-    An agent that is not live at a step (absent from the ParallelEnv's dicts) keeps its previous
-    observation and contributes no reward and no cost. TripleQA's ``cost_limit`` for this wrapper is the
-    team's limit (a sum over agents), ``reward_bounds`` and ``cost_bounds`` are per agent.
+    Every possible agent must be live from ``reset`` to the end of the episode: the learner keeps a table
+    for each, and an agent missing from a step would make it learn a transition that did not happen. An
+    episode therefore ends (terminated or truncated) as soon as one agent is done; stepping on before
+    ``reset``, or an agent missing from ``reset``'s or ``step``'s dicts, raises a ``RuntimeError``.
+    TripleQA's ``cost_limit`` for this wrapper is the team's limit (a sum over agents), ``reward_bounds``
+    and ``cost_bounds`` are per agent.
+
+    The learner's tables are padded to the largest agent's spaces (:func:`tripleqa_table_bytes`): their
+    size is computed first (:attr:`table_bytes`), and above ``memory_budget`` the wrapper refuses with
+    :class:`TablesTooLargeError`.
 
     The grid world :class:`sb3_tripleqa.envs.MultiGridWorldEnv` (without ``max_cycles``) runs on TripleQA's
     compiled loop through :meth:`tripleqa_compiled_world`.
 
     :param par_env: the PettingZoo ``ParallelEnv``; every agent needs ``Discrete`` spaces
     :param cost_key: the key of each agent's cost in ``infos[agent]``
+    :param n_constraints: m, the number of cost constraints the learner will have (for :attr:`table_bytes`)
+    :param memory_budget: the largest table size accepted, in bytes (default 2 GiB)
     """
 
-    def __init__(self, par_env: Any, cost_key: str = "cost") -> None:
+    def __init__(
+        self,
+        par_env: Any,
+        cost_key: str = "cost",
+        n_constraints: int = 1,
+        memory_budget: float = DEFAULT_MEMORY_BUDGET,
+    ) -> None:
         super().__init__(par_env, cost_key)
+        if n_constraints < 1:
+            raise ValueError(f"n_constraints must be at least 1, got {n_constraints}")
+        self.memory_budget = check_memory_budget(memory_budget)
+        #: Bytes of the per-agent tables of a Triple-QA learner, padded to the largest agent.
+        self.table_bytes = tripleqa_table_bytes(self.agent_n_states, self.agent_n_actions, n_constraints)
+        if self.table_bytes > self.memory_budget:
+            s_max, a_max = int(self.agent_n_states.max()), int(self.agent_n_actions.max())
+            unpadded = sum(
+                tripleqa_table_bytes(s, a, n_constraints)
+                for s, a in zip(self.agent_n_states.tolist(), self.agent_n_actions.tolist(), strict=True)
+            )
+            raise TablesTooLargeError(
+                f"The per-agent tables of {self.n_agents} agents are padded to the largest agent's {s_max:,} states "
+                f"× {a_max:,} actions and need {self.table_bytes:,} bytes ({_format_bytes(self.table_bytes)}), "
+                f"more than memory_budget={int(self.memory_budget):,} bytes ({_format_bytes(int(self.memory_budget))})"
+                f"; unpadded they would need about {_format_bytes(unpadded)}. Give the agents spaces of similar "
+                "sizes (or learn the large ones separately), or raise memory_budget if the memory is there.",
+                self.table_bytes,
+                self.memory_budget,
+            )
         self.observation_space = spaces.MultiDiscrete(self.agent_n_states)
         self.action_space = spaces.MultiDiscrete(self.agent_n_actions)
 
@@ -461,15 +580,24 @@ class PerAgentWrapper(_ParallelEnvAdapter):
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """
-        Step every live agent with its entry of ``action``.
+        Step every agent with its entry of ``action``.
 
-        :param action: each agent's action, shape ``(N,)``
+        :param action: each agent's action (minus its space's start), shape ``(N,)``, integers in
+            ``[0, n_act_i)``
         :return: the agents' observations, the team reward, terminated, truncated and the info
         """
         actions = np.asarray(action).reshape(-1)
         if actions.shape != (self.n_agents,):
             raise ValueError(f"PerAgentWrapper.step needs one action per agent ({self.n_agents}), got {action!r}")
-        reward, terminated, truncated, info = self._step_agents(actions)
+        integral = np.issubdtype(actions.dtype, np.integer) or (
+            np.issubdtype(actions.dtype, np.floating) and bool(np.all(np.isfinite(actions) & (actions % 1 == 0)))
+        )
+        if not integral or np.any(actions < 0) or np.any(actions >= self.agent_n_actions):
+            raise ValueError(
+                f"PerAgentWrapper.step needs each agent's action as an integer in [0, n_actions), the action space "
+                f"{self.action_space}; got {action!r}"
+            )
+        reward, terminated, truncated, info = self._step_agents(actions.astype(np.int64))
         return self._agent_states.copy(), reward, terminated, truncated, info
 
     def tripleqa_compiled_world(self) -> CompiledWorld | None:
@@ -531,6 +659,7 @@ class JointSpaceWrapper(_ParallelEnvAdapter):
         super().__init__(par_env, cost_key)
         if n_constraints < 1:
             raise ValueError(f"n_constraints must be at least 1, got {n_constraints}")
+        memory_budget = check_memory_budget(memory_budget)
         #: Sizes of the joint state and joint action spaces (Python ints).
         self.joint_states = math.prod(self.agent_n_states.tolist())
         self.joint_actions = math.prod(self.agent_n_actions.tolist())

@@ -12,7 +12,7 @@ from pettingzoo import ParallelEnv
 from pettingzoo.test import parallel_api_test
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-from sb3_tripleqa import TripleQA
+from sb3_tripleqa import TripleQA, core
 from sb3_tripleqa.compiled import VIEW_AGENTS, VIEW_JOINT
 from sb3_tripleqa.envs import (
     GridWorldEnv,
@@ -30,6 +30,7 @@ from sb3_tripleqa.wrappers import (
     JointSpaceWrapper,
     PerAgentWrapper,
     SafetyGymnasiumAdapter,
+    TablesTooLargeError,
     decode_joint_index,
     encode_joint_index,
     tripleqa_table_bytes,
@@ -84,6 +85,7 @@ class TinyTeamEnv(ParallelEnv):
         drop_cost_of: str | None = None,
         max_cycles: int = 1000,
         terminate_a_at: int | None = None,
+        vanish_a_at: int | None = None,
     ):
         self.possible_agents = ["a", "b", "c"]
         self.agents: list[str] = []
@@ -101,6 +103,7 @@ class TinyTeamEnv(ParallelEnv):
         self.drop_cost_of = drop_cost_of
         self.max_cycles = max_cycles
         self.terminate_a_at = terminate_a_at
+        self.vanish_a_at = vanish_a_at  # "a" leaves the agents after this step, without being terminated
         self.state = [0, 0, 0]
         self.last_actions: dict[str, int] = {}
         self.cycles = 0
@@ -139,7 +142,7 @@ class TinyTeamEnv(ParallelEnv):
         truncations = dict.fromkeys(self.agents, done)
         if done:
             self.agents = []
-        elif terminations.get("a"):
+        elif terminations.get("a") or self.cycles == self.vanish_a_at:
             self.agents = ["b", "c"]
         return observations, rewards, terminations, truncations, infos
 
@@ -303,6 +306,72 @@ def test_tripleqa_learns_with_cost_function_and_refuses_without_cost():
         TripleQA("TabularPolicy", _frozen_lake(), seed=0).learn(10)
 
 
+class _Interrupting:
+    """A hole cost that raises ``error`` at its ``at``-th call (1-based), once."""
+
+    def __init__(self, env: gym.Env, at: int, error: BaseException) -> None:
+        self.hole, self.at, self.error, self.calls = _hole_cost(env), at, error, []
+
+    def __call__(self, obs, action, next_obs, reward, info):
+        self.calls.append((obs, action, next_obs))
+        if len(self.calls) == self.at:
+            raise self.error
+        return self.hole(obs, action, next_obs, reward, info)
+
+
+def test_cost_function_wrapper_completes_an_interrupted_step_and_interrupts_the_next():
+    base = _frozen_lake()
+    cost_fn = _Interrupting(base, at=2, error=KeyboardInterrupt())
+    env = CostFunctionWrapper(base, cost_fn)
+    env.reset(seed=0)
+    assert env.step(1)[0] == 4  # down
+    try:  # right: the cost function is interrupted, called again, and the step returns
+        obs, _, _, _, info = env.step(2)
+    except KeyboardInterrupt:
+        pytest.fail("the interrupt inside the cost function was raised with the environment moved")
+    assert obs == 5 and info["cost"] == 1.0 and base.unwrapped.s == 5
+    assert cost_fn.calls[1:] == [(4, 2, 5), (4, 2, 5)]
+    with pytest.raises(KeyboardInterrupt):  # ...and the interrupt comes before the environment moves again
+        env.step(1)
+    assert base.unwrapped.s == 5 and len(cost_fn.calls) == 3
+    assert env.reset(seed=0)[0] == 0 and env.step(1)[0] == 4  # then all is as before
+    # an interrupt held back at the last step surfaces at the next reset
+    cost_fn = _Interrupting(base, at=1, error=KeyboardInterrupt())
+    env = CostFunctionWrapper(_frozen_lake(), cost_fn)
+    env.reset(seed=0)
+    try:
+        env.step(1)
+    except KeyboardInterrupt:
+        pytest.fail("the interrupt inside the cost function was raised with the environment moved")
+    with pytest.raises(KeyboardInterrupt):
+        env.reset(seed=0)
+
+
+def test_cost_function_wrapper_keeps_up_with_the_environment_after_a_failed_cost():
+    base = _frozen_lake()
+    cost_fn = _Interrupting(base, at=1, error=ZeroDivisionError("bug in the cost"))
+    env = CostFunctionWrapper(base, cost_fn)
+    env.reset(seed=0)
+    with pytest.raises(ZeroDivisionError):
+        env.step(1)
+    assert base.unwrapped.s == 4
+    env.step(2)
+    assert cost_fn.calls == [(0, 1, 4), (4, 2, 5)]  # the next cost starts where the environment is
+
+
+def test_tripleqa_interrupted_in_a_cost_function_stays_with_the_environment():
+    base = gym.make("FrozenLake-v1", is_slippery=True)
+    cost_fn = _Interrupting(base, at=37, error=KeyboardInterrupt())
+    model = TripleQA("TabularPolicy", CostFunctionWrapper(base, cost_fn), cost_limit=0.15, seed=0)
+    with pytest.raises(KeyboardInterrupt):
+        model.learn(200)
+    # every step the environment made was learned, and the model's state is the environment's
+    assert model.num_timesteps == 37 == model.policy.counters.numpy()[core.CNT_STEPS]
+    assert int(model._last_obs[0]) == base.unwrapped.s
+    model.learn(100, reset_num_timesteps=False)
+    assert model.num_timesteps == 137 == model.policy.counters.numpy()[core.CNT_STEPS]
+
+
 # ---------------------------------------------------------------------------------------- joint space
 def test_joint_indices_follow_the_world_convention():
     sizes = (100, 100)
@@ -422,6 +491,52 @@ def test_joint_wrapper_refuses_joint_spaces_beyond_memory(capsys):
     assert two.table_bytes == tripleqa_table_bytes(10_000, 16, 2)
 
 
+@pytest.mark.parametrize("budget", [float("nan"), float("inf"), 0, -1.0, "2GiB", None])
+def test_memory_budgets_must_be_finite_and_positive(budget):
+    """A NaN budget compared False with every size and switched the guard off."""
+    for wrapper_class in (JointSpaceWrapper, PerAgentWrapper):
+        with pytest.raises(ValueError, match="memory_budget must be a finite positive number of bytes"):
+            wrapper_class(MultiGridWorldEnv(n_agents=4), memory_budget=budget)
+
+
+class _SizedTeam(ParallelEnv):
+    """Only the spaces of a ParallelEnv: agent i observes Discrete(n_states[i]) and acts in Discrete(n_actions[i])."""
+
+    metadata = {"name": "sized_team_v0", "render_modes": []}
+
+    def __init__(self, n_states, n_actions):
+        self.possible_agents = [f"agent_{i}" for i in range(len(n_states))]
+        self.agents = []
+        self._obs = {a: spaces.Discrete(n) for a, n in zip(self.possible_agents, n_states, strict=True)}
+        self._act = {a: spaces.Discrete(n) for a, n in zip(self.possible_agents, n_actions, strict=True)}
+
+    def observation_space(self, agent):
+        return self._obs[agent]
+
+    def action_space(self, agent):
+        return self._act[agent]
+
+
+def test_per_agent_wrapper_refuses_padded_tables_beyond_memory():
+    # one agent with 2M states and 30 with two: every table is padded to 2M states × 4 actions
+    sizes, actions = [2_000_000] + [2] * 30, [4] * 31
+    padded = tripleqa_table_bytes(sizes, actions)
+    assert padded == tripleqa_table_bytes(2_000_000, 4, n_agents=31) > 10 * 1024**3
+    with pytest.raises(
+        TablesTooLargeError, match=r"padded .* 2,000,000 states × 4 actions.*10.2 GiB.*unpadded .*336 MiB"
+    ):
+        PerAgentWrapper(_SizedTeam(sizes, actions))
+    wrapper = PerAgentWrapper(_SizedTeam(sizes, actions), memory_budget=padded)
+    assert wrapper.table_bytes == padded and not issubclass(TablesTooLargeError, JointSpaceTooLargeError)
+    assert issubclass(JointSpaceTooLargeError, TablesTooLargeError)
+    # the padded size is the per-agent policy's, and is what the wrapper reports
+    grid = PerAgentWrapper(MultiGridWorldEnv(n_agents=3), n_constraints=2)
+    policy = MultiAgentTabularPolicy(grid.observation_space, grid.action_space, n_constraints=2)
+    assert grid.table_bytes == tripleqa_table_bytes([100] * 3, [4] * 3, 2) == _buffer_bytes(policy)
+    with pytest.raises(ValueError, match="one number of states and of actions per agent"):
+        tripleqa_table_bytes([3, 4], [2])
+
+
 # ---------------------------------------------------------------------------------------- per agent
 @pytest.mark.parametrize("wrapper_class", [PerAgentWrapper, JointSpaceWrapper])
 @pytest.mark.parametrize("interaction", ["none", "no-overlap"])
@@ -497,11 +612,55 @@ def test_per_agent_wrapper_ends_when_any_agent_terminates():
     assert wrapper.step(np.array([1, 1, 0]))[2] is False
     obs, reward, terminated, truncated, info = wrapper.step(np.array([1, 1, 0]))
     assert terminated is True and truncated is False and obs.tolist() == [0, 0, 2]
-    # stepped on regardless: the terminated agent keeps its observation and has no reward and no cost
-    obs, reward, terminated, truncated, info = wrapper.step(np.array([1, 0, 0]))
-    assert obs.tolist() == [0, 0, 2] and wrapper.par_env.last_actions == {"b": 0, "c": 3}
-    assert info["agent_rewards"].tolist() == [0.0, 0.0, 0.0] and info["agent_costs"].tolist() == [0.0, 1.0, 1.0]
-    assert reward == 0.0 and info["cost"] == 2.0 and terminated is False
+    # stepping on would have the learner learn made-up transitions of the terminated agent: refused
+    with pytest.raises(RuntimeError, match=r"agent\(s\) \['a'\].*no longer live.*reset"):
+        wrapper.step(np.array([1, 0, 0]))
+    assert wrapper.par_env.cycles == 2  # the ParallelEnv was not stepped
+    wrapper.reset()
+    assert wrapper.step(np.array([1, 0, 0]))[2] is False
+
+
+@pytest.mark.parametrize("wrapper_class", [PerAgentWrapper, JointSpaceWrapper])
+def test_agents_that_leave_are_refused_instead_of_learned(wrapper_class):
+    """An agent that leaves the ParallelEnv's agents without terminating: its table must not keep learning."""
+    policy = "MultiAgentTabularPolicy" if wrapper_class is PerAgentWrapper else "TabularPolicy"
+    bounds = {} if wrapper_class is PerAgentWrapper else dict(reward_bounds=(0, 6), cost_bounds=(0, 3))
+    model = TripleQA(policy, wrapper_class(TinyTeamEnv(vanish_a_at=5)), cost_limit=1.5, seed=0, **bounds)
+    with pytest.raises(RuntimeError, match=r"\['a'\].*no longer live"):
+        model.learn(300)
+    assert model.num_timesteps == 5 and model.policy.counters.numpy()[core.CNT_STEPS] == 5
+
+    class PartialReset(TinyTeamEnv):
+        def reset(self, seed=None, options=None):
+            observations, infos = super().reset(seed, options)
+            self.agents = ["a", "b"]
+            return {a: o for a, o in observations.items() if a != "c"}, {"a": {}, "b": {}}
+
+    with pytest.raises(RuntimeError, match=r"reset gave no observation for agent\(s\) \['c'\]"):
+        wrapper_class(PartialReset()).reset()
+
+    class SilentAgent(TinyTeamEnv):
+        def step(self, actions):
+            observations, rewards, terminations, truncations, infos = super().step(actions)
+            del rewards["b"]
+            return observations, rewards, terminations, truncations, infos
+
+    wrapper = wrapper_class(SilentAgent())
+    wrapper.reset()
+    with pytest.raises(RuntimeError, match=r"left agent\(s\) \['b'\] out of its rewards"):
+        wrapper.step(np.zeros(3, dtype=np.int64) if wrapper_class is PerAgentWrapper else 0)
+
+
+def test_per_agent_wrapper_refuses_actions_outside_the_action_space():
+    env = TinyTeamEnv()
+    wrapper = PerAgentWrapper(env)  # action sizes (3, 2, 4)
+    wrapper.reset()
+    for bad in ([3, 0, 0], [0, 2, 0], [0, 0, 4], [-1, 0, 0], [0.5, 0, 0], [0, 0, np.nan]):
+        with pytest.raises(ValueError, match=r"integer in \[0, n_actions\).*MultiDiscrete\(\[3 2 4\]\)"):
+            wrapper.step(np.array(bad))
+    assert env.last_actions == {} and env.cycles == 0  # nothing reached the ParallelEnv
+    wrapper.step(np.array([2.0, 1.0, 3.0]))  # integral floats are actions too
+    assert env.last_actions == {"a": 2, "b": 1, "c": 6}
 
 
 def test_per_agent_wrapper_errors():
