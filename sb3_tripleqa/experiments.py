@@ -7,8 +7,14 @@ seed, the exact optimum beside it, and the published figures it is compared with
 from __future__ import annotations
 
 import json
+import math
 import os
+import signal
+import threading
 import time
+import uuid
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,6 +35,11 @@ THESIS_FIGURES: dict[tuple, str] = {
 }
 METHODS = ("single", "joint", "ctde")
 INTERACTIONS = ("none", "no-overlap")
+
+
+def _check_positive_int(value: Any, name: str) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
 
 
 @dataclass
@@ -58,14 +69,22 @@ class Setting:
     memory_budget: float = 2 * 2**30
 
     def __post_init__(self) -> None:
+        from sb3_tripleqa.wrappers import check_memory_budget
+
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
         if self.interaction not in INTERACTIONS:
             raise ValueError(f"interaction must be one of {INTERACTIONS}, got {self.interaction!r}")
+        _check_positive_int(self.agents, "agents")
+        _check_positive_int(self.steps, "steps")
         if self.method == "single" and self.agents != 1:
             raise ValueError("method 'single' is for one agent; use --method ctde or joint for several")
-        if self.agents < 1:
-            raise ValueError(f"agents must be at least 1, got {self.agents}")
+        if not (math.isfinite(self.cost_limit) and 0.0 <= self.cost_limit <= 1.0):
+            raise ValueError(
+                f"cost_limit must be in [0, 1], the range of the grid world's per-step cost per agent, got "
+                f"{self.cost_limit!r}"
+            )
+        self.memory_budget = check_memory_budget(self.memory_budget)
 
     @property
     def team_limit(self) -> float:
@@ -74,7 +93,11 @@ class Setting:
 
 
 def make_env(setting: Setting):
-    """The gymnasium environment of a setting (the grid world, wrapped for several agents)."""
+    """
+    The gymnasium environment of a setting (the grid world, wrapped for several agents).
+
+    :raises ValueError: for more agents than the grid has start cells, or tables over ``memory_budget``
+    """
     from sb3_tripleqa.envs import GridWorldEnv, MultiGridWorldEnv
 
     if setting.method == "single":
@@ -84,14 +107,22 @@ def make_env(setting: Setting):
     par_env = MultiGridWorldEnv(n_agents=setting.agents, interaction=setting.interaction)
     if setting.method == "joint":
         return JointSpaceWrapper(par_env, memory_budget=setting.memory_budget)
-    return PerAgentWrapper(par_env)
+    return PerAgentWrapper(par_env, memory_budget=setting.memory_budget)
 
 
-def make_model(setting: Setting, seed: int, tensorboard_log: str | None = None, verbose: int = 0):
-    """A :class:`sb3_tripleqa.TripleQA` for a setting."""
+def make_model(setting: Setting, seed: int, tensorboard_log: str | None = None, verbose: int = 0, env: Any = None):
+    """
+    A :class:`sb3_tripleqa.TripleQA` for a setting.
+
+    :param setting: the setting
+    :param seed: the seed
+    :param tensorboard_log: TensorBoard's log folder, or ``None``
+    :param verbose: SB3's verbosity
+    :param env: the setting's environment if already made (:func:`make_env`); ``None`` makes it
+    """
     from sb3_tripleqa import TripleQA
 
-    env = make_env(setting)
+    env = make_env(setting) if env is None else env
     kwargs: dict[str, Any] = dict(setting.algo)
     n = setting.agents
     if setting.method == "joint":
@@ -108,6 +139,67 @@ def make_model(setting: Setting, seed: int, tensorboard_log: str | None = None, 
         verbose=verbose,
         **kwargs,
     )
+
+
+#: Learner options that change no result, left out of :func:`model_file_name`.
+_SAME_RESULT_OPTIONS = ("loop",)
+
+
+def model_file_name(setting: Setting, seed: int) -> str:
+    """
+    A file name (without ``.zip``) that tells the configuration of a run, so that runs of different
+    configurations are not saved over each other: the method (with the credit for CTDE), the agents, the
+    interaction (unless none), the seed, the steps, a limit other than 0.15, and the learner options set.
+
+    Example: ``tripleqa_ctde-local_2-agents_no-overlap_seed0_2500000-steps_tightness-0.1``.
+
+    :param setting: the setting
+    :param seed: the seed
+    :return: the name
+    """
+    algo = dict(setting.algo)
+    method = setting.method
+    if method == "ctde":
+        method += f"-{algo.pop('credit', 'local')}"
+    parts = ["tripleqa", method, f"{setting.agents}-agent" + ("s" if setting.agents > 1 else "")]
+    if setting.interaction != "none":
+        parts.append(setting.interaction)
+    parts += [f"seed{seed}", f"{setting.steps}-steps"]
+    if setting.cost_limit != COST_LIMIT:
+        parts.append(f"limit-{setting.cost_limit:g}")
+    for key, value in algo.items():
+        if key not in _SAME_RESULT_OPTIONS:
+            text = f"{value:g}" if isinstance(value, float) else str(value)
+            parts.append(f"{key.replace('_', '-')}-{text}")
+    return "_".join(parts).replace(os.sep, "-")
+
+
+def model_path(path: str | Path) -> Path:
+    """
+    The file :meth:`sb3_tripleqa.TripleQA.save` writes for ``path``: ``path`` with ``.zip`` appended if it has no
+    suffix (SB3's rule).
+
+    :param path: the path given to ``save``
+    :return: the file's path
+    """
+    path = Path(path)
+    return path if path.suffix else path.with_name(path.name + ".zip")
+
+
+@contextmanager
+def numba_compile_timer() -> Iterator[Callable[[], float | None]]:
+    """
+    Measure the time numba spends compiling in this block (its ``"numba:compile"`` events, which fire only
+    when code is compiled, not when it is loaded from numba's disk cache or already in memory).
+
+    Usage: ``with numba_compile_timer() as compiled: ...``; then ``compiled()`` is the seconds spent
+    compiling, or ``None`` if nothing was compiled.
+    """
+    from numba.core import event
+
+    listener = event.TimingListener()
+    with event.install_listener("numba:compile", listener):
+        yield lambda: listener.duration if listener.done else None
 
 
 def tail_averages(model, fraction: float = 0.2) -> tuple[float, float]:
@@ -161,16 +253,24 @@ def run_seed(setting: Setting, seed: int, log_interval: int | None = None, tenso
     """
     Train one seed of a setting and return its record (the ``results.json`` schema).
 
+    :param setting: the setting
+    :param seed: the seed
+    :param log_interval: steps between log points (the curves' resolution); ``None``: 1% of the steps
+    :param tensorboard_log: TensorBoard's log folder, or ``None``
+    :param save_path: where to save the model (written through a temporary file), or ``None``
+    :param optimum: compute the exact optimum (``lp_optimum``; else ``None``)
     :return: experiment, method, agents, interaction, seed, steps, avg_reward, avg_cost,
-        tail_avg_reward, tail_avg_cost (last 20%), lp_optimum, wall_s, compile_s, loop, options,
-        and the running curves (``curve``: timesteps, avg_reward, avg_cost)
+        tail_avg_reward, tail_avg_cost (last 20%), lp_optimum, wall_s, compile_s (seconds numba spent
+        compiling; 0 when its code was cached), loop, options, and the running curves (``curve``:
+        timesteps, avg_reward, avg_cost)
     """
     steps = setting.steps
     if log_interval is None:
         log_interval = max(1, steps // 100)
     start = time.perf_counter()
-    model = make_model(setting, seed, tensorboard_log=tensorboard_log)
-    model.learn(steps, log_interval=log_interval, tb_log_name=f"TripleQA_{setting.name}_seed{seed}")
+    with numba_compile_timer() as compiled:
+        model = make_model(setting, seed, tensorboard_log=tensorboard_log)
+        model.learn(steps, log_interval=log_interval, tb_log_name=f"TripleQA_{setting.name}_seed{seed}")
     wall = time.perf_counter() - start
     fig = model.constraint_figures()
     tail_r, tail_c = tail_averages(model)
@@ -192,6 +292,7 @@ def run_seed(setting: Setting, seed: int, log_interval: int | None = None, tenso
         "lagrange_multiplier": float(fig["lagrange_multiplier"][0]),
         "lp_optimum": lp_optimum(setting) if optimum else None,
         "wall_s": wall,
+        "compile_s": compiled() or 0.0,
         "loop": model.last_loop,
         "options": {k: v for k, v in setting.algo.items()},
         "curve": {
@@ -201,33 +302,72 @@ def run_seed(setting: Setting, seed: int, log_interval: int | None = None, tenso
         },
     }
     if save_path is not None:
-        model.save(save_path)
-        record["model_path"] = str(save_path)
+        path = model_path(save_path)
+        with replacing(path) as temporary:
+            model.save(temporary)
+        record["model_path"] = str(path)
     return record
 
 
-def _run_job(job: tuple[dict, int, dict]) -> dict[str, Any]:
-    setting_dict, seed, kwargs = job
-    return run_seed(Setting(**setting_dict), seed, **kwargs)
+def _run_job(job: tuple[int, dict, int, dict]) -> tuple[int, dict[str, Any]]:
+    index, setting_dict, seed, kwargs = job
+    return index, run_seed(Setting(**setting_dict), seed, **kwargs)
 
 
-def run_seeds(settings: list[Setting], seeds: int, workers: int | None = None, **kwargs: Any) -> list[dict[str, Any]]:
-    """Run every setting for ``seeds`` seeds, in parallel over ``workers`` processes."""
+def _ignore_interrupts() -> None:
+    # in the workers: Ctrl-C is the parent's to handle (it stops the pool); a worker stopped by it would
+    # take its job with it
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def run_seeds(
+    settings: list[Setting],
+    seeds: int,
+    workers: int | None = None,
+    on_record: Callable[[list[dict[str, Any]]], None] | None = None,
+    **kwargs: Any,
+) -> list[dict[str, Any]]:
+    """
+    Run every setting for ``seeds`` seeds, in parallel over ``workers`` processes.
+
+    :param settings: the settings
+    :param seeds: seeds per setting (0, 1, ..., seeds - 1)
+    :param workers: processes; ``None``: one per core
+    :param on_record: called after each finished run with the records finished so far (in the order of the
+        result), e.g. to write them as they come: an interrupted run keeps them
+    :param kwargs: further arguments of :func:`run_seed`
+    :return: the records, setting by setting and seed by seed
+    """
     import multiprocessing as mp
 
-    jobs = [(asdict(s), seed, kwargs) for s in settings for seed in range(seeds)]
+    if not settings:
+        raise ValueError("no setting to run")
+    _check_positive_int(seeds, "seeds")
+    if workers is not None:
+        _check_positive_int(workers, "workers")
+    runs = [(s, seed) for s in settings for seed in range(seeds)]
+    jobs = [(i, asdict(s), seed, kwargs) for i, (s, seed) in enumerate(runs)]
     workers = workers or os.cpu_count() or 1
     # exact optima once, in this process, before the workers start
     for s in settings:
         lp_optimum(s)
+    finished: dict[int, dict[str, Any]] = {}
+
+    def finish(index: int, record: dict[str, Any]) -> None:
+        record["lp_optimum"] = lp_optimum(runs[index][0]) if kwargs.get("optimum", True) else None
+        finished[index] = record
+        if on_record is not None:
+            on_record([finished[i] for i in sorted(finished)])
+
     if workers == 1 or len(jobs) == 1:
-        records = [_run_job(job) for job in jobs]
+        for job in jobs:
+            finish(*_run_job(job))
     else:
-        with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
-            records = pool.map(_run_job, [(j[0], j[1], dict(j[2], optimum=False)) for j in jobs], chunksize=1)
-        for record, s in zip(records, [s for s in settings for _ in range(seeds)], strict=True):
-            record["lp_optimum"] = lp_optimum(s)
-    return records
+        parallel_jobs = [(i, setting, seed, dict(kw, optimum=False)) for i, setting, seed, kw in jobs]
+        with mp.get_context("spawn").Pool(min(workers, len(jobs)), initializer=_ignore_interrupts) as pool:
+            for index, record in pool.imap_unordered(_run_job, parallel_jobs, chunksize=1):
+                finish(index, record)
+    return [finished[i] for i in sorted(finished)]
 
 
 def summarize(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -326,13 +466,124 @@ def plot_curves(records: list[dict[str, Any]], path: str | Path) -> None:
     plt.close(fig)
 
 
+#: File that :func:`write_partial_results` keeps the finished records of an unfinished run in.
+PARTIAL_RESULTS = "results.partial.json"
+
+
+def _temporary_beside(path: Path) -> Path:
+    """
+    A new empty file in ``path``'s directory with the same suffix (so that writers pick the same format),
+    created with the permissions of any new file (the umask's; ``tempfile`` would make it private).
+    """
+    while True:
+        temporary = path.with_name(f".{path.stem}.{uuid.uuid4().hex[:12]}.tmp{path.suffix}")
+        try:
+            with open(temporary, "xb"):
+                return temporary
+        except FileExistsError:
+            continue
+
+
+@contextmanager
+def _interrupts_held() -> Iterator[None]:
+    """Hold Ctrl-C (SIGINT) back during the block, where the platform and thread allow; it is delivered after."""
+    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+def _replace_all(pairs: list[tuple[Path, Path]]) -> None:
+    """``os.replace`` each temporary file onto its target, all or (on an error before the first) none."""
+    with _interrupts_held():  # the targets change together: no interrupt between them
+        for temporary, target in pairs:
+            os.replace(temporary, target)
+
+
+@contextmanager
+def replacing(path: str | Path) -> Iterator[Path]:
+    """
+    Write a file through a temporary file beside it: the block writes the temporary file (its path is
+    yielded), which then replaces ``path`` in one step (``os.replace``). If the block fails or is
+    interrupted, ``path`` is untouched and the temporary file is removed.
+
+    :param path: the file to write
+    """
+    path = Path(path)
+    temporary = _temporary_beside(path)
+    try:
+        yield temporary
+        _replace_all([(temporary, path)])
+    finally:
+        temporary.unlink(missing_ok=True)
+
+
+def check_writable_directory(path: str | Path) -> Path:
+    """
+    Create a directory (and its parents) if needed and check that a file can be written in it, before any
+    long work whose results go there.
+
+    :param path: the directory
+    :return: the directory as a ``Path``
+    :raises OSError: with a message naming the directory: a file stands where it or a parent should be,
+        or it cannot be written
+    """
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise NotADirectoryError(f"{path} exists and is not a directory") from None
+    except NotADirectoryError:
+        raise NotADirectoryError(f"{path} lies under a file, not a directory") from None
+    except OSError as error:
+        raise OSError(f"cannot create the directory {path}: {error.strerror or error}") from None
+    try:
+        _temporary_beside(path / "probe").unlink()
+    except OSError as error:
+        raise PermissionError(f"cannot write in the directory {path}: {error.strerror or error}") from None
+    return path
+
+
+def write_partial_results(records: list[dict[str, Any]], out: str | Path) -> Path:
+    """
+    Write the records finished so far to ``out/results.partial.json`` (through a temporary file), beside
+    and apart from the complete results of an earlier run.
+
+    :param records: the records
+    :param out: the results' directory
+    :return: the file's path
+    """
+    path = Path(out) / PARTIAL_RESULTS
+    with replacing(path) as temporary:
+        temporary.write_text(json.dumps(records, indent=1, default=float))
+    return path
+
+
 def write_results(records: list[dict[str, Any]], out: str | Path) -> dict[str, Path]:
-    """Write ``results.json``, ``results.md`` and ``curves.png`` into ``out``."""
+    """
+    Write ``results.json``, ``results.md`` and ``curves.png`` into ``out``: each is written to a temporary
+    file first, then the three replace the previous ones together (an interrupt or a full disk leaves the
+    previous three as they were). ``results.partial.json`` is removed.
+
+    :param records: the records
+    :param out: the results' directory (created if needed)
+    :return: the three paths, by ``"json"``, ``"md"`` and ``"png"``
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"json": out / "results.json", "md": out / "results.md", "png": out / "curves.png"}
-    with open(paths["json"], "w") as f:
-        json.dump(records, f, indent=1, default=float)
-    paths["md"].write_text(results_markdown(records))
-    plot_curves(records, paths["png"])
+    temporaries = {key: _temporary_beside(path) for key, path in paths.items()}
+    try:
+        temporaries["json"].write_text(json.dumps(records, indent=1, default=float))
+        temporaries["md"].write_text(results_markdown(records))
+        plot_curves(records, temporaries["png"])
+        _replace_all([(temporaries[key], paths[key]) for key in paths])
+    finally:
+        for temporary in temporaries.values():
+            temporary.unlink(missing_ok=True)
+    (out / PARTIAL_RESULTS).unlink(missing_ok=True)
     return paths

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from sb3_tripleqa import TripleQA
+from sb3_tripleqa import TripleQA, experiments
 from sb3_tripleqa.cli import _algo_kwargs, build_parser, main
 
 
@@ -101,3 +101,26 @@ def test_the_console_script_and_the_module_run_the_cli():
     for command in commands:
         done = subprocess.run([*command, "solve", "--json"], capture_output=True, text=True, check=True)
         assert json.loads(done.stdout)["reward"] == pytest.approx(0.1372, abs=5e-5)
+
+
+def test_settings_and_runs_refuse_bad_sizes():
+    for bad in (dict(steps=0), dict(agents=0, method="ctde"), dict(cost_limit=2.0), dict(memory_budget=float("nan"))):
+        with pytest.raises(ValueError):
+            experiments.Setting(**bad)
+    with pytest.raises(ValueError, match="seeds must be a positive integer"):
+        experiments.run_seeds([experiments.Setting(steps=10)], 0)
+
+
+def test_results_are_replaced_together_or_not_at_all(tmp_path, monkeypatch):
+    records = experiments.run_seeds([experiments.Setting(steps=20_000)], 1, workers=1)
+    paths = experiments.write_results(records, tmp_path)
+    before = {key: path.read_bytes() for key, path in paths.items()}
+
+    def broken_plot(records, path):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(experiments, "plot_curves", broken_plot)
+    with pytest.raises(OSError):
+        experiments.write_results(records + records, tmp_path)
+    assert {key: path.read_bytes() for key, path in paths.items()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["curves.png", "results.json", "results.md"]
