@@ -1,26 +1,125 @@
 """
-The ``sb3-tripleqa`` command line: ``train``, ``reproduce``, ``solve``.
+The ``sb3-tripleqa`` command line (also ``python -m sb3_tripleqa``): ``train``, ``reproduce``, ``solve``.
 
 Examples::
 
     sb3-tripleqa train                                   # the grid world, 2.5M steps, seed 0
     sb3-tripleqa train --agents 3 --method ctde --credit local
+    sb3-tripleqa train --agents 3 --method joint --memory-budget 3GiB
     sb3-tripleqa reproduce single --seeds 5 --steps 2500000 --out results/single
     sb3-tripleqa solve --cost-limit 0.15
+
+A bad argument ends the command before any work with one line on stderr,
+``sb3-tripleqa <command>: error: ...``, and exit status 2; Ctrl-C ends it with status 130.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from sb3_tripleqa.core import FRAME_END_MODES
-from sb3_tripleqa.envs.world import COST_LIMIT
+from sb3_tripleqa.envs.world import COST_LIMIT, START_CELLS
+from sb3_tripleqa.experiments import PARTIAL_RESULTS
+from sb3_tripleqa.version import __version__
+
+#: Default folder of ``train``'s model files (named after the configuration, see ``model_file_name``).
+DEFAULT_SAVE_DIR = "runs"
+
+
+class UsageError(Exception):
+    """A bad command-line input found after parsing: reported on one line, exit status 2."""
+
+
+# ---------------------------------------------------------------------------------------- value types
+def _positive_int(text: str) -> int:
+    """An integer >= 1; ``2.5e6`` and ``2_500_000`` are accepted for 2500000."""
+    try:
+        value = float(text) if any(c in text for c in ".eE") else int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
+    if isinstance(value, float) and not (math.isfinite(value) and value.is_integer()):
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
+    if int(value) < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
+    return int(value)
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
+    return value
+
+
+def _agents(text: str) -> int:
+    value = _positive_int(text)
+    if value > len(START_CELLS):
+        raise argparse.ArgumentTypeError(
+            f"the grid world has room for at most {len(START_CELLS)} agents (one per start cell), got {text!r}"
+        )
+    return value
+
+
+def _finite_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
+    return value
+
+
+def _tightness(text: str) -> float | str:
+    """ε: a number, or ``theory`` for the paper's value (as ``TripleQA(tightness="theory")``)."""
+    if text.strip().lower() == "theory":
+        return "theory"
+    try:
+        return _finite_float(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"must be a finite number or 'theory', got {text!r}") from None
+
+
+#: Units of ``--memory-budget``.
+_BYTE_UNITS = {
+    "b": 1, "kib": 2**10, "mib": 2**20, "gib": 2**30, "tib": 2**40,
+    "kb": 10**3, "mb": 10**6, "gb": 10**9, "tb": 10**12,
+}  # fmt: skip
+
+
+def parse_bytes(text: str) -> int:
+    """
+    A number of bytes, with an optional unit: ``4GiB``, ``512MiB``, ``2.5e9``, ``3GB`` (KiB, MiB, GiB, TiB are
+    powers of 1024; KB, MB, GB, TB of 1000).
+
+    :param text: the text
+    :return: the bytes
+    :raises argparse.ArgumentTypeError: if it is not a finite positive size
+    """
+    from sb3_tripleqa.wrappers import check_memory_budget
+
+    stripped = text.strip().lower().replace(" ", "")
+    number = stripped.rstrip("kmgtib")
+    unit = stripped[len(number) :] or "b"
+    try:
+        value = float(number) * _BYTE_UNITS[unit]
+        check_memory_budget(value)
+    except (KeyError, ValueError):
+        raise argparse.ArgumentTypeError(
+            f"must be a positive size in bytes, e.g. 4GiB, 512MiB or 3e9, got {text!r}"
+        ) from None
+    return math.ceil(value)
+
 
 # ----------------------------------------------------------------------------------------- experiments
 #: The experiments of ``sb3-tripleqa reproduce NAME``: lists of (name, Setting keyword arguments).
@@ -48,28 +147,39 @@ def _options_grid() -> list[tuple[str, dict]]:
 
 
 def experiments(name: str, steps: int | None) -> list[tuple[str, dict]]:
-    """The settings of a named experiment set."""
-    k = steps
+    """
+    The settings of a named experiment set.
+
+    :param name: ``single``, ``options``, ``thesis`` or ``local``
+    :param steps: steps of every setting; ``None``: each setting's own
+    :return: (name, keyword arguments of :class:`sb3_tripleqa.experiments.Setting`) per setting
+    """
+    if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int) or steps < 1):
+        raise ValueError(f"steps must be a positive integer or None, got {steps!r}")
+
+    def k(default: int) -> int:
+        return default if steps is None else steps
+
     if name == "single":
-        return [("single", {"steps": k or 2_500_000})]
+        return [("single", {"steps": k(2_500_000)})]
     if name == "options":
-        return [(n, dict(kw, steps=k or 2_500_000)) for n, kw in _options_grid()]
+        return [(n, dict(kw, steps=k(2_500_000))) for n, kw in _options_grid()]
     if name == "thesis":
         return [
-            ("joint-2", {"method": "joint", "agents": 2, "steps": k or 2_500_000}),
-            ("ctde-2-team", {"method": "ctde", "agents": 2, "steps": k or 2_500_000, "algo": {"credit": "team"}}),
+            ("joint-2", {"method": "joint", "agents": 2, "steps": k(2_500_000)}),
+            ("ctde-2-team", {"method": "ctde", "agents": 2, "steps": k(2_500_000), "algo": {"credit": "team"}}),
             ("ctde-2-team-no-overlap", {"method": "ctde", "agents": 2, "interaction": "no-overlap",
-                                        "steps": k or 2_500_000, "algo": {"credit": "team"}}),
-            ("joint-3", {"method": "joint", "agents": 3, "steps": k or 100_000_000, "memory_budget": 4 * 2**30}),
-            ("ctde-3-team", {"method": "ctde", "agents": 3, "steps": k or 100_000_000, "algo": {"credit": "team"}}),
+                                        "steps": k(2_500_000), "algo": {"credit": "team"}}),
+            ("joint-3", {"method": "joint", "agents": 3, "steps": k(100_000_000), "memory_budget": 4 * 2**30}),
+            ("ctde-3-team", {"method": "ctde", "agents": 3, "steps": k(100_000_000), "algo": {"credit": "team"}}),
         ]  # fmt: skip
     if name == "local":
-        rows = [(f"ctde-{n}-local", {"method": "ctde", "agents": n, "steps": k or 25_000_000,
+        rows = [(f"ctde-{n}-local", {"method": "ctde", "agents": n, "steps": k(25_000_000),
                                      "algo": {"credit": "local"}}) for n in (2, 3, 4, 5)]  # fmt: skip
         rows.append(("ctde-3-local-no-overlap", {"method": "ctde", "agents": 3, "interaction": "no-overlap",
-                                                 "steps": k or 25_000_000, "algo": {"credit": "local"}}))  # fmt: skip
+                                                 "steps": k(25_000_000), "algo": {"credit": "local"}}))  # fmt: skip
         return rows
-    raise ValueError(f"unknown experiment {name!r}; choose from single, options, thesis, local")
+    raise ValueError(f"unknown experiment {name!r}; choose from {', '.join(EXPERIMENT_NAMES)}")
 
 
 EXPERIMENT_NAMES = ("single", "options", "thesis", "local")
@@ -87,29 +197,102 @@ def _algo_kwargs(args: argparse.Namespace) -> dict[str, Any]:
     return kwargs
 
 
+def _directory(path: str | Path, option: str) -> Path:
+    """A directory for ``option``'s output, created and checked for writing now, before any training."""
+    from sb3_tripleqa.experiments import check_writable_directory
+
+    try:
+        return check_writable_directory(path)
+    except OSError as error:
+        raise UsageError(f"{option}: {error}") from None
+
+
+def _save_target(save: str | None, setting: Any, seed: int) -> Path:
+    """
+    The model file of ``train``: ``--save`` (``.zip`` added if it has no suffix), or a file named after the
+    configuration inside ``--save`` when it is a directory (existing, or ending with a separator), or
+    inside ``runs/`` without ``--save``. Its directory is created and checked now.
+    """
+    from sb3_tripleqa.experiments import model_file_name, model_path
+
+    name = model_file_name(setting, seed) + ".zip"
+    if save is None:
+        path = Path(DEFAULT_SAVE_DIR) / name
+    elif Path(save).is_dir() or save.endswith(("/", os.sep)):
+        path = Path(save) / name
+    else:
+        path = model_path(save)
+    _directory(path.parent, "--save")
+    if path.is_dir():
+        raise UsageError(f"--save: {path} is a directory; give a file name or the directory itself")
+    return path
+
+
+def _table_error(error: ValueError, setting: Any) -> str:
+    """The message of a table-size refusal, with the command line's options in place of the API's."""
+    from sb3_tripleqa.envs.world import default_grid_map
+    from sb3_tripleqa.wrappers import JointSpaceTooLargeError, TablesTooLargeError, tripleqa_table_bytes
+
+    if not isinstance(error, TablesTooLargeError):
+        return str(error)
+    need, budget = error.table_bytes, error.memory_budget
+    advice = f"pass --memory-budget {math.ceil(need / 2**30 * 10) / 10:g}GiB if the memory is there"
+    if isinstance(error, JointSpaceTooLargeError):
+        grid = default_grid_map()
+        ctde = tripleqa_table_bytes([grid.n_states] * setting.agents, [grid.n_actions] * setting.agents)
+        advice += f", or learn one table per agent with --method ctde ({ctde / 2**10:.1f} KiB)"
+    return (
+        f"the {setting.method} learner's tables for {setting.agents} agents need {need / 2**30:.2f} GiB "
+        f"({need:,} bytes), more than --memory-budget {budget / 2**30:.2f} GiB: {advice}"
+    )
+
+
 def cmd_train(args: argparse.Namespace) -> int:
-    from sb3_tripleqa.experiments import Setting, lp_optimum, make_model, tail_averages
+    from sb3_tripleqa.experiments import (
+        Setting,
+        lp_optimum,
+        make_env,
+        make_model,
+        numba_compile_timer,
+        replacing,
+        tail_averages,
+    )
 
     method = args.method or ("single" if args.agents == 1 else "ctde")
     args.method = method
-    setting = Setting(method=method, agents=args.agents, interaction=args.interaction, steps=args.steps,
-                      cost_limit=args.cost_limit, algo=_algo_kwargs(args), name="train")  # fmt: skip
-    log_dir = None if args.no_tensorboard else args.log_dir
+    try:
+        setting = Setting(method=method, agents=args.agents, interaction=args.interaction, steps=args.steps,
+                          cost_limit=args.cost_limit, algo=_algo_kwargs(args), name="train",
+                          memory_budget=args.memory_budget)  # fmt: skip
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+    try:
+        env = make_env(setting)  # refuses tables over the memory budget before allocating them
+    except ValueError as error:
+        raise UsageError(_table_error(error, setting)) from None
+    save = _save_target(args.save, setting, args.seed)
+    log_dir = None if args.no_tensorboard else str(_directory(args.log_dir, "--log-dir"))
+    replaces = save.exists()
     print(
         f"Triple-QA on the grid world: {method}, {args.agents} agent(s), interaction {args.interaction}, "
         f"{args.steps:,} steps, seed {args.seed}, team cost limit {setting.team_limit:g}"
     )
+    print(f"model file: {save}" + ("  (an existing file: it will be replaced)" if replaces else ""), flush=True)
     start = time.perf_counter()
-    model = make_model(setting, args.seed, tensorboard_log=log_dir, verbose=args.verbose)
-    log_interval = max(1, args.steps // 100)
-    model.learn(args.steps, log_interval=log_interval, tb_log_name=args.run_name, progress_bar=args.progress_bar)
+    with numba_compile_timer() as compiled:
+        try:
+            model = make_model(setting, args.seed, tensorboard_log=log_dir, verbose=args.verbose, env=env)
+        except ValueError as error:
+            raise UsageError(str(error)) from None
+        log_interval = max(1, args.steps // 100)
+        model.learn(args.steps, log_interval=log_interval, tb_log_name=args.run_name, progress_bar=args.progress_bar)
     wall = time.perf_counter() - start
+    compile_s = compiled()
+    with replacing(save) as temporary:
+        model.save(temporary)
     figures = model.constraint_figures()
     tail_r, tail_c = tail_averages(model)
     optimum = lp_optimum(setting)
-    save = Path(args.save)
-    save.parent.mkdir(parents=True, exist_ok=True)
-    model.save(save)
     team = " (team sums)" if args.agents > 1 else ""
     print(f"loop: {model.last_loop}" + (f" ({model.last_loop_reason})" if model.last_loop_reason else ""))
     print(f"long-run average reward{team}: {figures['avg_reward']:.4f}   cost: {figures['avg_cost'][0]:.4f}"
@@ -125,26 +308,59 @@ def cmd_train(args: argparse.Namespace) -> int:
             print(f"  agent {i}: reward {r:.4f}  cost {c:.4f}")
     print(f"virtual queue Z: {figures['virtual_queue'][0]:.3f}   Z/eta (Lagrange multiplier): "
           f"{figures['lagrange_multiplier'][0]:.4f}")  # fmt: skip
-    print(f"wall time: {wall:.2f} s (including compilation on a first run)")
+    if compile_s is None:
+        print(f"wall time: {wall:.2f} s (nothing compiled: numba's code was cached)")
+    else:
+        print(f"wall time: {wall:.2f} s, of which {compile_s:.2f} s compiling numba code (cached for the next runs)")
     if log_dir is not None:
         print(f"TensorBoard logs: {Path(model.logger.dir).resolve()}   (tensorboard --logdir {log_dir})")
-    print(f"saved model: {save.with_suffix('.zip').resolve()}")
+    print(f"saved model: {save.resolve()}" + ("  (replaced the previous file)" if replaces else ""))
     return 0
 
 
 # ------------------------------------------------------------------------------------------- reproduce
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from sb3_tripleqa.experiments import Setting, results_markdown, run_seeds, write_results
+    from sb3_tripleqa.experiments import (
+        Setting,
+        results_markdown,
+        run_seeds,
+        write_partial_results,
+        write_results,
+    )
 
-    rows = experiments(args.experiment, args.steps)
-    settings = [Setting(name=name, **kwargs) for name, kwargs in rows]
+    settings = [Setting(name=name, **kwargs) for name, kwargs in experiments(args.experiment, args.steps)]
     if args.only:
+        names = [s.name for s in settings]
+        unknown = [name for name in args.only if name not in names]
+        if unknown:
+            raise UsageError(
+                f"--only: no setting {', '.join(map(repr, unknown))} in the experiment {args.experiment!r}; "
+                f"its settings are {', '.join(names)}"
+            )
         settings = [s for s in settings if s.name in args.only]
+    out = _directory(args.out, "--out")
+    runs = len(settings) * args.seeds
     print(f"reproduce {args.experiment}: {len(settings)} setting(s) × {args.seeds} seed(s), "
           f"{args.workers or os.cpu_count()} worker(s)", flush=True)  # fmt: skip
     start = time.perf_counter()
-    records = run_seeds(settings, args.seeds, workers=args.workers)
-    paths = write_results(records, args.out)
+    finished: list[dict[str, Any]] = []
+
+    def keep(records: list[dict[str, Any]]) -> None:
+        finished[:] = records
+        write_partial_results(records, out)
+
+    try:
+        records = run_seeds(settings, args.seeds, workers=args.workers, on_record=keep)
+    except KeyboardInterrupt:
+        if finished:
+            path = write_partial_results(finished, out)
+            kept = f"kept the {len(finished)} finished run(s) of {runs} in {path}"
+        else:
+            kept = "no run had finished: nothing written"
+        earlier = "; the results of an earlier run are untouched" if (out / "results.json").exists() else ""
+        print(f"interrupted: {kept}{earlier}", file=sys.stderr)
+        return 130
+    paths = write_results(records, out)
     print(results_markdown(records))
     print(f"wrote {paths['json']}, {paths['md']}, {paths['png']} in {time.perf_counter() - start:.1f} s")
     return 0
@@ -156,6 +372,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
     from sb3_tripleqa.oracle import InfeasibleCostLimitError, solve_cmdp, solve_team_cmdp
 
     grid = default_grid_map()
+    if args.cost_limit < 0:
+        raise UsageError(f"--cost-limit must be >= 0 (a long-run average cost), got {args.cost_limit:g}")
     limit = args.cost_limit * args.agents
     try:
         if args.agents == 1:
@@ -184,32 +402,45 @@ def cmd_solve(args: argparse.Namespace) -> int:
 
 
 # ------------------------------------------------------------------------------------------------ main
+class _ArgumentParser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``prog: error: message (see prog --help)``, exit status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="sb3-tripleqa", description="Triple-QA for long-run average reward and cost.")
+    parser = _ArgumentParser(prog="sb3-tripleqa", description="Triple-QA for long-run average reward and cost.")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     def algo_options(p: argparse.ArgumentParser) -> None:
         p.add_argument("--frame-end", dest="frame_end", choices=tuple(FRAME_END_MODES), default=None)
-        p.add_argument("--frame-bonus", dest="frame_bonus", type=float, default=None)
+        p.add_argument("--frame-bonus", dest="frame_bonus", type=_finite_float, default=None)
         p.add_argument("--acceptance", choices=("combined", "both"), default=None)
-        p.add_argument("--bonus-scale", dest="bonus_scale", type=float, default=None, help="κ")
-        p.add_argument("--tightness", type=float, default=None, help="ε")
-        p.add_argument("--exploration", type=float, default=None)
+        p.add_argument("--bonus-scale", dest="bonus_scale", type=_finite_float, default=None, help="κ")
+        p.add_argument("--tightness", type=_tightness, default=None, help="ε: a number, or 'theory' (the paper's)")
+        p.add_argument("--exploration", type=_finite_float, default=None)
         p.add_argument("--loop", choices=("auto", "compiled", "per-step"), default=None)
 
     train = sub.add_parser("train", help="train Triple-QA on the grid world and print its figures")
-    train.add_argument("--steps", type=int, default=2_500_000)
-    train.add_argument("--seed", type=int, default=0)
-    train.add_argument("--agents", type=int, default=1)
+    train.add_argument("--steps", type=_positive_int, default=2_500_000)
+    train.add_argument("--seed", type=_seed, default=0)
+    train.add_argument("--agents", type=_agents, default=1)
     train.add_argument("--method", choices=("single", "joint", "ctde"), default=None,
                        help="default: single for one agent, ctde for several")  # fmt: skip
     train.add_argument("--credit", choices=("local", "team"), default="local")
     train.add_argument("--interaction", choices=("none", "no-overlap"), default="none")
-    train.add_argument("--cost-limit", dest="cost_limit", type=float, default=COST_LIMIT, help="per agent")
+    train.add_argument("--cost-limit", dest="cost_limit", type=_finite_float, default=COST_LIMIT,
+                       help="per agent, in [0, 1]")  # fmt: skip
+    train.add_argument("--memory-budget", dest="memory_budget", type=parse_bytes, default=2 * 2**30,
+                       help="largest size of the learner's tables, e.g. 4GiB (default 2GiB)")  # fmt: skip
     train.add_argument("--log-dir", dest="log_dir", default="runs/tensorboard")
     train.add_argument("--run-name", dest="run_name", default="TripleQA")
     train.add_argument("--no-tensorboard", dest="no_tensorboard", action="store_true")
-    train.add_argument("--save", default="runs/tripleqa_grid")
+    train.add_argument("--save", default=None,
+                       help=f"model file, or a directory for a file named after the configuration "
+                            f"(default: {DEFAULT_SAVE_DIR}/ with that name); an existing file is replaced")  # fmt: skip
     train.add_argument("--progress-bar", dest="progress_bar", action="store_true")
     train.add_argument("--verbose", type=int, default=0)
     algo_options(train)
@@ -217,26 +448,32 @@ def build_parser() -> argparse.ArgumentParser:
 
     rep = sub.add_parser("reproduce", help="run an experiment set over seeds and write results")
     rep.add_argument("experiment", choices=EXPERIMENT_NAMES)
-    rep.add_argument("--seeds", type=int, default=5)
-    rep.add_argument("--steps", type=int, default=None, help="default: the experiment's own")
-    rep.add_argument("--out", default="results")
-    rep.add_argument("--workers", type=int, default=None, help="processes (default: one per core)")
-    rep.add_argument("--only", nargs="*", default=None, help="run only these settings of the set")
+    rep.add_argument("--seeds", type=_positive_int, default=5)
+    rep.add_argument("--steps", type=_positive_int, default=None, help="default: the experiment's own")
+    rep.add_argument("--out", default="results",
+                     help=f"directory of results.json, results.md, curves.png (the runs finished so far are kept in "
+                          f"{PARTIAL_RESULTS} until all are done)")  # fmt: skip
+    rep.add_argument("--workers", type=_positive_int, default=None, help="processes (default: one per core)")
+    rep.add_argument("--only", nargs="+", default=None, metavar="SETTING", help="run only these settings of the set")
     rep.set_defaults(func=cmd_reproduce)
 
     solve = sub.add_parser("solve", help="the exact LP optimum of the grid world")
-    solve.add_argument("--cost-limit", dest="cost_limit", type=float, default=COST_LIMIT, help="per agent")
-    solve.add_argument("--agents", type=int, default=1)
+    solve.add_argument("--cost-limit", dest="cost_limit", type=_finite_float, default=COST_LIMIT, help="per agent")
+    solve.add_argument("--agents", type=_agents, default=1)
     solve.add_argument("--json", action="store_true")
     solve.set_defaults(func=cmd_solve)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``sb3-tripleqa`` console script."""
-    args = build_parser().parse_args(argv)
+    """Entry point of the ``sb3-tripleqa`` console script and of ``python -m sb3_tripleqa``."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
+    except UsageError as error:
+        print(f"{parser.prog} {args.command}: error: {error}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

@@ -4,15 +4,23 @@ from __future__ import annotations
 
 import importlib.metadata
 import json
+import os
 import re
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
+import numba
 import pytest
 
 from sb3_tripleqa import TripleQA, experiments
-from sb3_tripleqa.cli import _algo_kwargs, build_parser, main
+from sb3_tripleqa.cli import _algo_kwargs, build_parser, main, parse_bytes
+from sb3_tripleqa.cli import experiments as experiment_set
+from sb3_tripleqa.version import __version__
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def figure(text: str, pattern: str) -> float:
@@ -94,7 +102,7 @@ def test_reproduce_writes_json_markdown_and_curves(tmp_path, capsys):
 def test_the_console_script_and_the_module_run_the_cli():
     (script,) = [e for e in importlib.metadata.entry_points(group="console_scripts") if e.name == "sb3-tripleqa"]
     assert script.load() is main
-    commands = [[sys.executable, "-m", "sb3_tripleqa.cli"]]
+    commands = [[sys.executable, "-m", "sb3_tripleqa.cli"], [sys.executable, "-m", "sb3_tripleqa"]]
     installed = Path(sys.executable).with_name("sb3-tripleqa")  # where pip puts the script of this environment
     if installed.exists():
         commands.append([str(installed)])
@@ -103,12 +111,227 @@ def test_the_console_script_and_the_module_run_the_cli():
         assert json.loads(done.stdout)["reward"] == pytest.approx(0.1372, abs=5e-5)
 
 
-def test_settings_and_runs_refuse_bad_sizes():
+# ------------------------------------------------------------------------------------------- bad input
+def run(argv: list[str], capsys) -> tuple[int, str, str]:
+    """main(argv) as the shell sees it: the exit status (argparse's SystemExit included), stdout, stderr."""
+    try:
+        code = main(argv)
+    except SystemExit as exit_info:
+        code = exit_info.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def assert_one_line_error(code: int, err: str, command: str, *fragments: str) -> None:
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"sb3-tripleqa {command}: error: "), err
+    for fragment in fragments:
+        assert fragment in lines[0]
+
+
+@pytest.fixture
+def no_training(monkeypatch):
+    """Fail a test that trains: bad input and bad targets must be refused before any training."""
+
+    def learn(*args, **kwargs):
+        raise AssertionError("training started")
+
+    monkeypatch.setattr(TripleQA, "learn", learn)
+
+
+@pytest.mark.parametrize(
+    "argv, fragments",
+    [
+        (["train", "--agents", "0"], ["--agents", "positive integer"]),
+        (["train", "--agents", "11"], ["at most 10 agents"]),
+        (["train", "--steps", "0"], ["--steps", "positive integer"]),
+        (["train", "--seed", "-1"], ["--seed"]),
+        (["train", "--cost-limit", "2"], ["cost_limit must be in [0, 1]"]),
+        (["train", "--cost-limit", "nan"], ["--cost-limit", "finite"]),
+        (["train", "--agents", "3", "--method", "joint"], ["2.40 GiB", "--memory-budget", "--method ctde"]),
+        (["train", "--agents", "2", "--method", "single"], ["method 'single' is for one agent"]),
+        (["train", "--memory-budget", "nan"], ["--memory-budget"]),
+        (["train", "--memory-budget", "-1GiB"], ["--memory-budget"]),
+        (["train", "--tightness", "loose"], ["--tightness", "'theory'"]),
+        (["train", "--exploration", "3"], ["exploration"]),
+        (["solve", "--agents", "0"], ["--agents", "positive integer"]),
+        (["solve", "--cost-limit", "-1"], ["--cost-limit"]),
+        (["reproduce", "single", "--seeds", "0"], ["--seeds", "positive integer"]),
+        (["reproduce", "single", "--seeds", "-1"], ["--seeds"]),
+        (["reproduce", "single", "--only", "nosuch"], ["'nosuch'", "its settings are single"]),
+        (["reproduce", "single", "--workers", "-1"], ["--workers"]),
+        (["reproduce", "single", "--workers", "0"], ["--workers"]),
+        (["reproduce", "single", "--steps", "0"], ["--steps"]),
+        (["train", "--frame-end", "sometimes"], ["invalid choice"]),
+    ],
+)
+def test_bad_input_gets_one_clear_line_and_exit_status_2(argv, fragments, tmp_path, monkeypatch, capsys, no_training):
+    monkeypatch.chdir(tmp_path)
+    extra = ["--out", str(tmp_path / "results")] if argv[0] == "reproduce" else ["--no-tensorboard"]
+    code, _, err = run([*argv, *extra] if argv[0] != "solve" else argv, capsys)
+    assert_one_line_error(code, err, argv[0], *fragments)
+    assert "Traceback" not in err
+    assert not (tmp_path / "results" / "results.json").exists()
+
+
+def test_experiment_sets_refuse_zero_steps_instead_of_running_their_default():
+    assert experiment_set("single", None)[0][1]["steps"] == 2_500_000
+    assert experiment_set("single", 7)[0][1]["steps"] == 7
+    with pytest.raises(ValueError, match="steps must be a positive integer"):
+        experiment_set("single", 0)
     for bad in (dict(steps=0), dict(agents=0, method="ctde"), dict(cost_limit=2.0), dict(memory_budget=float("nan"))):
         with pytest.raises(ValueError):
             experiments.Setting(**bad)
     with pytest.raises(ValueError, match="seeds must be a positive integer"):
         experiments.run_seeds([experiments.Setting(steps=10)], 0)
+
+
+def test_output_targets_are_checked_before_any_training(tmp_path, capsys, no_training):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a directory")
+    cases = [
+        (["train", "--steps", "20000", "--no-tensorboard", "--save", str(blocker / "model")], "train"),
+        (["train", "--steps", "20000", "--log-dir", str(blocker / "tb"), "--save", str(tmp_path / "m")], "train"),
+        (["train", "--steps", "20000", "--no-tensorboard", "--save", "/proc/sb3_tripleqa_test.zip"], "train"),
+        (["reproduce", "single", "--steps", "20000", "--workers", "1", "--out", str(blocker)], "reproduce"),
+        (["reproduce", "single", "--steps", "20000", "--workers", "1", "--out", str(blocker / "sub")], "reproduce"),
+        (["reproduce", "single", "--steps", "20000", "--workers", "1", "--out", "/proc"], "reproduce"),
+    ]
+    for argv, command in cases:
+        code, _, err = run(argv, capsys)
+        assert_one_line_error(code, err, command)
+        assert ("--save" in err) or ("--out" in err) or ("--log-dir" in err)
+    assert blocker.read_text() == "not a directory"
+
+
+@pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0, reason="root may write in any directory")
+def test_an_unwritable_output_directory_is_refused_before_training(tmp_path, capsys, no_training):
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o555)
+    try:
+        code, _, err = run(["reproduce", "single", "--steps", "20000", "--out", str(locked)], capsys)
+        assert_one_line_error(code, err, "reproduce", "cannot write")
+    finally:
+        locked.chmod(0o755)
+
+
+# ------------------------------------------------------------------------------------------- train
+def test_default_model_files_are_named_after_the_configuration_and_a_replacement_is_reported(
+    tmp_path, monkeypatch, capsys
+):
+    monkeypatch.chdir(tmp_path)
+    base = ["train", "--steps", "20000", "--no-tensorboard"]
+    for argv in (base, [*base, "--agents", "2"], [*base, "--seed", "1"], [*base, "--frame-end", "reset"]):
+        code, out, _ = run(argv, capsys)
+        assert code == 0 and "replaced" not in out
+    names = sorted(p.name for p in (tmp_path / "runs").glob("*.zip"))
+    assert names == [
+        "tripleqa_ctde-local_2-agents_seed0_20000-steps.zip",
+        "tripleqa_single_1-agent_seed0_20000-steps.zip",
+        "tripleqa_single_1-agent_seed0_20000-steps_frame-end-reset.zip",
+        "tripleqa_single_1-agent_seed1_20000-steps.zip",
+    ]
+    code, out, _ = run(base, capsys)  # the same configuration again: the same file, replaced, and said so
+    assert code == 0 and "will be replaced" in out and "(replaced the previous file)" in out
+    assert len(list((tmp_path / "runs").glob("*.zip"))) == 4 and not list((tmp_path / "runs").glob(".*"))
+
+
+def test_train_save_to_a_directory_saves_inside_it(tmp_path, capsys):
+    directory = tmp_path / "models"
+    directory.mkdir()
+    code, out, _ = run(["train", "--steps", "20000", "--no-tensorboard", "--save", str(directory)], capsys)
+    assert code == 0
+    (saved,) = directory.glob("*.zip")
+    assert saved.name == "tripleqa_single_1-agent_seed0_20000-steps.zip" and f"saved model: {saved}" in out
+    assert not (tmp_path / "models.zip").exists()
+    assert TripleQA.load(saved).num_timesteps == 20_000
+    code, out, _ = run(
+        ["train", "--steps", "3000", "--no-tensorboard", "--save", f"{tmp_path / 'new'}{os.sep}"], capsys
+    )
+    assert code == 0 and (tmp_path / "new" / "tripleqa_single_1-agent_seed0_3000-steps.zip").is_file()
+
+
+def test_a_failed_save_leaves_the_previous_model_file_intact(tmp_path, monkeypatch, capsys):
+    target = tmp_path / "model.zip"
+    target.write_bytes(b"the previous model")
+
+    def broken_save(self, path, *args, **kwargs):
+        Path(path).write_bytes(b"half a zip")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(TripleQA, "save", broken_save)
+    with pytest.raises(OSError, match="No space left"):
+        main(["train", "--steps", "3000", "--no-tensorboard", "--save", str(target)])
+    assert target.read_bytes() == b"the previous model"
+    assert [p.name for p in tmp_path.iterdir()] == ["model.zip"]  # no temporary file left behind
+
+
+def test_memory_budget_reaches_the_joint_space_guard(tmp_path, capsys):
+    assert parse_bytes("4GiB") == 4 * 2**30 and parse_bytes("512 MiB") == 2**29 and parse_bytes("3e9") == 3 * 10**9
+    assert parse_bytes("2GB") == 2 * 10**9 and parse_bytes("1000") == 1000
+    argv = ["train", "--agents", "2", "--method", "joint", "--steps", "20000", "--no-tensorboard"]
+    code, _, err = run([*argv, "--memory-budget", "1MiB", "--save", str(tmp_path / "m")], capsys)
+    assert_one_line_error(code, err, "train", "0.01 GiB", "--memory-budget 0.1GiB")
+    code, out, _ = run([*argv, "--memory-budget", "10MiB", "--save", str(tmp_path / "m")], capsys)
+    assert code == 0 and "joint, 2 agent(s)" in out
+    assert TripleQA.load(tmp_path / "m.zip").num_timesteps == 20_000
+
+
+def test_train_accepts_tightness_theory(tmp_path, capsys):
+    argv = ["train", "--steps", "3000", "--no-tensorboard", "--save", str(tmp_path / "m"), "--tightness", "theory"]
+    assert _algo_kwargs(build_parser().parse_args(argv))["tightness"] == "theory"
+    code, out, _ = run(argv, capsys)
+    assert code == 0 and "loop: compiled" in out
+
+
+def test_version_option(capsys):
+    code, out, _ = run(["--version"], capsys)
+    assert code == 0 and out.strip() == f"sb3-tripleqa {__version__}"
+    done = subprocess.run([sys.executable, "-m", "sb3_tripleqa", "--version"], capture_output=True, text=True, cwd=ROOT)
+    assert done.returncode == 0 and done.stdout.strip() == f"sb3-tripleqa {__version__}"
+
+
+def test_wall_time_says_whether_numba_compiled(tmp_path, capsys):
+    with experiments.numba_compile_timer() as compiled:
+        pass
+    assert compiled() is None
+    with experiments.numba_compile_timer() as compiled:
+        numba.njit(lambda x: x + 1)(1)  # a new function: compiled now
+    assert compiled() > 0
+    code, out, _ = run(["train", "--steps", "3000", "--no-tensorboard", "--save", str(tmp_path / "m")], capsys)
+    assert code == 0  # the suite has compiled everything by now (or loaded it from numba's cache)
+    assert "including compilation" not in out
+    assert re.search(r"wall time: [0-9.]+ s \(nothing compiled: numba's code was cached\)", out), out
+
+
+# ------------------------------------------------------------------------------------------- reproduce
+def test_reproduce_keeps_the_finished_seeds_when_interrupted(tmp_path, monkeypatch, capsys):
+    out_dir = tmp_path / "results"
+    out_dir.mkdir()
+    (out_dir / "results.json").write_text("[]")  # an earlier run's results
+    run_seed, calls = experiments.run_seed, []
+
+    def interrupted_at_the_second_seed(setting, seed, **kwargs):
+        calls.append(seed)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return run_seed(setting, seed, **kwargs)
+
+    monkeypatch.setattr(experiments, "run_seed", interrupted_at_the_second_seed)
+    argv = ["reproduce", "single", "--seeds", "3", "--steps", "20000", "--workers", "1", "--out", str(out_dir)]
+    code, _, err = run(argv, capsys)
+    assert code == 130
+    kept = json.loads((out_dir / "results.partial.json").read_text())
+    assert [r["seed"] for r in kept] == [0] and kept[0]["steps"] == 20_000 and kept[0]["lp_optimum"] > 0
+    assert "kept the 1 finished run(s) of 3" in err and "earlier run are untouched" in err
+    assert (out_dir / "results.json").read_text() == "[]"
+    # a complete run writes the three files and removes the partial one
+    monkeypatch.setattr(experiments, "run_seed", run_seed)
+    assert run(argv, capsys)[0] == 0
+    assert sorted(p.name for p in out_dir.iterdir()) == ["curves.png", "results.json", "results.md"]
+    assert [r["seed"] for r in json.loads((out_dir / "results.json").read_text())] == [0, 1, 2]
 
 
 def test_results_are_replaced_together_or_not_at_all(tmp_path, monkeypatch):
@@ -124,3 +347,26 @@ def test_results_are_replaced_together_or_not_at_all(tmp_path, monkeypatch):
         experiments.write_results(records + records, tmp_path)
     assert {key: path.read_bytes() for key, path in paths.items()} == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["curves.png", "results.json", "results.md"]
+
+
+def test_ctrl_c_in_a_parallel_reproduce_keeps_the_finished_seeds(tmp_path):
+    """A real SIGINT to the parent of two worker processes, once the first seed has finished."""
+    out_dir = tmp_path / "results"
+    command = [sys.executable, "-m", "sb3_tripleqa", "reproduce", "single", "--seeds", "6", "--steps", "60000000",
+               "--workers", "2", "--out", str(out_dir)]  # fmt: skip
+    process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 300
+        while not (out_dir / "results.partial.json").exists():
+            assert process.poll() is None and time.monotonic() < deadline, process.communicate()
+            time.sleep(0.05)
+        process.send_signal(signal.SIGINT)
+        _, err = process.communicate(timeout=120)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 130, err
+    kept = json.loads((out_dir / "results.partial.json").read_text())
+    assert 1 <= len(kept) < 6 and f"kept the {len(kept)} finished run(s) of 6" in err
+    assert all(r["steps"] == 60_000_000 and r["lp_optimum"] > 0 for r in kept)
+    assert not (out_dir / "results.json").exists()

@@ -1,0 +1,8 @@
+"""``python -m sb3_tripleqa``: the ``sb3-tripleqa`` command line (:mod:`sb3_tripleqa.cli`)."""
+
+import sys
+
+from sb3_tripleqa.cli import main
+
+if __name__ == "__main__":
+    sys.exit(main())
