@@ -382,15 +382,20 @@ class _ParallelEnvAdapter(gym.Env):
         rng = getattr(self.par_env, "np_random", None)
         if isinstance(rng, np.random.Generator):
             self._np_random = rng  # np_random is the generator that drives the dynamics
-        missing = [agent for agent in self.agents if agent not in observations]
-        if missing:
-            raise RuntimeError(
-                f"{type(self).__name__}: the ParallelEnv's reset gave no observation for agent(s) {missing} of "
-                "possible_agents. The learner keeps a table for every possible agent: every one must be live "
-                "from reset to the end of the episode."
-            )
+        self._check_every_agent(observations, "have no observation after reset()")
         self._read_observations(observations)
         return {AGENT_INFOS_KEY: infos}
+
+    def _check_every_agent(self, present: Any, problem: str) -> None:
+        """Refuse a reset or step that leaves out some of the possible agents: the learner has a table for each."""
+        missing = [agent for agent in self.agents if agent not in present]
+        if missing:
+            raise RuntimeError(
+                f"{type(self).__name__}: agent(s) {missing} of possible_agents {problem}. The learner keeps a table "
+                "for every possible agent and would learn made-up transitions for a missing one (a stale state, "
+                "reward 0, cost 0): every agent must be live from reset() to the end of the episode, which ends "
+                "(terminated or truncated) as soon as one agent is done. Call reset() then, as SB3's VecEnv does."
+            )
 
     def _read_observations(self, observations: dict[Any, Any]) -> None:
         for i, agent in enumerate(self.agents):
@@ -398,29 +403,16 @@ class _ParallelEnvAdapter(gym.Env):
 
     def _step_agents(self, agent_actions: np.ndarray) -> tuple[float, bool, bool, dict[str, Any]]:
         """Step the ParallelEnv with one action per agent: the team reward, terminated, truncated, the info."""
-        name = type(self).__name__
         live = set(self.par_env.agents)
         if not live:
-            raise RuntimeError(f"{name}: the ParallelEnv has no live agents (its episode is over): call reset()")
-        gone = [agent for agent in self.agents if agent not in live]
-        if gone:
             raise RuntimeError(
-                f"{name}: agent(s) {gone} of possible_agents are no longer live (terminated, truncated or "
-                f"removed). The learner keeps a table for every possible agent and would learn made-up "
-                "transitions for them (a stale state, reward 0, cost 0). Call reset() once an agent is done (the "
-                f"wrapper reports terminated or truncated at that step, and SB3's VecEnv then resets), or keep every "
-                "agent live for the whole episode."
+                f"{type(self).__name__}: the ParallelEnv has no live agents (its episode is over): call reset()"
             )
+        self._check_every_agent(live, "are no longer live (terminated, truncated or removed)")
         actions = {agent: int(agent_actions[i]) + self._act_start[i] for i, agent in enumerate(self.agents)}
         observations, rewards, terminations, truncations, infos = self.par_env.step(actions)
         for results, what in ((observations, "observations"), (rewards, "rewards"), (infos, "infos")):
-            missing = [agent for agent in self.agents if agent not in results]
-            if missing:
-                raise RuntimeError(
-                    f"{name}: the ParallelEnv's step left agent(s) {missing} out of its {what}, though they were "
-                    "live. Every live agent needs an observation, a reward and an info at every step (an agent "
-                    "that is done is reported with terminations or truncations True in that step's dicts)."
-                )
+            self._check_every_agent(results, f"are missing from the {what} of the ParallelEnv's step()")
         self._read_observations(observations)
         agent_rewards = np.zeros(self.n_agents, dtype=np.float64)
         costs: list[float | np.ndarray] = []
@@ -632,6 +624,9 @@ class JointSpaceWrapper(_ParallelEnvAdapter):
     ``reward_bounds=(0, N)``, ``cost_bounds=(0, N)`` and the team's limit as ``cost_limit``, e.g.
     ``TripleQA("TabularPolicy", JointSpaceWrapper(env), reward_bounds=(0, 2), cost_bounds=(0, 2),
     cost_limit=0.3)`` for two grid-world robots.
+
+    As for :class:`PerAgentWrapper`, every possible agent must be live from ``reset`` to the end of the
+    episode (an agent missing from a step raises a ``RuntimeError``): the joint state needs every agent's.
 
     Memory and samples grow exponentially with N. Before anything is allocated, the size of the learner's
     tables is computed (:attr:`table_bytes`, see :func:`tripleqa_table_bytes`); above ``memory_budget``

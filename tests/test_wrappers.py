@@ -613,7 +613,7 @@ def test_per_agent_wrapper_ends_when_any_agent_terminates():
     obs, reward, terminated, truncated, info = wrapper.step(np.array([1, 1, 0]))
     assert terminated is True and truncated is False and obs.tolist() == [0, 0, 2]
     # stepping on would have the learner learn made-up transitions of the terminated agent: refused
-    with pytest.raises(RuntimeError, match=r"agent\(s\) \['a'\].*no longer live.*reset"):
+    with pytest.raises(RuntimeError, match=r"agent\(s\) \['a'\] .*no longer live.*reset"):
         wrapper.step(np.array([1, 0, 0]))
     assert wrapper.par_env.cycles == 2  # the ParallelEnv was not stepped
     wrapper.reset()
@@ -636,7 +636,7 @@ def test_agents_that_leave_are_refused_instead_of_learned(wrapper_class):
             self.agents = ["a", "b"]
             return {a: o for a, o in observations.items() if a != "c"}, {"a": {}, "b": {}}
 
-    with pytest.raises(RuntimeError, match=r"reset gave no observation for agent\(s\) \['c'\]"):
+    with pytest.raises(RuntimeError, match=r"agent\(s\) \['c'\] .*no observation after reset"):
         wrapper_class(PartialReset()).reset()
 
     class SilentAgent(TinyTeamEnv):
@@ -647,7 +647,7 @@ def test_agents_that_leave_are_refused_instead_of_learned(wrapper_class):
 
     wrapper = wrapper_class(SilentAgent())
     wrapper.reset()
-    with pytest.raises(RuntimeError, match=r"left agent\(s\) \['b'\] out of its rewards"):
+    with pytest.raises(RuntimeError, match=r"agent\(s\) \['b'\] .*missing from the rewards"):
         wrapper.step(np.zeros(3, dtype=np.int64) if wrapper_class is PerAgentWrapper else 0)
 
 
