@@ -72,6 +72,39 @@ def _is_sparse(matrix: object) -> bool:
     return sp.issparse(matrix)
 
 
+def _check_finite(name: str, array: np.ndarray) -> None:
+    """Refuse NaN and inf, naming the array and the first bad entry."""
+    finite = np.isfinite(array)
+    if not finite.all():
+        index = tuple(int(i) for i in np.unravel_index(int(np.argmin(finite)), array.shape))
+        where = ", ".join(map(str, index))
+        raise ValueError(f"{name} must be finite, got {name}[{where}] = {array[index]!r}")
+
+
+def _model_shape(P: np.ndarray | sp.csr_matrix, R: np.ndarray, C: np.ndarray) -> tuple[int, int]:
+    """``(S, A)``: the shape that at least two of ``P``, ``R`` and ``C`` agree on, else the one of ``R``.
+
+    So that the array with the wrong shape is the one named in the error.
+    """
+    votes = []
+    if R.ndim == 2:
+        votes.append(R.shape)
+    if _is_sparse(P):
+        rows, n_next = P.shape
+        if n_next and rows % n_next == 0:
+            votes.append((n_next, rows // n_next))
+    elif P.ndim == 3 and P.shape[0] == P.shape[2]:
+        votes.append(P.shape[:2])
+    if C.ndim in (2, 3):
+        votes.append(C.shape[-2:])
+    for shape in votes:
+        if votes.count(shape) >= 2:
+            return int(shape[0]), int(shape[1])
+    if R.ndim != 2:
+        raise ValueError(f"R must have shape (S, A), got shape {R.shape}")
+    return int(R.shape[0]), int(R.shape[1])
+
+
 @dataclass(eq=False)
 class TabularCMDP:
     """A finite constrained MDP given as arrays.
@@ -99,45 +132,53 @@ class TabularCMDP:
     _csr: sp.csr_matrix | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        R = np.ascontiguousarray(self.R, dtype=np.float64)
-        if R.ndim != 2:
-            raise ValueError(f"R must have shape (S, A), got shape {R.shape}")
-        n_states, n_actions = R.shape
+        sparse = _is_sparse(self.P)
+        P = sp.csr_matrix(self.P, dtype=np.float64) if sparse else np.asarray(self.P, dtype=np.float64)
+        R = np.asarray(self.R, dtype=np.float64)
+        C = np.asarray(self.C, dtype=np.float64)
+        n_states, n_actions = _model_shape(P, R, C)
+        if R.shape != (n_states, n_actions):
+            raise ValueError(f"R must have shape (S, A) = ({n_states}, {n_actions}), got shape {R.shape}")
         if n_states < 1 or n_actions < 1:
             raise ValueError(f"R must have at least one state and one action, got shape {R.shape}")
-        self.R = R
+        _check_finite("R", R)
+        self.R = np.ascontiguousarray(R)
 
-        C = np.asarray(self.C, dtype=np.float64)
         if C.ndim == 2:
             C = C[None]
         if C.ndim != 3 or C.shape[1:] != (n_states, n_actions):
             raise ValueError(
                 f"C must have shape (m, S, A) = (m, {n_states}, {n_actions}) or (S, A), got shape {np.shape(self.C)}"
             )
+        _check_finite("C", C)
         self.C = np.ascontiguousarray(C)
 
-        if _is_sparse(self.P):
-            P = sp.csr_matrix(self.P, dtype=np.float64)
+        if sparse:
             if P.shape != (n_states * n_actions, n_states):
                 raise ValueError(
                     f"sparse P must have shape (S * A, S) = ({n_states * n_actions}, {n_states}), got {P.shape}"
                 )
             P.sum_duplicates()
+            finite = np.isfinite(P.data)
+            if not finite.all():
+                k = int(np.argmin(finite))
+                s, a = divmod(int(np.searchsorted(P.indptr, k, side="right")) - 1, n_actions)
+                raise ValueError(f"P must be finite, got P[{s}, {a}, {int(P.indices[k])}] = {P.data[k]!r}")
             if P.nnz and P.data.min() < 0:
                 raise ValueError("P has negative transition probabilities")
             row_sums = np.asarray(P.sum(axis=1)).ravel()
             self.P = P
             self._csr = P
         else:
-            P = np.ascontiguousarray(self.P, dtype=np.float64)
             if P.shape != (n_states, n_actions, n_states):
                 raise ValueError(
                     f"dense P must have shape (S, A, S) = ({n_states}, {n_actions}, {n_states}), got {P.shape}"
                 )
+            _check_finite("P", P)
             if P.min() < 0:
                 raise ValueError("P has negative transition probabilities")
             row_sums = P.sum(axis=2).ravel()
-            self.P = P
+            self.P = np.ascontiguousarray(P)
         bad = np.flatnonzero(np.abs(row_sums - 1.0) > ROW_SUM_ATOL)
         if bad.size:
             s, a = divmod(int(bad[0]), n_actions)
@@ -153,6 +194,7 @@ class TabularCMDP:
             mu0 = np.ascontiguousarray(self.initial_distribution, dtype=np.float64)
             if mu0.shape != (n_states,):
                 raise ValueError(f"initial_distribution must have shape ({n_states},), got {mu0.shape}")
+            _check_finite("initial_distribution", mu0)
             if mu0.min() < 0 or abs(mu0.sum() - 1.0) > ROW_SUM_ATOL:
                 raise ValueError("initial_distribution must be nonnegative and sum to 1")
         self.initial_distribution = mu0
@@ -333,10 +375,16 @@ def _min_costs_stacked(costs: np.ndarray, a_eq: sp.csr_matrix, b_eq: np.ndarray,
 
 
 def _infeasible_message(min_costs: np.ndarray, limits: np.ndarray, what: str = "cost") -> str:
+    alone = min_costs <= limits + 1e-9
     parts = []
     for k, (minimum, limit) in enumerate(zip(min_costs, limits, strict=True)):
-        status = "infeasible" if minimum > limit + 1e-9 else "feasible alone"
+        status = "feasible alone" if alone[k] else "infeasible"
         parts.append(f"constraint {k}: limit {limit:.6g}, minimum achievable {what} {minimum:.6g} ({status})")
+    if alone.all():
+        return (
+            "no policy meets the cost limits together: they are jointly infeasible; " + "; ".join(parts) + ". Each "
+            "limit can be met on its own but not all at once: raise one or more of them."
+        )
     return (
         "no policy meets the cost limit; " + "; ".join(parts) + ". Raise cost_limit to at least the "
         f"minimum achievable long-run average {what}."
@@ -660,7 +708,9 @@ def solve_cmdp_lagrangian(
     """
     if model.n_constraints != 1:
         raise ValueError(f"solve_cmdp_lagrangian handles one constraint, the model has {model.n_constraints}")
-    tau = float(cost_limit)
+    if cost_limit is None:
+        raise ValueError("solve_cmdp_lagrangian needs a cost limit; solve the unconstrained problem with solve_cmdp")
+    tau = float(_limits(cost_limit, 1)[0])
     r, c = model.R, model.C[0]
     rvi_kwargs = dict(tol=rvi_tol, max_iterations=max_iterations, aperiodicity=aperiodicity)
 

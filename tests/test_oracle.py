@@ -190,3 +190,102 @@ def test_team_optimum_is_achieved_on_the_joint_model():
     reward, costs = policy_long_run_average(joint, joint_policy)
     assert reward == pytest.approx(team.reward, abs=1e-8)
     assert costs[0] == pytest.approx(team.cost, abs=1e-8)
+
+
+def _two_state_arrays():
+    P = np.zeros((2, 2, 2))
+    P[:, 0, 0] = P[:, 1, 1] = 1.0  # action 0 goes to state 0, action 1 to state 1
+    return P, np.array([[1.0, 0.0], [0.5, 0.2]]), np.array([[0.3, 0.0], [1.0, 0.1]])
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_nonfinite_arrays_are_refused_by_name(bad):
+    """D11: NaN passed the checks of P (``abs(nan - 1) > tol`` is False) and of the initial distribution."""
+    P, R, C = _two_state_arrays()
+    cases = {
+        "P": lambda: TabularCMDP(np.where(np.arange(8).reshape(2, 2, 2) == 5, bad, P), R, C),
+        "R": lambda: TabularCMDP(P, np.where(R == 0.5, bad, R), C),
+        "C": lambda: TabularCMDP(P, R, np.where(C == 0.1, bad, C)),
+        "initial_distribution": lambda: TabularCMDP(P, R, C, initial_distribution=np.array([bad, 1.0])),
+    }
+    for name, build in cases.items():
+        with pytest.raises(ValueError, match=rf"^{name} must be finite, got {name}\["):
+            build()
+    sparse = sp.csr_matrix(P.reshape(4, 2))
+    sparse.data[3] = bad
+    with pytest.raises(ValueError, match=r"^P must be finite, got P\[1, 1, 1\]"):
+        TabularCMDP(sparse, R, C)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_env_refuses_nonfinite_arrays_by_name(bad):
+    """D11: a TabularCMDPEnv with a NaN initial distribution always started in the last state."""
+    from sb3_tripleqa.envs import TabularCMDPEnv
+
+    P, R, C = _two_state_arrays()
+    with pytest.raises(ValueError, match=r"^initial_distribution must be finite"):
+        TabularCMDPEnv(P, R, C, initial_distribution=np.array([bad, 0.5]))
+    with pytest.raises(ValueError, match=r"^R must be finite"):
+        TabularCMDPEnv(P, np.where(R == 0.5, bad, R), C)
+    with pytest.raises(ValueError, match=r"^C must be finite"):
+        TabularCMDPEnv(P, R, np.where(C == 0.1, bad, C))
+    with pytest.raises(ValueError, match=r"^P must be finite"):
+        TabularCMDPEnv(np.where(P == 1.0, bad, P), R, C)
+
+
+def test_wrongly_shaped_reward_is_named(model):
+    """D11: a transposed R was reported as a wrongly shaped C."""
+    with pytest.raises(ValueError, match=r"^R must have shape \(S, A\) = \(100, 4\), got shape \(4, 100\)"):
+        TabularCMDP(model.P, model.R.T, model.C)
+    with pytest.raises(ValueError, match=r"^R must have shape \(S, A\) = \(100, 4\)"):
+        TabularCMDP(model.transition_matrix(), model.R[:, :3], model.C)
+
+
+@pytest.mark.parametrize("limit", [np.nan, np.inf, -np.inf])
+def test_lagrangian_refuses_nonfinite_limits(model, limit):
+    """D11: solve_cmdp_lagrangian returned NaN for a NaN or infinite limit."""
+    with pytest.raises(ValueError, match="cost_limit must be finite"):
+        solve_cmdp_lagrangian(model, limit)
+
+
+def test_jointly_infeasible_limits_say_so():
+    """D11: each limit can be met alone; the advice "raise cost_limit to the minimum" was already met."""
+    P = np.ones((1, 2, 1))
+    C = np.array([[[1.0, 0.0]], [[0.0, 1.0]]])  # every step costs 1 in total: c_0 + c_1 = 1
+    two = TabularCMDP(P, np.zeros((1, 2)), C)
+    with pytest.raises(InfeasibleCostLimitError, match="jointly infeasible") as info:
+        solve_cmdp(two, [0.4, 0.4])
+    assert "at least the minimum" not in str(info.value)
+    np.testing.assert_allclose(info.value.min_costs, [0.0, 0.0], atol=1e-9)
+    with pytest.raises(InfeasibleCostLimitError, match=r"constraint 1: .*\(infeasible\)\. Raise cost_limit"):
+        solve_cmdp(two, [0.4, -0.1])
+
+
+def test_ambiguous_cost_shape_warns_and_can_be_stated():
+    """D17: a cost table (m, S, A) with m == S == A was silently read as (S, A, S)."""
+    from sb3_tripleqa.envs import TabularCMDPEnv
+
+    P, R, C = _two_state_arrays()
+    costs = np.stack([C, 1.0 - C])  # two constraints, shape (2, 2, 2) == (S, A, S)
+    with pytest.warns(UserWarning, match='cost_shape="mSA"'):
+        env = TabularCMDPEnv(P, R, costs)
+    assert env.n_constraints == 1  # the documented reading is kept
+    explicit = TabularCMDPEnv(P, R, costs, cost_shape="mSA")
+    assert explicit.n_constraints == 2
+    np.testing.assert_array_equal(explicit.cost_table[:, 0, 1, :], [[0.0, 0.0], [1.0, 1.0]])
+    assert TabularCMDPEnv(P, R, costs, cost_shape="SAS").n_constraints == 1
+    with pytest.raises(ValueError, match="cost_shape must be one of"):
+        TabularCMDPEnv(P, R, costs, cost_shape="SxA")
+    with pytest.raises(ValueError, match="mSAS"):
+        TabularCMDPEnv(P, R, costs, cost_shape="mSAS")
+
+
+def test_env_from_a_model_with_as_many_constraints_as_states_and_actions():
+    """D17: ``from_model`` passed the model's (m, S, A) costs through the ambiguous reading."""
+    from sb3_tripleqa.envs import TabularCMDPEnv
+
+    P, R, C = _two_state_arrays()
+    model = TabularCMDP(P, R, np.stack([C, 1.0 - C]))
+    env = TabularCMDPEnv.from_model(model)
+    assert env.n_constraints == 2
+    np.testing.assert_allclose(env.transition_model().C, model.C)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -10,7 +11,7 @@ import numpy as np
 from gymnasium import spaces
 
 from sb3_tripleqa._jit import jit
-from sb3_tripleqa.oracle import ROW_SUM_ATOL, TabularCMDP
+from sb3_tripleqa.oracle import ROW_SUM_ATOL, TabularCMDP, _check_finite
 
 __all__ = ["TabularCMDPEnv", "from_toy_text", "sample_next_state", "tabular_step"]
 
@@ -72,6 +73,47 @@ def _cumulative(P: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(cum)
 
 
+#: The layouts of a cost table ``C`` that :class:`TabularCMDPEnv` accepts (``m`` constraints).
+COST_SHAPES = ("SA", "SAS", "mSA", "mSAS")
+
+
+def _cost_table(C: np.ndarray, n_states: int, n_actions: int, cost_shape: str | None) -> np.ndarray:
+    """``C`` as the ``(m, S, A, S)`` table of each transition's costs."""
+    sa, sas = (n_states, n_actions), (n_states, n_actions, n_states)
+    layouts = {
+        "SA": C.shape == sa,
+        "SAS": C.shape == sas,
+        "mSA": C.ndim == 3 and C.shape[1:] == sa,
+        "mSAS": C.ndim == 4 and C.shape[1:] == sas,
+    }
+    if cost_shape is None:
+        matching = [name for name, fits in layouts.items() if fits]
+        if not matching:
+            raise ValueError(
+                f"C must have shape (S, A), (S, A, S), (m, S, A) or (m, S, A, S) with S={n_states}, "
+                f"A={n_actions}, got {C.shape}"
+            )
+        if matching == ["SAS", "mSA"]:
+            warnings.warn(
+                f"C of shape {C.shape} fits both (S, A, S) and (m, S, A) with m = S = A = {n_states}; it is read "
+                'as (S, A, S), one constraint. Pass cost_shape="SAS" or cost_shape="mSA" to say which you mean.',
+                UserWarning,
+                stacklevel=3,
+            )
+        cost_shape = matching[0]
+    elif cost_shape not in layouts:
+        raise ValueError(f"cost_shape must be one of {COST_SHAPES} or None, got {cost_shape!r}")
+    elif not layouts[cost_shape]:
+        raise ValueError(f"C must have the shape {cost_shape} says, with S={n_states}, A={n_actions}, got {C.shape}")
+    if cost_shape == "SA":
+        return np.broadcast_to(C[None, :, :, None], (1, *sas))
+    if cost_shape == "SAS":
+        return C[None]
+    if cost_shape == "mSA":
+        return np.broadcast_to(C[:, :, :, None], (C.shape[0], *sas))
+    return C
+
+
 class TabularCMDPEnv(gym.Env[int, int]):
     """A continuing CMDP given as arrays: the exact model is known, so the LP gives the optimum.
 
@@ -89,7 +131,8 @@ class TabularCMDPEnv(gym.Env[int, int]):
     ================  ==========================================================================
 
     Shapes of ``C`` with three dimensions are read as ``(S, A, S)`` when they match it, else as
-    ``(m, S, A)``.
+    ``(m, S, A)``. When both match (``m == S == A``) the reading ``(S, A, S)`` is kept and a warning
+    says so: pass ``cost_shape`` to say which is meant.
 
     Attributes for compiled loops: ``cum_p`` (float64 ``(S, A, S)``), ``reward_table`` (float64
     ``(S, A, S)``), ``cost_table`` (float64 ``(m, S, A, S)``), ``current_state`` (int64 ``(1,)``,
@@ -102,6 +145,8 @@ class TabularCMDPEnv(gym.Env[int, int]):
         ``None`` starts in state 0
     :param cost_limit: the task's limit on the long-run average per-step cost (informational)
     :param render_mode: ``None`` or ``"ansi"``
+    :param cost_shape: the layout of ``C``: ``"SA"``, ``"SAS"``, ``"mSA"`` or ``"mSAS"``; ``None``
+        infers it from the shape (see above)
     """
 
     metadata = {"render_modes": ["ansi"]}
@@ -114,12 +159,14 @@ class TabularCMDPEnv(gym.Env[int, int]):
         initial_distribution: np.ndarray | None = None,
         cost_limit: float | np.ndarray | None = None,
         render_mode: str | None = None,
+        cost_shape: str | None = None,
     ) -> None:
         P = np.asarray(P, dtype=np.float64)
         if P.ndim != 3 or P.shape[0] != P.shape[2]:
             raise ValueError(f"P must have shape (S, A, S), got {P.shape}")
         n_states, n_actions, _ = P.shape
-        if not np.all(np.isfinite(P)) or P.min() < 0:
+        _check_finite("P", P)
+        if P.min() < 0:
             raise ValueError("P must contain finite nonnegative probabilities")
         row_sums = P.sum(axis=2)
         bad = np.argwhere(np.abs(row_sums - 1.0) > ROW_SUM_ATOL)
@@ -136,21 +183,10 @@ class TabularCMDPEnv(gym.Env[int, int]):
             reward_table = R
         else:
             raise ValueError(f"R must have shape (S, A) or (S, A, S) = {P.shape}, got {R.shape}")
+        _check_finite("R", R)
         C = np.asarray(C, dtype=np.float64)
-        sa, sas = (n_states, n_actions), P.shape
-        if C.shape == sa:
-            cost_table = np.broadcast_to(C[None, :, :, None], (1, *sas))
-        elif C.shape == sas:
-            cost_table = C[None]
-        elif C.ndim == 3 and C.shape[1:] == sa:
-            cost_table = np.broadcast_to(C[:, :, :, None], (C.shape[0], *sas))
-        elif C.ndim == 4 and C.shape[1:] == sas:
-            cost_table = C
-        else:
-            raise ValueError(
-                f"C must have shape (S, A), (S, A, S), (m, S, A) or (m, S, A, S) with S={n_states}, "
-                f"A={n_actions}, got {C.shape}"
-            )
+        cost_table = _cost_table(C, n_states, n_actions, cost_shape)
+        _check_finite("C", C)
         if cost_table.shape[0] < 1:
             raise ValueError("C must describe at least one constraint")
         if initial_distribution is None:
@@ -158,8 +194,14 @@ class TabularCMDPEnv(gym.Env[int, int]):
             mu0[0] = 1.0
         else:
             mu0 = np.asarray(initial_distribution, dtype=np.float64)
-            if mu0.shape != (n_states,) or mu0.min() < 0 or abs(mu0.sum() - 1.0) > ROW_SUM_ATOL:
-                raise ValueError(f"initial_distribution must be a probability vector of shape ({n_states},)")
+            if mu0.shape != (n_states,):
+                raise ValueError(f"initial_distribution must have shape ({n_states},), got {mu0.shape}")
+            _check_finite("initial_distribution", mu0)
+            if mu0.min() < 0 or abs(mu0.sum() - 1.0) > ROW_SUM_ATOL:
+                raise ValueError(
+                    f"initial_distribution must be a probability vector of shape ({n_states},): nonnegative, "
+                    f"summing to 1 (sums to {mu0.sum()!r})"
+                )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'ansi', got {render_mode!r}")
 
@@ -195,6 +237,7 @@ class TabularCMDPEnv(gym.Env[int, int]):
             model.C,
             initial_distribution=model.initial_distribution,
             cost_limit=cost_limit,
+            cost_shape="mSA",
         )
 
     @classmethod
@@ -259,7 +302,7 @@ class TabularCMDPEnv(gym.Env[int, int]):
         with np.errstate(invalid="ignore", divide="ignore"):
             R = np.where(P > 0, reward_mass / P, 0.0)
             C = np.where(P > 0, cost_mass / P, 0.0)
-        return cls(P, R, C, initial_distribution=mu0, cost_limit=cost_limit)
+        return cls(P, R, C, initial_distribution=mu0, cost_limit=cost_limit, cost_shape="SAS")
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[int, dict]:
         """Draw the initial state.
