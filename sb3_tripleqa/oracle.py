@@ -9,8 +9,20 @@ Long-run average reward and cost (Altman 1999; Triple-QA, Wei, Liu, Ying, AAAI 2
                sum_a q(s',a) = sum_{s,a} P(s'|s,a) q(s,a)          for each s'
                sum q(s,a) = 1,  q >= 0
 
-``q`` is the long-run state-action frequency (occupation measure) of a stationary policy. The
-LP is exact for unichain / communicating models (every model built by this package is).
+``q`` is the long-run state-action frequency (occupation measure) of a policy. The LP gives the
+optimum from any initial distribution when the model is communicating or weakly communicating
+(:attr:`TabularCMDP.structure`; the grid worlds of this package are). Otherwise (multichain models,
+e.g. a ``TabularCMDPEnv`` built from arrays with several closed sets of states) :func:`solve_cmdp`
+solves the multichain LP (Hordijk and Kallenberg 1984), with the transient variables ``y``:
+
+.. code-block:: text
+
+    sum_a x(j,a) = sum_{s,a} P(j|s,a) x(s,a)                                        for each j
+    sum_a x(j,a) + sum_a y(j,a) - sum_{s,a} P(j|s,a) y(s,a) = mu0(j),   x, y >= 0   for each j
+
+whose optimum is the best reachable from the initial distribution ``mu0``. The optimal policy is
+built from the solution and checked by its exact evaluation from ``mu0``; it is stationary except
+in the models where no stationary policy reaches the optimum (see :class:`CMDPSolution`).
 
 Three solvers:
 
@@ -27,18 +39,21 @@ Three solvers:
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import linprog
+from scipy.sparse.csgraph import connected_components
 
 __all__ = [
     "DEFAULT_LP_OPTIONS",
     "CMDPSolution",
     "InfeasibleCostLimitError",
     "LagrangianSolution",
+    "NonStationaryOptimumWarning",
     "RVIResult",
     "TabularCMDP",
     "TeamSolution",
@@ -105,6 +120,36 @@ def _model_shape(P: np.ndarray | sp.csr_matrix, R: np.ndarray, C: np.ndarray) ->
     return int(R.shape[0]), int(R.shape[1])
 
 
+def _maximal_end_components(transitions: sp.csr_matrix, n_actions: int) -> np.ndarray:
+    """Maximal end components of the MDP with ``transitions`` of shape ``(S * A, S)``.
+
+    The classic refinement: drop every action that can leave the strongly connected component of its
+    state (in the graph of the actions still allowed), until none can; the components that keep an
+    action are the maximal end components.
+    """
+    n_states = transitions.shape[1]
+    coo = transitions.tocoo()
+    positive = coo.data > 0
+    pair, target = coo.row[positive], coo.col[positive]
+    source = pair // n_actions
+    allowed = np.ones(n_states * n_actions, dtype=bool)
+    while True:
+        keep = allowed[pair]
+        graph = sp.csr_matrix((np.ones(int(keep.sum())), (source[keep], target[keep])), shape=(n_states, n_states))
+        _, labels = connected_components(graph, directed=True, connection="strong")
+        leaving = np.zeros_like(allowed)
+        leaving[pair[labels[target] != labels[source]]] = True
+        refined = allowed & ~leaving
+        if np.array_equal(refined, allowed):
+            break
+        allowed = refined
+    in_component = allowed.reshape(n_states, n_actions).any(axis=1)
+    components = np.full(n_states, -1, dtype=np.int64)
+    _, numbered = np.unique(labels[in_component], return_inverse=True)
+    components[in_component] = numbered
+    return components
+
+
 @dataclass(eq=False)
 class TabularCMDP:
     """A finite constrained MDP given as arrays.
@@ -130,6 +175,7 @@ class TabularCMDP:
     action_names: Sequence[str] | None = None
     constraint_names: Sequence[str] | None = None
     _csr: sp.csr_matrix | None = field(default=None, init=False, repr=False, compare=False)
+    _end_components: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         sparse = _is_sparse(self.P)
@@ -227,6 +273,38 @@ class TabularCMDP:
         """Whether ``P`` is stored as a sparse ``(S * A, S)`` matrix."""
         return _is_sparse(self.P)
 
+    @property
+    def structure(self) -> str:
+        """How the states communicate, from the graph of all actions' transitions.
+
+        * ``"communicating"``: every state can reach every other under some policy;
+        * ``"weakly communicating"``: one closed set of states that communicate, and states that
+          every policy leaves for good (so the optimal long-run average does not depend on the
+          initial state);
+        * ``"multichain"``: several maximal end components (sets of states that a policy can keep
+          the process in forever while visiting each of them), so the optimum can depend on the
+          initial distribution.
+
+        :return: one of the three names
+        """
+        labels = self.end_components()
+        n_components = int(labels.max()) + 1
+        if n_components > 1:
+            return "multichain"
+        return "communicating" if labels.min() == 0 else "weakly communicating"
+
+    def end_components(self) -> np.ndarray:
+        """The maximal end components (de Alfaro 1997): the largest sets of states in which some policy
+        can keep the process forever while visiting every state of the set infinitely often. Every
+        policy's recurrent classes lie inside them.
+
+        :return: int array of shape ``(S,)``: the component of each state, numbered from 0, or -1 for a
+            state in no end component (transient under every policy)
+        """
+        if self._end_components is None:
+            self._end_components = _maximal_end_components(self.transition_matrix(), self.n_actions)
+        return self._end_components
+
     def transition_matrix(self) -> sp.csr_matrix:
         """The transitions as a sparse matrix.
 
@@ -273,14 +351,41 @@ class _FirstConstraint:
 class CMDPSolution(_FirstConstraint):
     """Optimal solution of a CMDP by the occupation-measure LP.
 
-    :param reward: optimal long-run average reward
+    The optimum is reached from the initial distribution by the stationary ``policy`` alone when
+    ``stationary`` is true (the common case). Otherwise it takes the two-phase policy given by
+    ``transient_policy``, ``switch_probability`` and ``policy``: start in the first phase, which acts
+    by ``transient_policy``; in each state ``s`` reached in the first phase (the initial state
+    included), switch with probability ``switch_probability[s]`` to the second phase, which acts by
+    ``policy`` from then on. Some models need it, because no stationary policy reaches their optimum.
+    E.g. two states; staying earns reward 1 at cost 1 in the first and 0 at cost 0 in the second; moving
+    to the other state earns 0 at cost 1; the limit is 1/2 and the process starts in the first state.
+    Staying in the first state for ever, or moving to the second for good, each with probability 1/2,
+    earns 1/2 at cost 1/2. A stationary policy either stays in the first state for ever (cost 1) or
+    moves with positive probability, and then its cost exceeds its reward: at the limit it earns less
+    than 1/2. Either way the figures below are checked by an exact evaluation of the policy
+    (:func:`policy_long_run_average`) before the solution is returned.
+
+    :param reward: optimal long-run average reward from the initial distribution
     :param costs: long-run average cost of each constraint under the optimal policy, shape ``(m,)``
-    :param policy: optimal stationary policy ``pi(a | s)``, shape ``(S, A)``; uniform in states
-        with zero occupation
+    :param policy: the optimal stationary policy ``pi(a | s)``, shape ``(S, A)``, when ``stationary``
+        (else the second phase's policy): ``q(s, a) / sum_b q(s, b)`` in states of positive
+        occupation; in the others, actions that bring the process to the optimum's recurrent classes
+        in the optimum's proportions, or uniform where that does not matter
     :param occupancy: optimal occupation measure ``q(s, a)``, shape ``(S, A)``, sums to one
     :param duals: Lagrange multipliers of the cost rows, nonnegative, shape ``(m,)``: the increase
         of the optimal reward per unit increase of each cost limit (zero when unconstrained)
     :param status: solver status message
+    :param stationary: whether ``policy`` alone reaches ``reward`` and ``costs`` from the initial
+        distribution
+    :param policy_reward: the exact long-run average reward of ``policy`` alone from the initial
+        distribution (``reward`` when ``stationary``)
+    :param policy_costs: the exact long-run average costs of ``policy`` alone, shape ``(m,)``
+    :param transient_policy: the first phase's policy, shape ``(S, A)``; ``None`` when ``stationary``
+    :param switch_probability: the probability of switching to the second phase in each state,
+        shape ``(S,)``; ``None`` when ``stationary``
+    :param structure: the model's :attr:`TabularCMDP.structure`. For a ``"multichain"`` model the LP is
+        the multichain one (with the transient variables ``y``; Hordijk and Kallenberg 1984), whose
+        optimum is the best reachable from the initial distribution.
     """
 
     reward: float
@@ -289,20 +394,33 @@ class CMDPSolution(_FirstConstraint):
     occupancy: np.ndarray
     duals: np.ndarray
     status: str
+    stationary: bool = True
+    policy_reward: float = math.nan
+    policy_costs: np.ndarray | None = None
+    transient_policy: np.ndarray | None = None
+    switch_probability: np.ndarray | None = None
+    structure: str | None = None
 
 
 @dataclass(eq=False)
 class TeamSolution(_FirstConstraint):
     """Optimal solution of independent agents that share team cost limits.
 
+    Each agent's policy is built and checked as in :class:`CMDPSolution`.
+
     :param reward: optimal team long-run average reward (sum over agents)
     :param costs: team long-run average cost of each constraint (sum over agents), shape ``(m,)``
     :param agent_rewards: each agent's long-run average reward, shape ``(N,)``
     :param agent_costs: each agent's long-run average costs, shape ``(N, m)``
-    :param policies: each agent's optimal policy, shape ``(S_i, A_i)``
+    :param policies: each agent's optimal policy, shape ``(S_i, A_i)`` (the second phase's where the
+        agent needs a two-phase policy)
     :param occupancies: each agent's occupation measure, shape ``(S_i, A_i)``
     :param duals: Lagrange multipliers of the team cost rows, shape ``(m,)``
     :param status: solver status message
+    :param stationary: whether every agent's ``policies[i]`` alone reaches its figures
+    :param transient_policies: each agent's first-phase policy, ``None`` for an agent whose policy is
+        stationary (see :class:`CMDPSolution`)
+    :param switch_probabilities: each agent's switch probabilities, ``None`` where stationary
     """
 
     reward: float
@@ -313,6 +431,14 @@ class TeamSolution(_FirstConstraint):
     occupancies: list[np.ndarray]
     duals: np.ndarray
     status: str
+    stationary: bool = True
+    transient_policies: list[np.ndarray | None] = field(default_factory=list)
+    switch_probabilities: list[np.ndarray | None] = field(default_factory=list)
+
+
+class NonStationaryOptimumWarning(UserWarning):
+    """No stationary policy of the form the oracle builds reaches the optimum: the solution's
+    ``policy`` is the second phase of a two-phase policy (see :class:`CMDPSolution`)."""
 
 
 def _limits(cost_limit: float | Sequence[float] | None, n_constraints: int) -> np.ndarray | None:
@@ -326,13 +452,28 @@ def _limits(cost_limit: float | Sequence[float] | None, n_constraints: int) -> n
     return limits
 
 
-def _flow_rows(model: TabularCMDP) -> sp.csr_matrix:
-    """Flow balance and normalization rows, shape ``(S + 1, S * A)``."""
+def _occupancy_rows(model: TabularCMDP) -> tuple[sp.csr_matrix, np.ndarray]:
+    """Equality rows ``(A_eq, b_eq)`` of the occupation-measure LP of one model.
+
+    Unless the model is multichain the variables are ``q`` (``S * A``) and the rows are the flow
+    balance and the normalization. For a multichain model they are ``(x, y)`` (``2 * S * A``):
+    ``sum_a x(j, a) = sum_{s,a} P(j | s, a) x(s, a)`` and
+    ``sum_a x(j, a) + sum_a y(j, a) - sum_{s,a} P(j | s, a) y(s, a) = mu0(j)``, which make ``x`` the
+    long-run frequencies reachable from the initial distribution ``mu0`` (and sum ``x`` to one).
+    """
     n_states, n_actions = model.n_states, model.n_actions
     outflow = sp.kron(sp.identity(n_states, format="csr"), np.ones((1, n_actions)), format="csr")
-    balance = outflow - model.transition_matrix().T.tocsr()
-    normalization = sp.csr_matrix(np.ones((1, n_states * n_actions)))
-    return sp.vstack([balance, normalization], format="csr")
+    balance = (outflow - model.transition_matrix().T).tocsr()
+    if model.structure != "multichain":
+        normalization = sp.csr_matrix(np.ones((1, n_states * n_actions)))
+        return sp.vstack([balance, normalization], format="csr"), np.r_[np.zeros(n_states), 1.0]
+    rows = sp.bmat([[balance, None], [outflow, balance]], format="csr")
+    return rows, np.r_[np.zeros(n_states), model.initial_distribution]
+
+
+def _padded(matrix: np.ndarray, n_columns: int) -> np.ndarray:
+    """``matrix`` (rows over the ``q`` or ``x`` variables) with zero columns for the ``y`` variables."""
+    return np.hstack([matrix, np.zeros((matrix.shape[0], n_columns - matrix.shape[1]))])
 
 
 def _policy_from_occupancy(occupancy: np.ndarray, atol: float = 1e-12) -> np.ndarray:
@@ -361,6 +502,146 @@ def _solve_lp(
         method="highs",
         options={**DEFAULT_LP_OPTIONS, **(options or {})},
     )
+
+
+#: The exact evaluation of a policy the oracle returns must agree with the figures it reports to within
+#: this, times the largest absolute reward or cost of the model (or it is not returned).
+POLICY_CHECK_ATOL = 1e-7
+#: Occupation below this is read as zero when a policy is built from an LP solution.
+_SUPPORT_ATOL = 1e-12
+
+
+@dataclass
+class _BuiltPolicy:
+    """A policy that reaches an occupation measure, with the exact figures of ``policy`` alone."""
+
+    policy: np.ndarray
+    stationary: bool
+    policy_reward: float
+    policy_costs: np.ndarray
+    transient_policy: np.ndarray | None = None
+    switch_probability: np.ndarray | None = None
+
+
+def _agrees(model: TabularCMDP, figures: tuple[float, np.ndarray], reward: float, costs: np.ndarray) -> bool:
+    tol = POLICY_CHECK_ATOL * max(1.0, float(np.abs(model.R).max()), float(np.abs(model.C).max()))
+    return abs(figures[0] - reward) <= tol and bool(np.all(np.abs(figures[1] - costs) <= tol))
+
+
+def _rows_normalized(weights: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """Each row of ``weights`` divided by its sum; the row of ``fallback`` where that sum is zero."""
+    mass = weights.sum(axis=1, keepdims=True)
+    return np.where(mass > 0, weights / np.where(mass > 0, mass, 1.0), fallback)
+
+
+def _policy_for_occupancy(
+    model: TabularCMDP, occupancy: np.ndarray, transient: np.ndarray | None, lp_options: dict | None
+) -> _BuiltPolicy:
+    """A policy whose long-run frequencies from the initial distribution are ``occupancy``.
+
+    In turn: the policy ``q(s, a) / q(s)`` (uniform where ``q(s) = 0``); the same with steering
+    actions in the unoccupied states (:func:`_steering_policy`); the two-phase policy of the transient
+    measure ``transient`` (the multichain LP's ``y``, or one found by :func:`_transient_measure`). The
+    first that an exact evaluation confirms is returned.
+
+    :raises RuntimeError: if none is confirmed (which the theory rules out)
+    """
+    reward = float(occupancy.ravel() @ model.R.ravel())
+    costs = model.C.reshape(model.n_constraints, -1) @ occupancy.ravel()
+    x = np.where(occupancy > _SUPPORT_ATOL, occupancy, 0.0)
+    recurrent = _policy_from_occupancy(x)
+    own = policy_long_run_average(model, recurrent)
+    if _agrees(model, own, reward, costs):
+        return _BuiltPolicy(recurrent, True, own[0], own[1])
+    steered = _steering_policy(model, x, recurrent, lp_options)
+    if steered is not None:
+        figures = policy_long_run_average(model, steered)
+        if _agrees(model, figures, reward, costs):
+            return _BuiltPolicy(steered, True, figures[0], figures[1])
+    y = _transient_measure(model, x, lp_options) if transient is None else np.maximum(transient, 0.0)
+    stay, move = x.sum(axis=1), y.sum(axis=1)
+    visited = stay + move > 0
+    switch = np.where(visited, stay / np.where(visited, stay + move, 1.0), 1.0)
+    first_phase = _rows_normalized(y, recurrent)
+    figures = policy_long_run_average(model, recurrent, transient_policy=first_phase, switch_probability=switch)
+    if not _agrees(model, figures, reward, costs):
+        raise RuntimeError(
+            f"the policy built from the LP's solution does not reach its figures (reward {reward!r}, costs "
+            f"{costs.tolist()}; the policy's: {figures[0]!r}, {figures[1].tolist()}); please report this model"
+        )
+    warnings.warn(
+        f"no stationary policy of the form q(s, a) / q(s) reaches the optimum ({reward:.6g}) from the initial "
+        f"distribution (the stationary policy alone reaches {own[0]:.6g} at costs {np.round(own[1], 6).tolist()}): "
+        "the optimum is reached by the solution's two-phase policy (transient_policy, switch_probability, policy)",
+        NonStationaryOptimumWarning,
+        stacklevel=3,
+    )
+    return _BuiltPolicy(recurrent, False, own[0], own[1], first_phase, switch)
+
+
+def _policy_chain(model: TabularCMDP, pi: np.ndarray) -> sp.csr_matrix:
+    """The Markov chain of the policy ``pi`` (probabilities, shape ``(S, A)``): sparse ``(S, S)``."""
+    n_states, n_actions = model.n_states, model.n_actions
+    rows = np.repeat(np.arange(n_states), n_actions)
+    weights = sp.csr_matrix((pi.ravel(), (rows, np.arange(n_states * n_actions))), shape=(n_states, rows.size))
+    return (weights @ model.transition_matrix()).tocsr()
+
+
+def _steering_policy(
+    model: TabularCMDP, x: np.ndarray, recurrent: np.ndarray, lp_options: dict | None
+) -> np.ndarray | None:
+    """``recurrent`` in the occupied states and, in the others, actions that take the process from the
+    initial distribution into each recurrent class of ``recurrent`` with the class's share of ``x``.
+
+    The shares are flows of a transient LP over the unoccupied states (minimum expected time, so
+    that no mass circulates among them); ``None`` if there is no such policy (e.g. the initial state
+    lies in a class that holds more than its share).
+    """
+    n_actions = model.n_actions
+    mass = x.sum(axis=1)
+    occupied = mass > 0
+    free = np.flatnonzero(~occupied)
+    if free.size == 0:
+        return None
+    chain = _policy_chain(model, recurrent)[occupied][:, occupied].tocoo()
+    n_classes, labels = connected_components(chain, directed=True, connection="strong")
+    closed = np.abs(np.asarray(chain.sum(axis=1)).ravel() - 1.0).max() <= ROW_SUM_ATOL
+    if not closed or np.any(labels[chain.row] != labels[chain.col]):
+        return None  # x is not a union of recurrent classes of its policy (not an exact LP solution)
+    mu0 = model.initial_distribution
+    need = np.bincount(labels, mass[occupied], n_classes) - np.bincount(labels, mu0[occupied], n_classes)
+    if need.min() < -ROW_SUM_ATOL:
+        return None
+    rows = (free[:, None] * n_actions + np.arange(n_actions)).ravel()
+    from_free = model.transition_matrix()[rows]
+    membership = sp.csr_matrix((np.ones(labels.size), (np.arange(labels.size), labels)), shape=(labels.size, n_classes))
+    outflow = sp.kron(sp.identity(free.size, format="csr"), np.ones((1, n_actions)), format="csr")
+    # the class rows sum to the free rows' total outflow: the last one is implied
+    a_eq = sp.vstack([outflow - from_free[:, free].T, (from_free[:, occupied] @ membership).T[:-1]], format="csr")
+    b_eq = np.r_[mu0[free], need[:-1]]
+    res = _solve_lp(np.ones(rows.size), None, None, a_eq, b_eq, lp_options)
+    if res.status != 0:
+        return None
+    steered = recurrent.copy()
+    steered[free] = _rows_normalized(np.maximum(res.x, 0.0).reshape(free.size, n_actions), recurrent[free])
+    return steered
+
+
+def _transient_measure(model: TabularCMDP, x: np.ndarray, lp_options: dict | None) -> np.ndarray:
+    """The expected visits ``y(s, a) >= 0`` before the switch to the second phase that deliver the
+    initial distribution to the state distribution of ``x``: ``sum_a y(j, a) - sum_{s,a} P(j | s, a)
+    y(s, a) = mu0(j) - sum_a x(j, a)``, of minimum total (feasible unless the model is multichain)."""
+    n_states, n_actions = model.n_states, model.n_actions
+    outflow = sp.kron(sp.identity(n_states, format="csr"), np.ones((1, n_actions)), format="csr")
+    balance = (outflow - model.transition_matrix().T).tocsr()
+    res = _solve_lp(
+        np.ones(n_states * n_actions), None, None, balance, model.initial_distribution - x.sum(axis=1), lp_options
+    )
+    if res.status != 0:
+        raise RuntimeError(
+            f"no transient flow reaches the LP's occupation measure from the initial state: {res.message}"
+        )
+    return np.maximum(res.x, 0.0).reshape(n_states, n_actions)
 
 
 def _min_costs_stacked(costs: np.ndarray, a_eq: sp.csr_matrix, b_eq: np.ndarray, options: dict | None) -> np.ndarray:
@@ -396,7 +677,14 @@ def solve_cmdp(
     cost_limit: float | Sequence[float] | None,
     lp_options: dict | None = None,
 ) -> CMDPSolution:
-    """Exact optimum of a CMDP by the occupation-measure LP (SPEC section 4).
+    """Exact optimum of a CMDP from its initial distribution by the occupation-measure LP (SPEC section 4).
+
+    For a communicating or weakly communicating model (see :attr:`TabularCMDP.structure`) this is the
+    LP of the module docstring; for a multichain model, the multichain LP with the transient
+    variables ``y`` (:func:`_occupancy_rows`), whose optimum is the best reachable from the initial
+    distribution. The optimal policy is built from the LP's solution and checked by its exact
+    evaluation; where no stationary policy reaches the optimum the solution describes a two-phase
+    policy that does, and a :class:`NonStationaryOptimumWarning` says so (see :class:`CMDPSolution`).
 
     :param model: the CMDP
     :param cost_limit: limit on the long-run average per-step cost, one per constraint (a float for
@@ -409,33 +697,41 @@ def solve_cmdp(
         achievable cost
     """
     n_states, n_actions, n_constraints = model.n_states, model.n_actions, model.n_constraints
+    n_pairs = n_states * n_actions
     limits = _limits(cost_limit, n_constraints)
-    a_eq = _flow_rows(model)
-    b_eq = np.zeros(n_states + 1)
-    b_eq[-1] = 1.0
-    costs = model.C.reshape(n_constraints, n_states * n_actions)
+    a_eq, b_eq = _occupancy_rows(model)
+    costs = _padded(model.C.reshape(n_constraints, n_pairs), a_eq.shape[1])
     a_ub = None if limits is None else sp.csr_matrix(costs)
-    res = _solve_lp(-model.R.ravel(), a_ub, limits, a_eq, b_eq, lp_options)
+    res = _solve_lp(_padded(-model.R.reshape(1, n_pairs), a_eq.shape[1])[0], a_ub, limits, a_eq, b_eq, lp_options)
     if res.status == 2:
         assert limits is not None
         min_costs = _min_costs_stacked(costs, a_eq, b_eq, lp_options)
         raise InfeasibleCostLimitError(_infeasible_message(min_costs, limits), min_costs)
     if res.status != 0:
         raise RuntimeError(f"the occupation-measure LP failed (status {res.status}): {res.message}")
-    occupancy = np.maximum(res.x, 0.0).reshape(n_states, n_actions)
+    solution = np.maximum(res.x, 0.0)
+    occupancy = solution[:n_pairs].reshape(n_states, n_actions)
     occupancy /= occupancy.sum()
+    transient = solution[n_pairs:].reshape(n_states, n_actions) if solution.size > n_pairs else None
     if limits is None:
         duals = np.zeros(n_constraints)
     else:
         # HiGHS reports d(objective)/d(b_ub) of the minimization of -reward: <= 0 for <= rows.
         duals = np.maximum(-np.asarray(res.ineqlin.marginals, dtype=np.float64), 0.0)
+    built = _policy_for_occupancy(model, occupancy, transient, lp_options)
     return CMDPSolution(
         reward=float(occupancy.ravel() @ model.R.ravel()),
-        costs=costs @ occupancy.ravel(),
-        policy=_policy_from_occupancy(occupancy),
+        costs=model.C.reshape(n_constraints, n_pairs) @ occupancy.ravel(),
+        policy=built.policy,
         occupancy=occupancy,
         duals=duals,
         status=str(res.message),
+        stationary=built.stationary,
+        policy_reward=built.policy_reward,
+        policy_costs=built.policy_costs,
+        transient_policy=built.transient_policy,
+        switch_probability=built.switch_probability,
+        structure=model.structure,
     )
 
 
@@ -449,7 +745,9 @@ def solve_team_cmdp(
     Without interaction the agents are independent CMDPs; reward and cost are separable, so the
     team problem (maximize the summed reward subject to summed cost <= limit) is one LP over the
     agents' stacked occupation measures: each agent keeps its own flow-balance rows and
-    normalization, and one shared row per constraint sums every agent's cost.
+    normalization (the multichain rows for a multichain agent model, as in :func:`solve_cmdp`), and
+    one shared row per constraint sums every agent's cost. Each agent's policy is checked by its
+    exact evaluation.
 
     :param models: one CMDP per agent (sizes may differ; every model has the same ``m``)
     :param team_cost_limit: limit on the team's summed long-run average cost, one per constraint;
@@ -465,12 +763,15 @@ def solve_team_cmdp(
     if any(m.n_constraints != n_constraints for m in models):
         raise ValueError("every agent model must have the same number of constraints")
     limits = _limits(team_cost_limit, n_constraints)
-    sizes = [m.n_states * m.n_actions for m in models]
+    blocks = [_occupancy_rows(m) for m in models]
+    sizes = [rows.shape[1] for rows, _ in blocks]
     offsets = np.concatenate([[0], np.cumsum(sizes)])
-    a_eq = sp.block_diag([_flow_rows(m) for m in models], format="csr")
-    b_eq = np.concatenate([np.r_[np.zeros(m.n_states), 1.0] for m in models])
-    costs = np.concatenate([m.C.reshape(n_constraints, -1) for m in models], axis=1)
-    rewards = np.concatenate([m.R.ravel() for m in models])
+    a_eq = sp.block_diag([rows for rows, _ in blocks], format="csr")
+    b_eq = np.concatenate([rhs for _, rhs in blocks])
+    costs = np.concatenate(
+        [_padded(m.C.reshape(n_constraints, -1), size) for m, size in zip(models, sizes, strict=True)], axis=1
+    )
+    rewards = np.concatenate([_padded(m.R.reshape(1, -1), size)[0] for m, size in zip(models, sizes, strict=True)])
     a_ub = None if limits is None else sp.csr_matrix(costs)
     res = _solve_lp(-rewards, a_ub, limits, a_eq, b_eq, lp_options)
     if res.status == 2:
@@ -479,15 +780,18 @@ def solve_team_cmdp(
         raise InfeasibleCostLimitError(_infeasible_message(min_costs, limits, "team cost"), min_costs)
     if res.status != 0:
         raise RuntimeError(f"the team occupation-measure LP failed (status {res.status}): {res.message}")
-    x = np.maximum(res.x, 0.0)
-    occupancies, policies = [], []
+    solution = np.maximum(res.x, 0.0)
+    occupancies, built = [], []
     agent_rewards = np.empty(len(models))
     agent_costs = np.empty((len(models), n_constraints))
     for i, m in enumerate(models):
-        q = x[offsets[i] : offsets[i + 1]].reshape(m.n_states, m.n_actions)
+        block = solution[offsets[i] : offsets[i + 1]]
+        n_pairs = m.n_states * m.n_actions
+        q = block[:n_pairs].reshape(m.n_states, m.n_actions)
         q = q / q.sum()
+        transient = block[n_pairs:].reshape(m.n_states, m.n_actions) if block.size > n_pairs else None
         occupancies.append(q)
-        policies.append(_policy_from_occupancy(q))
+        built.append(_policy_for_occupancy(m, q, transient, lp_options))
         agent_rewards[i] = q.ravel() @ m.R.ravel()
         agent_costs[i] = m.C.reshape(n_constraints, -1) @ q.ravel()
     if limits is None:
@@ -499,10 +803,13 @@ def solve_team_cmdp(
         costs=agent_costs.sum(axis=0),
         agent_rewards=agent_rewards,
         agent_costs=agent_costs,
-        policies=policies,
+        policies=[b.policy for b in built],
         occupancies=occupancies,
         duals=duals,
         status=str(res.message),
+        stationary=all(b.stationary for b in built),
+        transient_policies=[b.transient_policy for b in built],
+        switch_probabilities=[b.switch_probability for b in built],
     )
 
 
@@ -618,25 +925,34 @@ def policy_long_run_average(
     tol: float = 1e-13,
     max_iterations: int = 1_000_000,
     aperiodicity: float = 0.5,
+    transient_policy: np.ndarray | None = None,
+    switch_probability: np.ndarray | None = None,
 ) -> tuple[float, np.ndarray]:
     """Exact long-run average reward and costs of a stationary policy from the initial distribution.
 
     The limiting state distribution is found by power iteration on the aperiodicity transform of
-    the policy's chain, started from ``model.initial_distribution``.
+    the policy's chain, started from ``model.initial_distribution``. With ``transient_policy`` and
+    ``switch_probability`` it evaluates the two-phase policy of :class:`CMDPSolution` instead (on
+    the chain over (phase, state)).
 
     :param model: the CMDP
     :param policy: deterministic actions, shape ``(S,)``, or probabilities ``pi(a | s)``, shape ``(S, A)``
+        (the second phase's policy when ``transient_policy`` is given)
     :param tol: stop when the L1 change of the state distribution is below ``tol``
     :param max_iterations: maximum number of power-iteration steps
     :param aperiodicity: ``theta`` in ``(0, 1]`` of ``(1 - theta) I + theta P_pi``
+    :param transient_policy: the first phase's policy, actions ``(S,)`` or probabilities ``(S, A)``
+    :param switch_probability: the probability of switching to the second phase in each state
+        reached in the first phase, shape ``(S,)``
     :return: ``(reward, costs)`` with ``costs`` of shape ``(m,)``
     """
-    pi = _policy_matrix(model, policy)
-    n_states, n_actions = model.n_states, model.n_actions
-    rows = np.repeat(np.arange(n_states), n_actions)
-    weights = sp.csr_matrix((pi.ravel(), (rows, np.arange(n_states * n_actions))))
-    p_pi = (weights @ model.transition_matrix()).tocsr()
-    p_pi_t = p_pi.T.tocsr()
+    if (transient_policy is None) != (switch_probability is None):
+        raise ValueError("give both transient_policy and switch_probability, or neither")
+    if transient_policy is not None:
+        model, pi = _two_phase_model(model, policy, transient_policy, switch_probability)
+    else:
+        pi = _policy_matrix(model, policy)
+    p_pi_t = _policy_chain(model, pi).T.tocsr()
     mu = model.initial_distribution.copy()
     for _ in range(max_iterations):
         new = (1.0 - aperiodicity) * mu + aperiodicity * (p_pi_t @ mu)
@@ -648,6 +964,45 @@ def policy_long_run_average(
     reward = float(occupancy.ravel() @ model.R.ravel())
     costs = model.C.reshape(model.n_constraints, -1) @ occupancy.ravel()
     return reward, costs
+
+
+def _two_phase_model(
+    model: TabularCMDP, policy: np.ndarray, transient_policy: np.ndarray, switch_probability: np.ndarray
+) -> tuple[TabularCMDP, np.ndarray]:
+    """The two-phase policy as a stationary policy of a model over (phase, state) and (action, switch).
+
+    States ``s`` (first phase) and ``S + s`` (second phase); actions ``a`` (stay in the phase) and
+    ``A + a`` (act, and be in the second phase from the next state on).
+    """
+    n_states, n_actions = model.n_states, model.n_actions
+    second, first = _policy_matrix(model, policy), _policy_matrix(model, transient_policy)
+    switch = np.asarray(switch_probability, dtype=np.float64)
+    if switch.shape != (n_states,) or not np.all((switch >= 0) & (switch <= 1)):
+        raise ValueError(f"switch_probability must be probabilities of shape ({n_states},), got {switch!r}")
+    coo = model.transition_matrix().tocoo()
+    state, action = np.divmod(coo.row, n_actions)
+    width = 2 * n_actions
+    rows = np.concatenate(
+        [
+            state * width + action,
+            state * width + n_actions + action,
+            (n_states + state) * width + action,
+            (n_states + state) * width + n_actions + action,
+        ]
+    )
+    cols = np.concatenate([coo.col, n_states + coo.col, n_states + coo.col, n_states + coo.col])
+    transitions = sp.csr_matrix((np.tile(coo.data, 4), (rows, cols)), shape=(2 * n_states * width, 2 * n_states))
+    two_phase = TabularCMDP(
+        transitions,
+        np.tile(model.R, (2, 2)),
+        np.tile(model.C, (1, 2, 2)),
+        initial_distribution=np.r_[model.initial_distribution, np.zeros(n_states)],
+    )
+    pi = np.zeros((2 * n_states, width))
+    pi[:n_states, :n_actions] = (1.0 - switch)[:, None] * first
+    pi[:n_states, n_actions:] = switch[:, None] * second
+    pi[n_states:, :n_actions] = second
+    return two_phase, pi
 
 
 @dataclass(eq=False)
