@@ -47,13 +47,17 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import linprog
 from scipy.sparse.csgraph import connected_components
+from scipy.sparse.linalg import spsolve
 
 __all__ = [
     "DEFAULT_LP_OPTIONS",
+    "AUTO_POWER_STEPS",
+    "DIRECT_MAX_STATES",
     "CMDPSolution",
     "InfeasibleCostLimitError",
     "LagrangianSolution",
     "NonStationaryOptimumWarning",
+    "POLICY_CHECK_ATOL",
     "RVIResult",
     "TabularCMDP",
     "TeamSolution",
@@ -504,6 +508,11 @@ def _solve_lp(
     )
 
 
+#: :func:`policy_long_run_average` evaluates chains of up to this many states by sparse linear algebra
+#: (``method="auto"``), larger ones by power iteration.
+DIRECT_MAX_STATES = 2_000
+#: Power-iteration steps that ``method="auto"`` tries on a larger chain before it solves it directly.
+AUTO_POWER_STEPS = 5_000
 #: The exact evaluation of a policy the oracle returns must agree with the figures it reports to within
 #: this, times the largest absolute reward or cost of the model (or it is not returned).
 POLICY_CHECK_ATOL = 1e-7
@@ -927,23 +936,34 @@ def policy_long_run_average(
     aperiodicity: float = 0.5,
     transient_policy: np.ndarray | None = None,
     switch_probability: np.ndarray | None = None,
+    method: str = "auto",
 ) -> tuple[float, np.ndarray]:
     """Exact long-run average reward and costs of a stationary policy from the initial distribution.
 
-    The limiting state distribution is found by power iteration on the aperiodicity transform of
-    the policy's chain, started from ``model.initial_distribution``. With ``transient_policy`` and
-    ``switch_probability`` it evaluates the two-phase policy of :class:`CMDPSolution` instead (on
-    the chain over (phase, state)).
+    The limiting (Cesaro) state distribution of the policy's chain started from
+    ``model.initial_distribution``. ``method="direct"`` computes it by sparse linear algebra: the
+    recurrent classes (closed strongly connected components), the stationary distribution of each, and
+    the probability of reaching each from the initial distribution; exact up to rounding, on any
+    chain (several classes, periodic, slowly mixing), but the sparse factorizations grow fast with
+    the size of chains such as the joint grid worlds. ``method="power"`` uses power iteration on the
+    aperiodicity transform of the chain (``tol``, ``max_iterations``, ``aperiodicity``): fast on
+    large chains that mix well, but it stops early on slowly mixing ones (it warns if it runs out of
+    ``max_iterations``). ``"auto"`` takes ``"direct"`` up to :data:`DIRECT_MAX_STATES` states; on larger
+    chains it tries :data:`AUTO_POWER_STEPS` power-iteration steps and solves directly if they do not
+    converge. With
+    ``transient_policy`` and ``switch_probability`` it evaluates the two-phase policy of
+    :class:`CMDPSolution` instead (on the chain over (phase, state)).
 
     :param model: the CMDP
     :param policy: deterministic actions, shape ``(S,)``, or probabilities ``pi(a | s)``, shape ``(S, A)``
         (the second phase's policy when ``transient_policy`` is given)
-    :param tol: stop when the L1 change of the state distribution is below ``tol``
-    :param max_iterations: maximum number of power-iteration steps
-    :param aperiodicity: ``theta`` in ``(0, 1]`` of ``(1 - theta) I + theta P_pi``
+    :param tol: ``method="power"``: stop when the L1 change of the state distribution is below ``tol``
+    :param max_iterations: ``method="power"``: maximum number of power-iteration steps
+    :param aperiodicity: ``method="power"``: ``theta`` in ``(0, 1]`` of ``(1 - theta) I + theta P_pi``
     :param transient_policy: the first phase's policy, actions ``(S,)`` or probabilities ``(S, A)``
     :param switch_probability: the probability of switching to the second phase in each state
         reached in the first phase, shape ``(S,)``
+    :param method: ``"auto"``, ``"direct"`` or ``"power"``
     :return: ``(reward, costs)`` with ``costs`` of shape ``(m,)``
     """
     if (transient_policy is None) != (switch_probability is None):
@@ -952,18 +972,95 @@ def policy_long_run_average(
         model, pi = _two_phase_model(model, policy, transient_policy, switch_probability)
     else:
         pi = _policy_matrix(model, policy)
-    p_pi_t = _policy_chain(model, pi).T.tocsr()
-    mu = model.initial_distribution.copy()
-    for _ in range(max_iterations):
-        new = (1.0 - aperiodicity) * mu + aperiodicity * (p_pi_t @ mu)
-        change = np.abs(new - mu).sum()
-        mu = new
-        if change < tol:
-            break
+    if method not in ("auto", "direct", "power"):
+        raise ValueError(f"method must be 'auto', 'direct' or 'power', got {method!r}")
+    chain = _policy_chain(model, pi)
+    mu = None
+    if method == "power" or (method == "auto" and model.n_states > DIRECT_MAX_STATES):
+        steps = max_iterations if method == "power" else min(max_iterations, AUTO_POWER_STEPS)
+        mu, change = _power_iteration(chain, model.initial_distribution, tol, steps, aperiodicity)
+        if change >= tol:
+            if method == "power":
+                warnings.warn(
+                    f"policy_long_run_average: the power iteration did not converge in {steps} steps (L1 change "
+                    f"{change:.3g} > tol {tol:.3g}); the figures may be off. method='direct' is exact.",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+            else:
+                mu = None  # a slowly mixing chain: solve it exactly
+    if mu is None:
+        mu = _limiting_distribution(chain, model.initial_distribution)
     occupancy = mu[:, None] * pi
     reward = float(occupancy.ravel() @ model.R.ravel())
     costs = model.C.reshape(model.n_constraints, -1) @ occupancy.ravel()
     return reward, costs
+
+
+def _power_iteration(
+    chain: sp.csr_matrix, initial: np.ndarray, tol: float, steps: int, aperiodicity: float
+) -> tuple[np.ndarray, float]:
+    """The state distribution after power iteration on ``(1 - theta) I + theta P`` and the last L1 change."""
+    p_t = chain.T.tocsr()
+    mu, change = initial.copy(), math.inf
+    for _ in range(steps):
+        new = (1.0 - aperiodicity) * mu + aperiodicity * (p_t @ mu)
+        change = float(np.abs(new - mu).sum())
+        mu = new
+        if change < tol:
+            break
+    return mu, change
+
+
+def _limiting_distribution(chain: sp.csr_matrix, initial: np.ndarray) -> np.ndarray:
+    """``lim (1/T) sum_t initial P^t`` for a stochastic ``chain`` (sparse ``(S, S)``), by linear algebra.
+
+    The recurrent classes are the closed strongly connected components. The transient states'
+    expected visits ``v = initial_T (I - Q)^-1`` give the mass that enters each class; it spreads
+    over the class as the class's stationary distribution (in proportion to the expected visits
+    between two returns to one of its states).
+    """
+    chain = sp.csr_matrix(chain)
+    chain.eliminate_zeros()
+    n_states = chain.shape[0]
+    n_components, labels = connected_components(chain, directed=True, connection="strong")
+    coo = chain.tocoo()
+    leaves = labels[coo.row] != labels[coo.col]
+    closed = np.ones(n_components, dtype=bool)
+    closed[labels[coo.row[leaves]]] = False
+    recurrent = closed[labels]
+    transient = np.flatnonzero(~recurrent)
+    arrivals = np.where(recurrent, initial, 0.0)
+    if transient.size and initial[transient].any():
+        q = chain[transient][:, transient]
+        visits = spsolve((sp.identity(transient.size, format="csc") - q).T.tocsc(), initial[transient])
+        arrivals += np.atleast_1d(visits) @ chain[transient]
+        arrivals[transient] = 0.0
+    limit = np.zeros(n_states)
+    for component in np.flatnonzero(closed):
+        members = np.flatnonzero(labels == component)
+        mass = arrivals[members].sum()
+        if mass <= 0.0:
+            continue
+        if members.size == 1:
+            limit[members] = mass
+            continue
+        # relative to the first member r: pi_rest = P[r, rest] (I - P[rest, rest])^-1, the expected visits
+        # to the other members between two visits to r (a sparse system, unlike replacing a row by ones)
+        block = chain[members][:, members]
+        others = block[1:, 1:]
+        visits = spsolve((sp.identity(members.size - 1, format="csc") - others).T.tocsc(), block[0, 1:].toarray()[0])
+        stationary = np.r_[1.0, np.maximum(np.atleast_1d(visits), 0.0)]
+        limit[members] = mass * stationary / stationary.sum()
+    residual = np.abs(chain.T @ limit - limit).sum() + abs(limit.sum() - initial.sum())
+    if not residual <= 1e-9:
+        warnings.warn(
+            f"policy_long_run_average: the chain is too ill-conditioned for an exact solve (residual {residual:.3g}; "
+            "transition probabilities near zero?); the figures may be off",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+    return limit
 
 
 def _two_phase_model(

@@ -149,6 +149,22 @@ def test_a_policy_that_fails_its_exact_evaluation_is_not_returned(monkeypatch):
         solve_cmdp(steering_model(), 0.25)
 
 
+def test_exact_evaluation_of_slowly_mixing_and_periodic_chains():
+    """The power iteration stopped when the distribution changed little, far from its limit: here it
+    returned a reward of 0.05 (after 10^6 steps) where the process is absorbed in the rewarding state."""
+    slow = np.array([[[1 - 1e-7, 1e-7]], [[0.0, 1.0]]])
+    model = TabularCMDP(slow, np.array([[0.0], [1.0]]), np.array([[0.0], [1.0]]))
+    reward, costs = policy_long_run_average(model, np.zeros(2, dtype=int))
+    assert reward == pytest.approx(1.0, abs=1e-9) and costs[0] == pytest.approx(1.0, abs=1e-9)
+    with pytest.warns(RuntimeWarning, match="did not converge"):
+        policy_long_run_average(model, np.zeros(2, dtype=int), method="power", max_iterations=1000)
+    periodic = _deterministic(P=[[1], [2], [0]], R=[[3], [0], [0]], C=[[[0], [0], [6]]])
+    reward, costs = policy_long_run_average(periodic, np.zeros(3, dtype=int))
+    assert reward == pytest.approx(1.0, abs=1e-12) and costs[0] == pytest.approx(2.0, abs=1e-12)
+    with pytest.raises(ValueError, match="method must be"):
+        policy_long_run_average(periodic, np.zeros(3, dtype=int), method="exact")
+
+
 # ---------------------------------------------------------------------------------------------------
 # Property-based: random small CMDPs (communicating or not, several constraints) through the oracle.
 
