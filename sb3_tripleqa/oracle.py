@@ -31,14 +31,16 @@ Three solvers:
 * :func:`solve_team_cmdp`: N independent agents that share one team cost limit (SPEC section 5):
   one LP over the agents' stacked occupation measures, each agent with its own flow rows.
 * :func:`solve_cmdp_lagrangian`: the Lagrangian dual ``D(lambda) = gain(r - lambda c) + lambda tau``
-  minimized over ``lambda >= 0``, each gain by relative value iteration on the sparse transition
-  matrix. It scales to joint models (e.g. two agents, 160,000 joint state-action pairs) where
-  the LP is too slow.
+  minimized over ``lambda >= 0`` by a cutting-plane search, each gain bounded by relative value
+  iteration on the sparse transition matrix and each greedy policy evaluated exactly. It brackets
+  the optimum (``[lower_bound, bound]``) and scales to joint models (e.g. two agents, 160,000 joint
+  state-action pairs, in well under a minute) where the LP is too slow.
 """
 
 from __future__ import annotations
 
 import math
+import time
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -55,6 +57,8 @@ __all__ = [
     "DIRECT_MAX_STATES",
     "CMDPSolution",
     "InfeasibleCostLimitError",
+    "FEASIBILITY_ATOL",
+    "LagrangianProgress",
     "LagrangianSolution",
     "NonStationaryOptimumWarning",
     "POLICY_CHECK_ATOL",
@@ -512,7 +516,7 @@ def _solve_lp(
 #: (``method="auto"``), larger ones by power iteration.
 DIRECT_MAX_STATES = 2_000
 #: Power-iteration steps that ``method="auto"`` tries on a larger chain before it solves it directly.
-AUTO_POWER_STEPS = 5_000
+AUTO_POWER_STEPS = 20_000
 #: The exact evaluation of a policy the oracle returns must agree with the figures it reports to within
 #: this, times the largest absolute reward or cost of the model (or it is not returned).
 POLICY_CHECK_ATOL = 1e-7
@@ -1102,20 +1106,45 @@ def _two_phase_model(
     return two_phase, pi
 
 
+#: Slack allowed when a policy's exactly evaluated cost is compared with the limit.
+FEASIBILITY_ATOL = 1e-9
+#: The smallest probability with which :meth:`_DualSearch.randomize` mixes two actions.
+_MIN_MIXING = 1e-6
+
+
 @dataclass(eq=False)
 class LagrangianSolution:
     """Result of :func:`solve_cmdp_lagrangian`.
 
-    :param bound: ``min_lambda D(lambda)``: an upper bound on the constrained optimum, equal to it
-        up to the tolerances (strong duality holds for CMDPs)
+    The constrained optimum lies in ``[lower_bound, bound]``; ``gap`` is the width.
+
+    :param bound: an upper bound on the constrained optimum: ``D(lambda)`` bounded above by the value
+        iteration's gain bound, at the best multiplier evaluated. Equal to the optimum up to ``gap``
+        (strong duality holds for CMDPs).
     :param multiplier: the minimizing ``lambda`` (the optimal Lagrange multiplier)
-    :param gain: optimal gain of ``r - lambda c`` at ``multiplier``
-    :param feasible_policy: a deterministic policy greedy for a ``lambda`` just above the
-        multiplier, shape ``(S,)``; it meets the limit (with a ``lambdas`` grid: if the grid extends
-        beyond the multiplier)
+    :param gain: the upper bound on the optimal gain of ``r - lambda c`` at ``multiplier``
+    :param feasible_policy: a deterministic policy that meets the limit, shape ``(S,)``: the best
+        (highest reward) of the policies evaluated (greedy policies and their state-by-state
+        combinations), each evaluated exactly from the initial distribution
     :param feasible_reward: its long-run average reward (a lower bound on the optimum)
-    :param feasible_cost: its long-run average cost
-    :param evaluations: number of ``D(lambda)`` evaluations
+    :param feasible_cost: its long-run average cost, at most the limit (plus :data:`FEASIBILITY_ATOL`)
+    :param evaluations: number of ``D(lambda)`` evaluations (value iterations)
+    :param lower_bound: the reward of the best mixture of the evaluated policies that meets the limit:
+        draw ``mixture_policies[i]`` with probability ``mixture_weights[i]`` at the start and follow it
+        (a lower bound on the optimum that a policy reaches; at least ``feasible_reward``)
+    :param converged: whether ``gap <= gap_tol`` was certified (``False`` after ``time_limit``, or when a
+        value iteration ran out of ``max_iterations``; then the bounds are still valid)
+    :param mixture_policies: the deterministic policies of the mixture, each of shape ``(S,)``
+    :param mixture_weights: their probabilities, shape ``(len(mixture_policies),)``
+    :param randomized_policy: a stationary policy ``pi(a | s)``, shape ``(S, A)``, that meets the limit:
+        the mixture's two policies combined state by state, randomizing in one state (see
+        :meth:`_DualSearch.randomize`); often within rounding of the optimum. ``None`` when it would
+        earn no more than ``feasible_policy`` (e.g. when the mixture is a single policy, or when the
+        optimum mixes recurrent classes that no stationary policy can mix; see :class:`CMDPSolution`)
+    :param randomized_reward: its exact long-run average reward (nan without it)
+    :param randomized_cost: its exact long-run average cost, at most the limit (plus
+        :data:`FEASIBILITY_ATOL`)
+    :param elapsed: wall time of the solve, in seconds
     """
 
     bound: float
@@ -1125,6 +1154,257 @@ class LagrangianSolution:
     feasible_reward: float
     feasible_cost: float
     evaluations: int
+    lower_bound: float = math.nan
+    converged: bool = True
+    mixture_policies: list[np.ndarray] = field(default_factory=list)
+    mixture_weights: np.ndarray | None = None
+    randomized_policy: np.ndarray | None = None
+    randomized_reward: float = math.nan
+    randomized_cost: float = math.nan
+    elapsed: float = math.nan
+
+    @property
+    def gap(self) -> float:
+        """``bound - lower_bound``: how far the reported bound can be from the optimum."""
+        return self.bound - self.lower_bound
+
+
+@dataclass(frozen=True)
+class LagrangianProgress:
+    """One evaluation of :func:`solve_cmdp_lagrangian`, as given to its ``progress`` callback.
+
+    :param evaluation: number of ``D(lambda)`` evaluations so far
+    :param multiplier: the ``lambda`` just evaluated
+    :param dual_bound: the upper bound on ``D(lambda)`` found there
+    :param policy_reward: exact long-run average reward of the greedy policy found there
+    :param policy_cost: its exact long-run average cost
+    :param bound: the best upper bound on the optimum so far
+    :param lower_bound: the best lower bound so far (see :class:`LagrangianSolution`)
+    :param iterations: sweeps of this value iteration
+    :param elapsed: seconds since the solve started
+    """
+
+    evaluation: int
+    multiplier: float
+    dual_bound: float
+    policy_reward: float
+    policy_cost: float
+    bound: float
+    lower_bound: float
+    iterations: int
+    elapsed: float
+
+
+class _DualSearch:
+    """The state of :func:`solve_cmdp_lagrangian`: the value iterations run and the policies evaluated.
+
+    Each evaluated policy ``k`` gives the line ``J_r(k) + lambda (tau - J_c(k))``, a lower bound on
+    ``D(lambda)`` for every ``lambda``; the lowest point of their upper envelope is the best mixture of
+    the policies that meets the limit (LP duality), found by :meth:`best_mixture`.
+    """
+
+    def __init__(self, model: TabularCMDP, tau: float, rvi_tol: float, max_iterations: int, aperiodicity: float):
+        self.model, self.tau = model, tau
+        self.rvi_tol, self.max_iterations, self.aperiodicity = rvi_tol, max_iterations, aperiodicity
+        self.policies: list[np.ndarray] = []
+        self.figures: list[tuple[float, float]] = []
+        self._seen: dict[bytes, int] = {}
+        self.biases: dict[float, np.ndarray] = {}
+        self.evaluations = 0
+        self.bound, self.gain, self.multiplier = math.inf, math.nan, 0.0  # the best upper bound so far, where
+
+    def line(self, policy: np.ndarray) -> tuple[float, float]:
+        """Exact reward and cost of a deterministic policy from the initial distribution (recorded)."""
+        key = policy.astype(np.int64).tobytes()
+        if key not in self._seen:
+            reward, costs = policy_long_run_average(self.model, policy)
+            self._seen[key] = len(self.policies)
+            self.policies.append(policy.astype(np.int64))
+            self.figures.append((reward, float(costs[0])))
+        return self.figures[self._seen[key]]
+
+    def warm_start(self, lam: float) -> np.ndarray | None:
+        """The bias interpolated between the nearest multipliers evaluated on either side."""
+        if not self.biases:
+            return None
+        below = [x for x in self.biases if x <= lam]
+        above = [x for x in self.biases if x > lam]
+        if below and above:
+            lo, hi = max(below), min(above)
+            w = (lam - lo) / (hi - lo)
+            return (1.0 - w) * self.biases[lo] + w * self.biases[hi]
+        return self.biases[max(below) if below else min(above)]
+
+    def evaluate(
+        self, lam: float, stop: Callable[[float, float], bool] | None
+    ) -> tuple[RVIResult, tuple[float, float]]:
+        """Bound ``D(lambda)`` by a value iteration (until ``stop``) and record its greedy policy's line.
+
+        :return: the value iteration's result and the exact ``(reward, cost)`` of its greedy policy
+        """
+        reward = self.model.R - lam * self.model.C[0]
+        warm = self.biases.get(lam, self.warm_start(lam))
+        result = _relative_value_iteration(
+            self.model, reward, self.rvi_tol, self.max_iterations, self.aperiodicity, warm, stop
+        )
+        self.biases[lam] = result.bias
+        self.evaluations += 1
+        if result.gain_upper + lam * self.tau < self.bound:
+            self.bound, self.gain, self.multiplier = result.gain_upper + lam * self.tau, result.gain_upper, lam
+        return result, self.line(result.policy)
+
+    def start(self, deadline: float, time_limit: float | None) -> None:
+        """Record a policy that meets the limit: the greedy policy for the minimum cost.
+
+        The gain bounds of ``-c`` bracket the minimum achievable cost ``c_min``; the first value
+        iteration stops as soon as they decide feasibility or its greedy policy meets the limit; a
+        second one runs to the tolerance if that policy still misses.
+
+        :raises InfeasibleCostLimitError: if the limit is below ``c_min``
+        :raises TimeoutError: if the deadline passes first
+        """
+        tau = self.tau
+        bias = None
+        for full in (False, True):
+
+            def stop(lower: float, upper: float, full: bool = full) -> bool:
+                decided = not full and (-upper > tau or -lower <= tau)
+                return decided or time.perf_counter() > deadline
+
+            result = _relative_value_iteration(
+                self.model, -self.model.C[0], self.rvi_tol, self.max_iterations, self.aperiodicity, bias, stop
+            )
+            bias = result.bias
+            c_min_lower, c_min_upper = -result.gain_upper, -result.gain_lower
+            if c_min_lower > tau + 1e-9 or (result.converged and -result.gain > tau + self.rvi_tol):
+                bracket = (
+                    f"{-result.gain:.6g}"
+                    if result.converged
+                    else f"at least {c_min_lower:.6g} (at most {c_min_upper:.6g})"
+                )
+                raise InfeasibleCostLimitError(
+                    f"no policy meets the cost limit {tau:.6g}: the minimum achievable long-run average cost is "
+                    f"{bracket}. Raise cost_limit above the minimum achievable cost.",
+                    np.array([c_min_lower]),
+                )
+            if self.line(result.policy)[1] <= tau + FEASIBILITY_ATOL:
+                return
+            if time.perf_counter() > deadline:
+                raise TimeoutError(
+                    f"solve_cmdp_lagrangian found no policy that meets the limit {tau:.6g} within time_limit={time_limit} s"
+                )
+        raise InfeasibleCostLimitError(
+            f"no deterministic policy found meets the cost limit {tau:.6g}: it is within the value iteration's "
+            f"tolerance of the minimum achievable cost ({c_min_lower:.10g} to {c_min_upper:.10g})",
+            np.array([c_min_lower]),
+        )
+
+    def best_mixture(self) -> tuple[float, float, np.ndarray]:
+        """``(value, multiplier, weights)``: the best mixture of the policies that meets the limit.
+
+        It is one policy under the limit, or two on either side mixed to cost ``tau`` exactly (a
+        vertex of the mixture LP); ``value`` is the lowest point of the lines' upper envelope and
+        ``multiplier`` where it lies. A cost within :data:`FEASIBILITY_ATOL` above the limit counts as
+        at the limit.
+        """
+        rewards = np.array([f[0] for f in self.figures])
+        slopes = self.tau - np.array([f[1] for f in self.figures])
+        slopes[(slopes < 0) & (slopes >= -FEASIBILITY_ATOL)] = 0.0
+        under, over = np.flatnonzero(slopes >= 0), np.flatnonzero(slopes < 0)
+        weights = np.zeros(rewards.size)
+        single = under[np.argmax(rewards[under])]
+        value, multiplier = float(rewards[single]), 0.0
+        weights[single] = 1.0
+        if over.size:
+            r_o, s_o = rewards[over][:, None], slopes[over][:, None]
+            r_u, s_u = rewards[under][None, :], slopes[under][None, :]
+            mixed = (s_u * r_o - s_o * r_u) / (s_u - s_o)  # the pair's mixture at cost tau
+            i, j = np.unravel_index(int(np.argmax(mixed)), mixed.shape)
+            if mixed[i, j] > value:
+                a, b = over[i], under[j]
+                value = float(mixed[i, j])
+                multiplier = max(0.0, float((rewards[a] - rewards[b]) / (slopes[b] - slopes[a])))
+                weights[:] = 0.0
+                weights[a] = slopes[b] / (slopes[b] - slopes[a])
+                weights[b] = 1.0 - weights[a]
+        return value, multiplier, weights
+
+    def best_feasible(self) -> int | None:
+        feasible = [k for k, (_, cost) in enumerate(self.figures) if cost <= self.tau + FEASIBILITY_ATOL]
+        return max(feasible, key=lambda k: self.figures[k][0]) if feasible else None
+
+    def randomize(self, deadline: float) -> tuple[np.ndarray, float, float] | None:
+        """A stationary policy near the best mixture, meeting the limit: ``(policy (S, A), reward, cost)``.
+
+        The best mixture draws one of two deterministic policies, one over the limit and one under.
+        Bisection over the states where they differ (taking the second policy's actions in more and
+        more of them) finds two neighbours that differ in one state, one over the limit and one under
+        (recorded as lines, so the feasible one also competes for the feasible policy); randomizing
+        between their actions in that state, with the probability found by regula falsi on the exact
+        cost, gives the policy. ``None`` if the mixture is one policy, if time runs out, or if the policy
+        earns no more than the best deterministic one that meets the limit.
+        """
+        _, _, weights = self.best_mixture()
+        parts = sorted(np.flatnonzero(weights > 0), key=lambda k: -self.figures[k][1])
+        if len(parts) != 2 or self.figures[parts[0]][1] <= self.tau + FEASIBILITY_ATOL:
+            return None
+        over, under = self.policies[parts[0]], self.policies[parts[1]]
+        differ = np.flatnonzero(over != under)
+
+        def hybrid(k: int) -> np.ndarray:
+            policy = over.copy()
+            policy[differ[:k]] = under[differ[:k]]
+            return policy
+
+        lo, hi = 0, differ.size  # hybrid(lo) is over the limit, hybrid(hi) under it
+        while hi - lo > 1:
+            if time.perf_counter() > deadline:
+                return None
+            mid = (lo + hi) // 2
+            if self.line(hybrid(mid))[1] > self.tau + FEASIBILITY_ATOL:
+                lo = mid
+            else:
+                hi = mid
+        state, first, second = differ[lo], hybrid(lo), hybrid(hi)
+        n_states, n_actions = self.model.n_states, self.model.n_actions
+        base = np.zeros((n_states, n_actions))
+        base[np.arange(n_states), first] = 1.0
+
+        def mixed(p: float) -> np.ndarray:
+            policy = base.copy()
+            policy[state] = 0.0
+            policy[state, first[state]] = 1.0 - p
+            policy[state, second[state]] += p
+            return policy
+
+        # regula falsi (Illinois) on cost(p) - tau, keeping the end under the limit; p stays in
+        # [_MIN_MIXING, 1] so that no transition is too rare for an exact evaluation
+        (r_hi, c_hi), c_lo = self.line(second), self.line(first)[1]
+        p_lo, p_hi, f_lo, f_hi = 0.0, 1.0, c_lo - self.tau, c_hi - self.tau
+        best = (mixed(1.0), r_hi, c_hi)
+        side = 0
+        for _ in range(60):
+            if time.perf_counter() > deadline or p_hi - p_lo <= 1e-13 or abs(f_hi) <= 1e-12 or p_hi <= _MIN_MIXING:
+                break
+            p = min(max(p_hi - f_hi * (p_hi - p_lo) / (f_hi - f_lo), p_lo, _MIN_MIXING), p_hi)
+            with warnings.catch_warnings():
+                warnings.simplefilter("error", RuntimeWarning)  # an ill-conditioned evaluation is not used
+                try:
+                    reward, costs = policy_long_run_average(self.model, mixed(p))
+                except RuntimeWarning:
+                    break
+            if reward + self.multiplier * (self.tau - costs[0]) > self.bound + 1e-9:
+                break  # above the dual bound, which no policy's line crosses: not an exact evaluation
+            if costs[0] <= self.tau:
+                p_hi, f_hi = p, costs[0] - self.tau
+                if reward > best[1]:
+                    best = (mixed(p), reward, float(costs[0]))
+                f_lo, side = (f_lo / 2, 1) if side == 1 else (f_lo, 1)
+            else:
+                p_lo, f_lo = p, costs[0] - self.tau
+                f_hi, side = (f_hi / 2, -1) if side == -1 else (f_hi, -1)
+        feasible = self.best_feasible()
+        return best if feasible is None or best[1] > self.figures[feasible][0] else None
 
 
 def solve_cmdp_lagrangian(
@@ -1136,109 +1416,150 @@ def solve_cmdp_lagrangian(
     max_iterations: int = 200_000,
     aperiodicity: float = 0.5,
     evaluate_policy: bool = True,
+    *,
+    gap_tol: float = 2e-10,
+    time_limit: float | None = None,
+    progress: Callable[[LagrangianProgress], object] | None = None,
+    verbose: bool = False,
 ) -> LagrangianSolution:
     """Constrained optimum by the Lagrangian dual, for models too large for the LP.
 
     ``D(lambda) = max_pi J_{r - lambda c}(pi) + lambda tau`` is convex in ``lambda``; its minimum over
-    ``lambda >= 0`` is the constrained optimum (strong duality of CMDPs, Altman 1999). Each gain is
-    found by :func:`relative_value_iteration` over the sparse transition matrix, warm-started from
-    the previous ``lambda``. Without ``lambdas`` the minimum is found by golden-section search on
-    ``[0, lambda_max]`` with ``lambda_max = (max r - min r) / (tau - c_min)`` (a Slater bound on the
-    multiplier, ``c_min`` the minimum achievable cost); with ``lambdas`` it is the minimum over
-    that grid. Single constraint only.
+    ``lambda >= 0`` is the constrained optimum (strong duality of CMDPs, Altman 1999). Each ``D(lambda)``
+    is bounded above by :func:`relative_value_iteration` over the sparse transition matrix (its gain
+    upper bound, valid at every sweep), warm-started from the nearest multipliers evaluated. Each
+    greedy policy found is evaluated exactly from the initial distribution; its reward and cost give a
+    line below ``D``. Without ``lambdas`` the next multiplier is the lowest point of the upper
+    envelope of these lines (a cutting-plane search: the envelope's minimum is the best mixture of
+    the policies found that meets the limit, so the optimum is bracketed at every step), and a value
+    iteration stops as soon as it either certifies the bracket to ``gap_tol`` or has a greedy policy
+    that raises the envelope by half of what is left. With ``lambdas`` the bound is the minimum over
+    that grid. Single constraint only, and a model whose optimal gain does not depend on the
+    initial state (communicating or weakly communicating; for a multichain model use
+    :func:`solve_cmdp`).
 
     :param model: the CMDP (``m = 1``)
     :param cost_limit: limit ``tau`` on the long-run average per-step cost
-    :param lambdas: optional grid of multipliers to evaluate instead of the golden-section search
-    :param lambda_tol: width of the final bracket of the golden-section search
+    :param lambdas: optional grid of multipliers to evaluate instead of the search
+    :param lambda_tol: kept for compatibility; the search stops on ``gap_tol``
     :param rvi_tol: tolerance of each relative value iteration (gain bounds)
     :param max_iterations: maximum sweeps of each relative value iteration
     :param aperiodicity: ``theta`` of the aperiodicity transform used by the value iteration
-    :param evaluate_policy: also evaluate the feasible greedy policy exactly (power iteration)
-    :return: the dual bound, the multiplier and a feasible deterministic policy
+    :param evaluate_policy: kept for compatibility: the feasible policy is always evaluated exactly
+    :param gap_tol: stop when ``bound - lower_bound <= gap_tol`` (at least ``2 * rvi_tol``)
+    :param time_limit: seconds after which to stop and return the bounds and the feasible policy
+        found so far, with ``converged=False``; ``None`` for no limit
+    :param progress: called with a :class:`LagrangianProgress` after each evaluation
+    :param verbose: print one line per evaluation
+    :return: the bounds on the optimum, the multiplier and a feasible deterministic policy
     :raises InfeasibleCostLimitError: if the limit is below the minimum achievable cost
+    :raises TimeoutError: if ``time_limit`` ends before any policy that meets the limit is found
     """
+    start = time.perf_counter()
     if model.n_constraints != 1:
         raise ValueError(f"solve_cmdp_lagrangian handles one constraint, the model has {model.n_constraints}")
     if cost_limit is None:
         raise ValueError("solve_cmdp_lagrangian needs a cost limit; solve the unconstrained problem with solve_cmdp")
     tau = float(_limits(cost_limit, 1)[0])
-    r, c = model.R, model.C[0]
-    rvi_kwargs = dict(tol=rvi_tol, max_iterations=max_iterations, aperiodicity=aperiodicity)
-
-    # Minimum achievable cost c_min: the gain bounds of -c bracket -c_min. Stop as soon as they
-    # decide feasibility and give the slack tau - c_min to within a factor of two.
-    def decided(lower: float, upper: float) -> bool:
-        return -upper > tau or (-lower < tau and upper - lower <= 0.5 * (tau + lower))
-
-    min_cost = _relative_value_iteration(model, -c, rvi_tol, max_iterations, aperiodicity, None, decided)
-    if -min_cost.gain_upper > tau + 1e-9 or (min_cost.converged and -min_cost.gain > tau + rvi_tol):
-        c_min_lower, c_min_upper = -min_cost.gain_upper, -min_cost.gain_lower
-        bracket = (
-            f"{-min_cost.gain:.6g}" if min_cost.converged else f"at least {c_min_lower:.6g} (at most {c_min_upper:.6g})"
+    if time_limit is not None and not (math.isfinite(time_limit) and time_limit > 0):
+        raise ValueError(f"time_limit must be a positive number of seconds or None, got {time_limit!r}")
+    if model.structure == "multichain":
+        raise ValueError(
+            "solve_cmdp_lagrangian needs a model whose optimal long-run average does not depend on the initial "
+            "state (communicating or weakly communicating); this model is multichain (see TabularCMDP.structure): "
+            "use solve_cmdp, which solves the multichain LP from the initial distribution"
         )
-        raise InfeasibleCostLimitError(
-            f"no policy meets the cost limit {tau:.6g}: the minimum achievable long-run average cost is "
-            f"{bracket}. Raise cost_limit above the minimum achievable cost.",
-            np.array([c_min_lower]),
+    gap_tol = max(float(gap_tol), 2.0 * rvi_tol)
+    deadline = math.inf if time_limit is None else start + time_limit
+    search = _DualSearch(model, tau, rvi_tol, max_iterations, aperiodicity)
+
+    def timed_out(lower: float, upper: float) -> bool:
+        return time.perf_counter() > deadline
+
+    def report(lam: float, result: RVIResult, figures: tuple[float, float]) -> None:
+        step = LagrangianProgress(
+            evaluation=search.evaluations,
+            multiplier=lam,
+            dual_bound=result.gain_upper + lam * tau,
+            policy_reward=figures[0],
+            policy_cost=figures[1],
+            bound=search.bound,
+            lower_bound=search.best_mixture()[0],
+            iterations=result.iterations,
+            elapsed=time.perf_counter() - start,
         )
-    c_min_upper = -min_cost.gain_lower  # an upper bound on c_min: the slack is at least tau - c_min_upper
-    state = {"bias": None, "evaluations": 0}
-    cache: dict[float, RVIResult] = {}
+        if verbose:
+            print(
+                f"solve_cmdp_lagrangian: evaluation {step.evaluation}, lambda {lam:.9g}: D <= {step.dual_bound:.10f}; "
+                f"greedy policy: reward {figures[0]:.10f}, cost {figures[1]:.10f}; optimum in "
+                f"[{step.lower_bound:.10f}, {step.bound:.10f}] ({result.iterations} sweeps, {step.elapsed:.1f} s)",
+                flush=True,
+            )
+        if progress is not None:
+            progress(step)
 
-    def dual(lam: float) -> float:
-        if lam not in cache:
-            result = relative_value_iteration(model, r - lam * c, initial_bias=state["bias"], **rvi_kwargs)
-            state["bias"] = result.bias
-            state["evaluations"] += 1
-            cache[lam] = result
-        return cache[lam].gain_upper + lam * tau
-
+    search.start(deadline, time_limit)
+    converged = True
     if lambdas is not None:
         grid = sorted(float(x) for x in lambdas)
-        if not grid or grid[0] < 0:
-            raise ValueError("lambdas must be a nonempty sequence of nonnegative multipliers")
-        values = [dual(lam) for lam in grid]
-        best = int(np.argmin(values))
-        multiplier = grid[best]
-        above = grid[min(best + 1, len(grid) - 1)]
+        if not grid or grid[0] < 0 or not all(math.isfinite(x) for x in grid):
+            raise ValueError("lambdas must be a nonempty sequence of finite nonnegative multipliers")
+        for lam in grid:
+            result, figures = search.evaluate(lam, timed_out)
+            report(lam, result, figures)
+            converged &= result.converged
+            if time.perf_counter() > deadline:
+                converged = False
+                break
     else:
-        slack = max(tau - c_min_upper, 1e-9)
-        lam_max = max(float(r.max() - r.min()) / slack, lambda_tol) * 1.01
-        inv_phi = (math.sqrt(5.0) - 1.0) / 2.0
-        lo, hi = 0.0, lam_max
-        x1, x2 = hi - inv_phi * (hi - lo), lo + inv_phi * (hi - lo)
-        f1, f2 = dual(x1), dual(x2)
-        while hi - lo > lambda_tol:
-            if f1 <= f2:
-                hi, x2, f2 = x2, x1, f1
-                x1 = hi - inv_phi * (hi - lo)
-                f1 = dual(x1)
+        patient = False  # run the next value iteration to certification or its tolerance
+        for _ in range(10_000):
+            target, lam, _ = search.best_mixture()
+
+            def enough(
+                lower: float, upper: float, lam: float = lam, target: float = target, patient: bool = patient
+            ) -> bool:
+                upper_d, lower_d = upper + lam * tau, lower + lam * tau
+                certified = upper_d <= target + gap_tol
+                improving = not patient and lower_d - target >= max(0.5 * gap_tol, 0.5 * (upper_d - target))
+                return certified or improving or time.perf_counter() > deadline
+
+            result, figures = search.evaluate(lam, enough)
+            report(lam, result, figures)
+            if search.bound <= target + gap_tol:
+                break
+            if time.perf_counter() > deadline:
+                converged = False
+                break
+            if search.best_mixture()[0] > target + 0.25 * gap_tol:
+                patient = False  # the new policy raised the envelope
+            elif not patient:
+                patient = True  # a known policy: look again, longer
             else:
-                lo, x1, f1 = x1, x2, f2
-                x2 = lo + inv_phi * (hi - lo)
-                f2 = dual(x2)
-        candidates = [lo, x1, x2, hi]
-        values = [dual(lam) for lam in candidates]
-        best = int(np.argmin(values))
-        multiplier = candidates[best]
-        above = hi
-    # the greedy policy for a multiplier above the optimum meets the limit (subgradient >= 0)
-    if above <= multiplier:
-        above = multiplier + max(lambda_tol, 1e-9)
-    dual(above)
-    feasible_policy = cache[above].policy
-    if evaluate_policy:
-        feasible_reward, feasible_costs = policy_long_run_average(model, feasible_policy)
-        feasible_cost = float(feasible_costs[0])
-    else:
-        feasible_reward, feasible_cost = math.nan, math.nan
+                converged = False  # no progress: out of sweeps
+                break
+        else:
+            converged = False
+    randomized = search.randomize(deadline)
+    lower_bound, _, weights = search.best_mixture()
+    mixture = [k for k in np.argsort(-weights) if weights[k] > 0]
+    best = search.best_feasible()
+    assert best is not None
+    feasible_reward, feasible_cost = search.figures[best]
     return LagrangianSolution(
-        bound=dual(multiplier),
-        multiplier=multiplier,
-        gain=cache[multiplier].gain_upper,
-        feasible_policy=feasible_policy,
+        bound=search.bound,
+        multiplier=search.multiplier,
+        gain=search.gain,
+        feasible_policy=search.policies[best],
         feasible_reward=feasible_reward,
         feasible_cost=feasible_cost,
-        evaluations=state["evaluations"],
+        evaluations=search.evaluations,
+        lower_bound=lower_bound,
+        converged=converged and search.bound - lower_bound <= gap_tol,
+        mixture_policies=[search.policies[k] for k in mixture],
+        mixture_weights=weights[mixture] / weights[mixture].sum(),
+        randomized_policy=None if randomized is None else randomized[0],
+        randomized_reward=math.nan if randomized is None else randomized[1],
+        randomized_cost=math.nan if randomized is None else randomized[2],
+        elapsed=time.perf_counter() - start,
     )

@@ -11,17 +11,20 @@ import warnings
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, event, given, settings
+from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import linprog
 
 from sb3_tripleqa import oracle
+from sb3_tripleqa.envs.world import single_agent_model
 from sb3_tripleqa.oracle import (
     InfeasibleCostLimitError,
+    LagrangianProgress,
     NonStationaryOptimumWarning,
     TabularCMDP,
     policy_long_run_average,
     solve_cmdp,
+    solve_cmdp_lagrangian,
     solve_team_cmdp,
 )
 
@@ -165,6 +168,82 @@ def test_exact_evaluation_of_slowly_mixing_and_periodic_chains():
         policy_long_run_average(periodic, np.zeros(3, dtype=int), method="exact")
 
 
+def near_tie_model():
+    """A random model on which the Lagrangian's feasible policy broke the limit: reward 0.690 at cost 0.758
+    against the limit 0.674. The optimum mixes two recurrent classes whose Lagrangian gains nearly tie
+    around the multiplier, where the value iterations ran out of sweeps; their greedy policy was used anyway."""
+    P = [
+        [[0.734041505296286, 0.0, 0.265958494703714, 0.0], [0.0, 0.43370065034635147, 0.0, 0.5662993496536485]],
+        [[1.0, 0.0, 0.0, 0.0], [0.0, 0.2963979978520799, 0.0, 0.7036020021479202]],
+        [[0.0, 1.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]],
+        [[0.381710790347852, 0.0, 0.0, 0.6182892096521481], [0.0, 0.0, 0.0, 1.0]],
+    ]
+    R = [[0.7247899407735336, 0.5412268555474342], [0.2768912040453708, 0.16065200877512686]]
+    R += [[0.9699254132161326, 0.5160685855478787], [0.11586561247077032, 0.6234897555375004]]
+    C = [[[0.776683114342298, 0.6130033010530405], [0.9172977047909027, 0.03959287666420286]]]
+    C[0] += [[0.5285892632600216, 0.4593358828854037], [0.0623495791498756, 0.641328169139375]]
+    return TabularCMDP(np.array(P), np.array(R), np.array(C)), 0.674171990033493
+
+
+def _check_lagrangian(model, limit, dual, optimum):
+    """Every policy of a LagrangianSolution reaches its reported figures, meets the limit and brackets the optimum."""
+    reward, costs = policy_long_run_average(model, dual.feasible_policy)
+    assert reward == pytest.approx(dual.feasible_reward, abs=1e-10) and costs[0] == pytest.approx(dual.feasible_cost)
+    assert dual.feasible_cost <= limit + oracle.FEASIBILITY_ATOL
+    assert dual.feasible_reward <= dual.lower_bound + 1e-12
+    assert dual.lower_bound <= optimum + 1e-9 and optimum <= dual.bound + 1e-9
+    figures = [policy_long_run_average(model, policy) for policy in dual.mixture_policies]
+    assert dual.mixture_weights @ [r for r, _ in figures] == pytest.approx(dual.lower_bound, abs=1e-10)
+    assert dual.mixture_weights @ [c[0] for _, c in figures] <= limit + oracle.FEASIBILITY_ATOL
+    if dual.randomized_policy is not None:
+        reward, costs = policy_long_run_average(model, dual.randomized_policy)
+        assert reward == pytest.approx(dual.randomized_reward, abs=1e-10)
+        assert costs[0] == pytest.approx(dual.randomized_cost, abs=1e-10) and costs[0] <= limit + 1e-12
+        assert dual.feasible_reward < reward <= dual.bound + 1e-9
+
+
+def test_lagrangian_feasible_policy_meets_the_limit():
+    model, limit = near_tie_model()
+    dual = solve_cmdp_lagrangian(model, limit)
+    assert dual.feasible_cost <= limit
+    with pytest.warns(NonStationaryOptimumWarning):
+        optimum = solve_cmdp(model, limit).reward
+    _check_lagrangian(model, limit, dual, optimum)
+    assert dual.converged and dual.gap <= 1e-9 and dual.bound == pytest.approx(optimum, abs=2e-9)
+    # the optimum needs a mixture of the two classes (no stationary policy reaches it, see solve_cmdp)
+    assert dual.lower_bound == pytest.approx(optimum, abs=1e-9) and len(dual.mixture_policies) == 2
+
+
+def test_lagrangian_progress_verbose_and_time_limit(capsys):
+    """The solver ran for minutes without a word and without a time bound (878 s for the N = 2 no-overlap model)."""
+    model = single_agent_model()
+    optimum = solve_cmdp(model, 0.15).reward
+    steps = []
+    dual = solve_cmdp_lagrangian(model, 0.15, progress=steps.append, verbose=True)
+    assert steps and all(isinstance(step, LagrangianProgress) for step in steps)
+    assert [step.evaluation for step in steps] == list(range(1, len(steps) + 1)) == list(range(1, dual.evaluations + 1))
+    assert all(a.bound >= b.bound and a.lower_bound <= b.lower_bound for a, b in zip(steps, steps[1:], strict=False))
+    assert steps[-1].bound == dual.bound and steps[-1].lower_bound <= dual.lower_bound
+    printed = capsys.readouterr().out.splitlines()
+    assert len(printed) == len(steps) and printed[-1].startswith(f"solve_cmdp_lagrangian: evaluation {len(steps)},")
+    _check_lagrangian(model, 0.15, dual, optimum)
+    assert dual.converged and dual.bound == pytest.approx(optimum, abs=2e-9) and dual.elapsed > 0
+    assert dual.randomized_reward == pytest.approx(optimum, abs=1e-9)  # a stationary policy reaches the optimum
+    cut = solve_cmdp_lagrangian(model, 0.15, time_limit=1e-9)  # stops at its first check, bounds still valid
+    assert not cut.converged and cut.gap > 1e-9
+    _check_lagrangian(model, 0.15, cut, optimum)
+    with pytest.raises(ValueError, match="time_limit"):
+        solve_cmdp_lagrangian(model, 0.15, time_limit=0)
+
+
+def test_lagrangian_refuses_multichain_models():
+    """Its value iterations assume one optimal gain for every initial state; a multichain model has several."""
+    P = np.zeros((2, 1, 2))
+    P[0, 0, 0] = P[1, 0, 1] = 1
+    with pytest.raises(ValueError, match="multichain.*use solve_cmdp"):
+        solve_cmdp_lagrangian(TabularCMDP(P, np.array([[0.0], [1.0]]), np.zeros((2, 1))), 0.5)
+
+
 # ---------------------------------------------------------------------------------------------------
 # Property-based: random small CMDPs (communicating or not, several constraints) through the oracle.
 
@@ -268,3 +347,22 @@ def test_random_teams_reach_each_agents_figures(first, second):
         )
         assert reward == pytest.approx(team.agent_rewards[i], abs=1e-7)
         np.testing.assert_allclose(costs, team.agent_costs[i], atol=1e-7)
+
+
+@settings(max_examples=40, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(small_cmdps(max_states=6, max_constraints=1))
+def test_random_cmdps_through_the_lagrangian(case):
+    model, fraction = case
+    assume(model.structure != "multichain")
+    limit = float(_limits_between(model, fraction)[0])
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NonStationaryOptimumWarning)
+            optimum = solve_cmdp(model, limit).reward
+    except InfeasibleCostLimitError:
+        with pytest.raises(InfeasibleCostLimitError):
+            solve_cmdp_lagrangian(model, limit)
+        return
+    dual = solve_cmdp_lagrangian(model, limit)
+    _check_lagrangian(model, limit, dual, optimum)
+    assert dual.converged and dual.bound - optimum <= 2e-9
