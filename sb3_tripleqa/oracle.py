@@ -52,16 +52,16 @@ from scipy.sparse.csgraph import connected_components
 from scipy.sparse.linalg import spsolve
 
 __all__ = [
-    "DEFAULT_LP_OPTIONS",
     "AUTO_POWER_STEPS",
+    "DEFAULT_LP_OPTIONS",
     "DIRECT_MAX_STATES",
+    "FEASIBILITY_ATOL",
+    "POLICY_CHECK_ATOL",
     "CMDPSolution",
     "InfeasibleCostLimitError",
-    "FEASIBILITY_ATOL",
     "LagrangianProgress",
     "LagrangianSolution",
     "NonStationaryOptimumWarning",
-    "POLICY_CHECK_ATOL",
     "RVIResult",
     "TabularCMDP",
     "TeamSolution",
@@ -597,7 +597,9 @@ def _policy_chain(model: TabularCMDP, pi: np.ndarray) -> sp.csr_matrix:
     n_states, n_actions = model.n_states, model.n_actions
     rows = np.repeat(np.arange(n_states), n_actions)
     weights = sp.csr_matrix((pi.ravel(), (rows, np.arange(n_states * n_actions))), shape=(n_states, rows.size))
-    return (weights @ model.transition_matrix()).tocsr()
+    chain = (weights @ model.transition_matrix()).tocsr()
+    chain.eliminate_zeros()  # the graph algorithms read every stored entry as an edge
+    return chain
 
 
 def _steering_policy(
@@ -954,9 +956,8 @@ def policy_long_run_average(
     large chains that mix well, but it stops early on slowly mixing ones (it warns if it runs out of
     ``max_iterations``). ``"auto"`` takes ``"direct"`` up to :data:`DIRECT_MAX_STATES` states; on larger
     chains it tries :data:`AUTO_POWER_STEPS` power-iteration steps and solves directly if they do not
-    converge. With
-    ``transient_policy`` and ``switch_probability`` it evaluates the two-phase policy of
-    :class:`CMDPSolution` instead (on the chain over (phase, state)).
+    converge. With ``transient_policy`` and ``switch_probability`` it evaluates the two-phase policy
+    of :class:`CMDPSolution` instead (on the chain over (phase, state)).
 
     :param model: the CMDP
     :param policy: deterministic actions, shape ``(S,)``, or probabilities ``pi(a | s)``, shape ``(S, A)``
@@ -1024,8 +1025,6 @@ def _limiting_distribution(chain: sp.csr_matrix, initial: np.ndarray) -> np.ndar
     over the class as the class's stationary distribution (in proportion to the expected visits
     between two returns to one of its states).
     """
-    chain = sp.csr_matrix(chain)
-    chain.eliminate_zeros()
     n_states = chain.shape[0]
     n_components, labels = connected_components(chain, directed=True, connection="strong")
     coo = chain.tocoo()

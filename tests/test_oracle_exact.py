@@ -119,6 +119,19 @@ def test_multichain_choice_in_a_transient_state_under_a_limit():
         solve_cmdp(_deterministic(P=[[0], [1]], R=[[0], [1]], C=[[[1], [0]]]), 0.5)  # stuck in the costly state
 
 
+def _assert_agents_reach_their_figures(models, team, atol):
+    """Each agent's policy (stationary or two-phase), evaluated exactly, reaches the agent's reported figures."""
+    for i, model in enumerate(models):
+        reward, costs = policy_long_run_average(
+            model,
+            team.policies[i],
+            transient_policy=team.transient_policies[i],
+            switch_probability=team.switch_probabilities[i],
+        )
+        assert reward == pytest.approx(team.agent_rewards[i], abs=atol)
+        np.testing.assert_allclose(costs, team.agent_costs[i], atol=atol)
+
+
 def test_team_agents_reach_their_figures_from_their_initial_states():
     """The team LP read each agent's model as unichain: a multichain agent was credited a reward it cannot reach,
     and an agent's derived policy missed its share of the team's figures."""
@@ -134,15 +147,7 @@ def test_team_agents_reach_their_figures_from_their_initial_states():
         team = solve_team_cmdp(models[::2], 0.5)
     assert team.reward == pytest.approx(0.5, abs=1e-9) and not team.stationary
     assert team.transient_policies[0] is None and team.transient_policies[1] is not None
-    for model, i in zip(models[::2], range(2), strict=True):
-        reward, costs = policy_long_run_average(
-            model,
-            team.policies[i],
-            transient_policy=team.transient_policies[i],
-            switch_probability=team.switch_probabilities[i],
-        )
-        assert reward == pytest.approx(team.agent_rewards[i], abs=1e-9)
-        np.testing.assert_allclose(costs, team.agent_costs[i], atol=1e-9)
+    _assert_agents_reach_their_figures(models[::2], team, atol=1e-9)
 
 
 def test_a_policy_that_fails_its_exact_evaluation_is_not_returned(monkeypatch):
@@ -338,15 +343,7 @@ def test_random_teams_reach_each_agents_figures(first, second):
         warnings.simplefilter("ignore", NonStationaryOptimumWarning)
         team = solve_team_cmdp(models, limit)
     assert team.cost <= limit + 1e-7
-    for i, model in enumerate(models):
-        reward, costs = policy_long_run_average(
-            model,
-            team.policies[i],
-            transient_policy=team.transient_policies[i],
-            switch_probability=team.switch_probabilities[i],
-        )
-        assert reward == pytest.approx(team.agent_rewards[i], abs=1e-7)
-        np.testing.assert_allclose(costs, team.agent_costs[i], atol=1e-7)
+    _assert_agents_reach_their_figures(models, team, atol=1e-7)
 
 
 @settings(max_examples=40, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
