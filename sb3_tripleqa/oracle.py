@@ -9,8 +9,20 @@ Long-run average reward and cost (Altman 1999; Triple-QA, Wei, Liu, Ying, AAAI 2
                sum_a q(s',a) = sum_{s,a} P(s'|s,a) q(s,a)          for each s'
                sum q(s,a) = 1,  q >= 0
 
-``q`` is the long-run state-action frequency (occupation measure) of a stationary policy. The
-LP is exact for unichain / communicating models (every model built by this package is).
+``q`` is the long-run state-action frequency (occupation measure) of a policy. The LP gives the
+optimum from any initial distribution when the model is communicating or weakly communicating
+(:attr:`TabularCMDP.structure`; the grid worlds of this package are). Otherwise (multichain models,
+e.g. a ``TabularCMDPEnv`` built from arrays with several closed sets of states) :func:`solve_cmdp`
+solves the multichain LP (Hordijk and Kallenberg 1984), with the transient variables ``y``:
+
+.. code-block:: text
+
+    sum_a x(j,a) = sum_{s,a} P(j|s,a) x(s,a)                                        for each j
+    sum_a x(j,a) + sum_a y(j,a) - sum_{s,a} P(j|s,a) y(s,a) = mu0(j),   x, y >= 0   for each j
+
+whose optimum is the best reachable from the initial distribution ``mu0``. The optimal policy is
+built from the solution and checked by its exact evaluation from ``mu0``; it is stationary except
+in the models where no stationary policy reaches the optimum (see :class:`CMDPSolution`).
 
 Three solvers:
 
@@ -19,26 +31,37 @@ Three solvers:
 * :func:`solve_team_cmdp`: N independent agents that share one team cost limit (SPEC section 5):
   one LP over the agents' stacked occupation measures, each agent with its own flow rows.
 * :func:`solve_cmdp_lagrangian`: the Lagrangian dual ``D(lambda) = gain(r - lambda c) + lambda tau``
-  minimized over ``lambda >= 0``, each gain by relative value iteration on the sparse transition
-  matrix. It scales to joint models (e.g. two agents, 160,000 joint state-action pairs) where
-  the LP is too slow.
+  minimized over ``lambda >= 0`` by a cutting-plane search, each gain bounded by relative value
+  iteration on the sparse transition matrix and each greedy policy evaluated exactly. It brackets
+  the optimum (``[lower_bound, bound]``) and scales to joint models (e.g. two agents, 160,000 joint
+  state-action pairs, in well under a minute) where the LP is too slow.
 """
 
 from __future__ import annotations
 
 import math
+import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import linprog
+from scipy.sparse.csgraph import connected_components
+from scipy.sparse.linalg import spsolve
 
 __all__ = [
+    "AUTO_POWER_STEPS",
     "DEFAULT_LP_OPTIONS",
+    "DIRECT_MAX_STATES",
+    "FEASIBILITY_ATOL",
+    "POLICY_CHECK_ATOL",
     "CMDPSolution",
     "InfeasibleCostLimitError",
+    "LagrangianProgress",
     "LagrangianSolution",
+    "NonStationaryOptimumWarning",
     "RVIResult",
     "TabularCMDP",
     "TeamSolution",
@@ -72,6 +95,69 @@ def _is_sparse(matrix: object) -> bool:
     return sp.issparse(matrix)
 
 
+def _check_finite(name: str, array: np.ndarray) -> None:
+    """Refuse NaN and inf, naming the array and the first bad entry."""
+    finite = np.isfinite(array)
+    if not finite.all():
+        index = tuple(int(i) for i in np.unravel_index(int(np.argmin(finite)), array.shape))
+        where = ", ".join(map(str, index))
+        raise ValueError(f"{name} must be finite, got {name}[{where}] = {array[index]!r}")
+
+
+def _model_shape(P: np.ndarray | sp.csr_matrix, R: np.ndarray, C: np.ndarray) -> tuple[int, int]:
+    """``(S, A)``: the shape that at least two of ``P``, ``R`` and ``C`` agree on, else the one of ``R``.
+
+    So that the array with the wrong shape is the one named in the error.
+    """
+    votes = []
+    if R.ndim == 2:
+        votes.append(R.shape)
+    if _is_sparse(P):
+        rows, n_next = P.shape
+        if n_next and rows % n_next == 0:
+            votes.append((n_next, rows // n_next))
+    elif P.ndim == 3 and P.shape[0] == P.shape[2]:
+        votes.append(P.shape[:2])
+    if C.ndim in (2, 3):
+        votes.append(C.shape[-2:])
+    for shape in votes:
+        if votes.count(shape) >= 2:
+            return int(shape[0]), int(shape[1])
+    if R.ndim != 2:
+        raise ValueError(f"R must have shape (S, A), got shape {R.shape}")
+    return int(R.shape[0]), int(R.shape[1])
+
+
+def _maximal_end_components(transitions: sp.csr_matrix, n_actions: int) -> np.ndarray:
+    """Maximal end components of the MDP with ``transitions`` of shape ``(S * A, S)``.
+
+    The classic refinement: drop every action that can leave the strongly connected component of its
+    state (in the graph of the actions still allowed), until none can; the components that keep an
+    action are the maximal end components.
+    """
+    n_states = transitions.shape[1]
+    coo = transitions.tocoo()
+    positive = coo.data > 0
+    pair, target = coo.row[positive], coo.col[positive]
+    source = pair // n_actions
+    allowed = np.ones(n_states * n_actions, dtype=bool)
+    while True:
+        keep = allowed[pair]
+        graph = sp.csr_matrix((np.ones(int(keep.sum())), (source[keep], target[keep])), shape=(n_states, n_states))
+        _, labels = connected_components(graph, directed=True, connection="strong")
+        leaving = np.zeros_like(allowed)
+        leaving[pair[labels[target] != labels[source]]] = True
+        refined = allowed & ~leaving
+        if np.array_equal(refined, allowed):
+            break
+        allowed = refined
+    in_component = allowed.reshape(n_states, n_actions).any(axis=1)
+    components = np.full(n_states, -1, dtype=np.int64)
+    _, numbered = np.unique(labels[in_component], return_inverse=True)
+    components[in_component] = numbered
+    return components
+
+
 @dataclass(eq=False)
 class TabularCMDP:
     """A finite constrained MDP given as arrays.
@@ -97,47 +183,56 @@ class TabularCMDP:
     action_names: Sequence[str] | None = None
     constraint_names: Sequence[str] | None = None
     _csr: sp.csr_matrix | None = field(default=None, init=False, repr=False, compare=False)
+    _end_components: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        R = np.ascontiguousarray(self.R, dtype=np.float64)
-        if R.ndim != 2:
-            raise ValueError(f"R must have shape (S, A), got shape {R.shape}")
-        n_states, n_actions = R.shape
+        sparse = _is_sparse(self.P)
+        P = sp.csr_matrix(self.P, dtype=np.float64) if sparse else np.asarray(self.P, dtype=np.float64)
+        R = np.asarray(self.R, dtype=np.float64)
+        C = np.asarray(self.C, dtype=np.float64)
+        n_states, n_actions = _model_shape(P, R, C)
+        if R.shape != (n_states, n_actions):
+            raise ValueError(f"R must have shape (S, A) = ({n_states}, {n_actions}), got shape {R.shape}")
         if n_states < 1 or n_actions < 1:
             raise ValueError(f"R must have at least one state and one action, got shape {R.shape}")
-        self.R = R
+        _check_finite("R", R)
+        self.R = np.ascontiguousarray(R)
 
-        C = np.asarray(self.C, dtype=np.float64)
         if C.ndim == 2:
             C = C[None]
         if C.ndim != 3 or C.shape[1:] != (n_states, n_actions):
             raise ValueError(
                 f"C must have shape (m, S, A) = (m, {n_states}, {n_actions}) or (S, A), got shape {np.shape(self.C)}"
             )
+        _check_finite("C", C)
         self.C = np.ascontiguousarray(C)
 
-        if _is_sparse(self.P):
-            P = sp.csr_matrix(self.P, dtype=np.float64)
+        if sparse:
             if P.shape != (n_states * n_actions, n_states):
                 raise ValueError(
                     f"sparse P must have shape (S * A, S) = ({n_states * n_actions}, {n_states}), got {P.shape}"
                 )
             P.sum_duplicates()
+            finite = np.isfinite(P.data)
+            if not finite.all():
+                k = int(np.argmin(finite))
+                s, a = divmod(int(np.searchsorted(P.indptr, k, side="right")) - 1, n_actions)
+                raise ValueError(f"P must be finite, got P[{s}, {a}, {int(P.indices[k])}] = {P.data[k]!r}")
             if P.nnz and P.data.min() < 0:
                 raise ValueError("P has negative transition probabilities")
             row_sums = np.asarray(P.sum(axis=1)).ravel()
             self.P = P
             self._csr = P
         else:
-            P = np.ascontiguousarray(self.P, dtype=np.float64)
             if P.shape != (n_states, n_actions, n_states):
                 raise ValueError(
                     f"dense P must have shape (S, A, S) = ({n_states}, {n_actions}, {n_states}), got {P.shape}"
                 )
+            _check_finite("P", P)
             if P.min() < 0:
                 raise ValueError("P has negative transition probabilities")
             row_sums = P.sum(axis=2).ravel()
-            self.P = P
+            self.P = np.ascontiguousarray(P)
         bad = np.flatnonzero(np.abs(row_sums - 1.0) > ROW_SUM_ATOL)
         if bad.size:
             s, a = divmod(int(bad[0]), n_actions)
@@ -153,6 +248,7 @@ class TabularCMDP:
             mu0 = np.ascontiguousarray(self.initial_distribution, dtype=np.float64)
             if mu0.shape != (n_states,):
                 raise ValueError(f"initial_distribution must have shape ({n_states},), got {mu0.shape}")
+            _check_finite("initial_distribution", mu0)
             if mu0.min() < 0 or abs(mu0.sum() - 1.0) > ROW_SUM_ATOL:
                 raise ValueError("initial_distribution must be nonnegative and sum to 1")
         self.initial_distribution = mu0
@@ -184,6 +280,38 @@ class TabularCMDP:
     def is_sparse(self) -> bool:
         """Whether ``P`` is stored as a sparse ``(S * A, S)`` matrix."""
         return _is_sparse(self.P)
+
+    @property
+    def structure(self) -> str:
+        """How the states communicate, from the graph of all actions' transitions.
+
+        * ``"communicating"``: every state can reach every other under some policy;
+        * ``"weakly communicating"``: one closed set of states that communicate, and states that
+          every policy leaves for good (so the optimal long-run average does not depend on the
+          initial state);
+        * ``"multichain"``: several maximal end components (sets of states that a policy can keep
+          the process in forever while visiting each of them), so the optimum can depend on the
+          initial distribution.
+
+        :return: one of the three names
+        """
+        labels = self.end_components()
+        n_components = int(labels.max()) + 1
+        if n_components > 1:
+            return "multichain"
+        return "communicating" if labels.min() == 0 else "weakly communicating"
+
+    def end_components(self) -> np.ndarray:
+        """The maximal end components (de Alfaro 1997): the largest sets of states in which some policy
+        can keep the process forever while visiting every state of the set infinitely often. Every
+        policy's recurrent classes lie inside them.
+
+        :return: int array of shape ``(S,)``: the component of each state, numbered from 0, or -1 for a
+            state in no end component (transient under every policy)
+        """
+        if self._end_components is None:
+            self._end_components = _maximal_end_components(self.transition_matrix(), self.n_actions)
+        return self._end_components
 
     def transition_matrix(self) -> sp.csr_matrix:
         """The transitions as a sparse matrix.
@@ -231,14 +359,41 @@ class _FirstConstraint:
 class CMDPSolution(_FirstConstraint):
     """Optimal solution of a CMDP by the occupation-measure LP.
 
-    :param reward: optimal long-run average reward
+    The optimum is reached from the initial distribution by the stationary ``policy`` alone when
+    ``stationary`` is true (the common case). Otherwise it takes the two-phase policy given by
+    ``transient_policy``, ``switch_probability`` and ``policy``: start in the first phase, which acts
+    by ``transient_policy``; in each state ``s`` reached in the first phase (the initial state
+    included), switch with probability ``switch_probability[s]`` to the second phase, which acts by
+    ``policy`` from then on. Some models need it, because no stationary policy reaches their optimum.
+    E.g. two states; staying earns reward 1 at cost 1 in the first and 0 at cost 0 in the second; moving
+    to the other state earns 0 at cost 1; the limit is 1/2 and the process starts in the first state.
+    Staying in the first state for ever, or moving to the second for good, each with probability 1/2,
+    earns 1/2 at cost 1/2. A stationary policy either stays in the first state for ever (cost 1) or
+    moves with positive probability, and then its cost exceeds its reward: at the limit it earns less
+    than 1/2. Either way the figures below are checked by an exact evaluation of the policy
+    (:func:`policy_long_run_average`) before the solution is returned.
+
+    :param reward: optimal long-run average reward from the initial distribution
     :param costs: long-run average cost of each constraint under the optimal policy, shape ``(m,)``
-    :param policy: optimal stationary policy ``pi(a | s)``, shape ``(S, A)``; uniform in states
-        with zero occupation
+    :param policy: the optimal stationary policy ``pi(a | s)``, shape ``(S, A)``, when ``stationary``
+        (else the second phase's policy): ``q(s, a) / sum_b q(s, b)`` in states of positive
+        occupation; in the others, actions that bring the process to the optimum's recurrent classes
+        in the optimum's proportions, or uniform where that does not matter
     :param occupancy: optimal occupation measure ``q(s, a)``, shape ``(S, A)``, sums to one
     :param duals: Lagrange multipliers of the cost rows, nonnegative, shape ``(m,)``: the increase
         of the optimal reward per unit increase of each cost limit (zero when unconstrained)
     :param status: solver status message
+    :param stationary: whether ``policy`` alone reaches ``reward`` and ``costs`` from the initial
+        distribution
+    :param policy_reward: the exact long-run average reward of ``policy`` alone from the initial
+        distribution (``reward`` when ``stationary``)
+    :param policy_costs: the exact long-run average costs of ``policy`` alone, shape ``(m,)``
+    :param transient_policy: the first phase's policy, shape ``(S, A)``; ``None`` when ``stationary``
+    :param switch_probability: the probability of switching to the second phase in each state,
+        shape ``(S,)``; ``None`` when ``stationary``
+    :param structure: the model's :attr:`TabularCMDP.structure`. For a ``"multichain"`` model the LP is
+        the multichain one (with the transient variables ``y``; Hordijk and Kallenberg 1984), whose
+        optimum is the best reachable from the initial distribution.
     """
 
     reward: float
@@ -247,20 +402,33 @@ class CMDPSolution(_FirstConstraint):
     occupancy: np.ndarray
     duals: np.ndarray
     status: str
+    stationary: bool = True
+    policy_reward: float = math.nan
+    policy_costs: np.ndarray | None = None
+    transient_policy: np.ndarray | None = None
+    switch_probability: np.ndarray | None = None
+    structure: str | None = None
 
 
 @dataclass(eq=False)
 class TeamSolution(_FirstConstraint):
     """Optimal solution of independent agents that share team cost limits.
 
+    Each agent's policy is built and checked as in :class:`CMDPSolution`.
+
     :param reward: optimal team long-run average reward (sum over agents)
     :param costs: team long-run average cost of each constraint (sum over agents), shape ``(m,)``
     :param agent_rewards: each agent's long-run average reward, shape ``(N,)``
     :param agent_costs: each agent's long-run average costs, shape ``(N, m)``
-    :param policies: each agent's optimal policy, shape ``(S_i, A_i)``
+    :param policies: each agent's optimal policy, shape ``(S_i, A_i)`` (the second phase's where the
+        agent needs a two-phase policy)
     :param occupancies: each agent's occupation measure, shape ``(S_i, A_i)``
     :param duals: Lagrange multipliers of the team cost rows, shape ``(m,)``
     :param status: solver status message
+    :param stationary: whether every agent's ``policies[i]`` alone reaches its figures
+    :param transient_policies: each agent's first-phase policy, ``None`` for an agent whose policy is
+        stationary (see :class:`CMDPSolution`)
+    :param switch_probabilities: each agent's switch probabilities, ``None`` where stationary
     """
 
     reward: float
@@ -271,6 +439,14 @@ class TeamSolution(_FirstConstraint):
     occupancies: list[np.ndarray]
     duals: np.ndarray
     status: str
+    stationary: bool = True
+    transient_policies: list[np.ndarray | None] = field(default_factory=list)
+    switch_probabilities: list[np.ndarray | None] = field(default_factory=list)
+
+
+class NonStationaryOptimumWarning(UserWarning):
+    """No stationary policy of the form the oracle builds reaches the optimum: the solution's
+    ``policy`` is the second phase of a two-phase policy (see :class:`CMDPSolution`)."""
 
 
 def _limits(cost_limit: float | Sequence[float] | None, n_constraints: int) -> np.ndarray | None:
@@ -284,13 +460,28 @@ def _limits(cost_limit: float | Sequence[float] | None, n_constraints: int) -> n
     return limits
 
 
-def _flow_rows(model: TabularCMDP) -> sp.csr_matrix:
-    """Flow balance and normalization rows, shape ``(S + 1, S * A)``."""
+def _occupancy_rows(model: TabularCMDP) -> tuple[sp.csr_matrix, np.ndarray]:
+    """Equality rows ``(A_eq, b_eq)`` of the occupation-measure LP of one model.
+
+    Unless the model is multichain the variables are ``q`` (``S * A``) and the rows are the flow
+    balance and the normalization. For a multichain model they are ``(x, y)`` (``2 * S * A``):
+    ``sum_a x(j, a) = sum_{s,a} P(j | s, a) x(s, a)`` and
+    ``sum_a x(j, a) + sum_a y(j, a) - sum_{s,a} P(j | s, a) y(s, a) = mu0(j)``, which make ``x`` the
+    long-run frequencies reachable from the initial distribution ``mu0`` (and sum ``x`` to one).
+    """
     n_states, n_actions = model.n_states, model.n_actions
     outflow = sp.kron(sp.identity(n_states, format="csr"), np.ones((1, n_actions)), format="csr")
-    balance = outflow - model.transition_matrix().T.tocsr()
-    normalization = sp.csr_matrix(np.ones((1, n_states * n_actions)))
-    return sp.vstack([balance, normalization], format="csr")
+    balance = (outflow - model.transition_matrix().T).tocsr()
+    if model.structure != "multichain":
+        normalization = sp.csr_matrix(np.ones((1, n_states * n_actions)))
+        return sp.vstack([balance, normalization], format="csr"), np.r_[np.zeros(n_states), 1.0]
+    rows = sp.bmat([[balance, None], [outflow, balance]], format="csr")
+    return rows, np.r_[np.zeros(n_states), model.initial_distribution]
+
+
+def _padded(matrix: np.ndarray, n_columns: int) -> np.ndarray:
+    """``matrix`` (rows over the ``q`` or ``x`` variables) with zero columns for the ``y`` variables."""
+    return np.hstack([matrix, np.zeros((matrix.shape[0], n_columns - matrix.shape[1]))])
 
 
 def _policy_from_occupancy(occupancy: np.ndarray, atol: float = 1e-12) -> np.ndarray:
@@ -321,6 +512,153 @@ def _solve_lp(
     )
 
 
+#: :func:`policy_long_run_average` evaluates chains of up to this many states by sparse linear algebra
+#: (``method="auto"``), larger ones by power iteration.
+DIRECT_MAX_STATES = 2_000
+#: Power-iteration steps that ``method="auto"`` tries on a larger chain before it solves it directly.
+AUTO_POWER_STEPS = 20_000
+#: The exact evaluation of a policy the oracle returns must agree with the figures it reports to within
+#: this, times the largest absolute reward or cost of the model (or it is not returned).
+POLICY_CHECK_ATOL = 1e-7
+#: Occupation below this is read as zero when a policy is built from an LP solution.
+_SUPPORT_ATOL = 1e-12
+
+
+@dataclass
+class _BuiltPolicy:
+    """A policy that reaches an occupation measure, with the exact figures of ``policy`` alone."""
+
+    policy: np.ndarray
+    stationary: bool
+    policy_reward: float
+    policy_costs: np.ndarray
+    transient_policy: np.ndarray | None = None
+    switch_probability: np.ndarray | None = None
+
+
+def _agrees(model: TabularCMDP, figures: tuple[float, np.ndarray], reward: float, costs: np.ndarray) -> bool:
+    tol = POLICY_CHECK_ATOL * max(1.0, float(np.abs(model.R).max()), float(np.abs(model.C).max()))
+    return abs(figures[0] - reward) <= tol and bool(np.all(np.abs(figures[1] - costs) <= tol))
+
+
+def _rows_normalized(weights: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """Each row of ``weights`` divided by its sum; the row of ``fallback`` where that sum is zero."""
+    mass = weights.sum(axis=1, keepdims=True)
+    return np.where(mass > 0, weights / np.where(mass > 0, mass, 1.0), fallback)
+
+
+def _policy_for_occupancy(
+    model: TabularCMDP, occupancy: np.ndarray, transient: np.ndarray | None, lp_options: dict | None
+) -> _BuiltPolicy:
+    """A policy whose long-run frequencies from the initial distribution are ``occupancy``.
+
+    In turn: the policy ``q(s, a) / q(s)`` (uniform where ``q(s) = 0``); the same with steering
+    actions in the unoccupied states (:func:`_steering_policy`); the two-phase policy of the transient
+    measure ``transient`` (the multichain LP's ``y``, or one found by :func:`_transient_measure`). The
+    first that an exact evaluation confirms is returned.
+
+    :raises RuntimeError: if none is confirmed (which the theory rules out)
+    """
+    reward = float(occupancy.ravel() @ model.R.ravel())
+    costs = model.C.reshape(model.n_constraints, -1) @ occupancy.ravel()
+    x = np.where(occupancy > _SUPPORT_ATOL, occupancy, 0.0)
+    recurrent = _policy_from_occupancy(x)
+    own = policy_long_run_average(model, recurrent)
+    if _agrees(model, own, reward, costs):
+        return _BuiltPolicy(recurrent, True, own[0], own[1])
+    steered = _steering_policy(model, x, recurrent, lp_options)
+    if steered is not None:
+        figures = policy_long_run_average(model, steered)
+        if _agrees(model, figures, reward, costs):
+            return _BuiltPolicy(steered, True, figures[0], figures[1])
+    y = _transient_measure(model, x, lp_options) if transient is None else np.maximum(transient, 0.0)
+    stay, move = x.sum(axis=1), y.sum(axis=1)
+    visited = stay + move > 0
+    switch = np.where(visited, stay / np.where(visited, stay + move, 1.0), 1.0)
+    first_phase = _rows_normalized(y, recurrent)
+    figures = policy_long_run_average(model, recurrent, transient_policy=first_phase, switch_probability=switch)
+    if not _agrees(model, figures, reward, costs):
+        raise RuntimeError(
+            f"the policy built from the LP's solution does not reach its figures (reward {reward!r}, costs "
+            f"{costs.tolist()}; the policy's: {figures[0]!r}, {figures[1].tolist()}); please report this model"
+        )
+    warnings.warn(
+        f"no stationary policy of the form q(s, a) / q(s) reaches the optimum ({reward:.6g}) from the initial "
+        f"distribution (the stationary policy alone reaches {own[0]:.6g} at costs {np.round(own[1], 6).tolist()}): "
+        "the optimum is reached by the solution's two-phase policy (transient_policy, switch_probability, policy)",
+        NonStationaryOptimumWarning,
+        stacklevel=3,
+    )
+    return _BuiltPolicy(recurrent, False, own[0], own[1], first_phase, switch)
+
+
+def _policy_chain(model: TabularCMDP, pi: np.ndarray) -> sp.csr_matrix:
+    """The Markov chain of the policy ``pi`` (probabilities, shape ``(S, A)``): sparse ``(S, S)``."""
+    n_states, n_actions = model.n_states, model.n_actions
+    rows = np.repeat(np.arange(n_states), n_actions)
+    weights = sp.csr_matrix((pi.ravel(), (rows, np.arange(n_states * n_actions))), shape=(n_states, rows.size))
+    chain = (weights @ model.transition_matrix()).tocsr()
+    chain.eliminate_zeros()  # the graph algorithms read every stored entry as an edge
+    return chain
+
+
+def _steering_policy(
+    model: TabularCMDP, x: np.ndarray, recurrent: np.ndarray, lp_options: dict | None
+) -> np.ndarray | None:
+    """``recurrent`` in the occupied states and, in the others, actions that take the process from the
+    initial distribution into each recurrent class of ``recurrent`` with the class's share of ``x``.
+
+    The shares are flows of a transient LP over the unoccupied states (minimum expected time, so
+    that no mass circulates among them); ``None`` if there is no such policy (e.g. the initial state
+    lies in a class that holds more than its share).
+    """
+    n_actions = model.n_actions
+    mass = x.sum(axis=1)
+    occupied = mass > 0
+    free = np.flatnonzero(~occupied)
+    if free.size == 0:
+        return None
+    chain = _policy_chain(model, recurrent)[occupied][:, occupied].tocoo()
+    n_classes, labels = connected_components(chain, directed=True, connection="strong")
+    closed = np.abs(np.asarray(chain.sum(axis=1)).ravel() - 1.0).max() <= ROW_SUM_ATOL
+    if not closed or np.any(labels[chain.row] != labels[chain.col]):
+        return None  # x is not a union of recurrent classes of its policy (not an exact LP solution)
+    mu0 = model.initial_distribution
+    need = np.bincount(labels, mass[occupied], n_classes) - np.bincount(labels, mu0[occupied], n_classes)
+    if need.min() < -ROW_SUM_ATOL:
+        return None
+    rows = (free[:, None] * n_actions + np.arange(n_actions)).ravel()
+    from_free = model.transition_matrix()[rows]
+    membership = sp.csr_matrix((np.ones(labels.size), (np.arange(labels.size), labels)), shape=(labels.size, n_classes))
+    outflow = sp.kron(sp.identity(free.size, format="csr"), np.ones((1, n_actions)), format="csr")
+    # the class rows sum to the free rows' total outflow: the last one is implied
+    a_eq = sp.vstack([outflow - from_free[:, free].T, (from_free[:, occupied] @ membership).T[:-1]], format="csr")
+    b_eq = np.r_[mu0[free], need[:-1]]
+    res = _solve_lp(np.ones(rows.size), None, None, a_eq, b_eq, lp_options)
+    if res.status != 0:
+        return None
+    steered = recurrent.copy()
+    steered[free] = _rows_normalized(np.maximum(res.x, 0.0).reshape(free.size, n_actions), recurrent[free])
+    return steered
+
+
+def _transient_measure(model: TabularCMDP, x: np.ndarray, lp_options: dict | None) -> np.ndarray:
+    """The expected visits ``y(s, a) >= 0`` before the switch to the second phase that deliver the
+    initial distribution to the state distribution of ``x``: ``sum_a y(j, a) - sum_{s,a} P(j | s, a)
+    y(s, a) = mu0(j) - sum_a x(j, a)``, of minimum total (feasible unless the model is multichain)."""
+    n_states, n_actions = model.n_states, model.n_actions
+    outflow = sp.kron(sp.identity(n_states, format="csr"), np.ones((1, n_actions)), format="csr")
+    balance = (outflow - model.transition_matrix().T).tocsr()
+    res = _solve_lp(
+        np.ones(n_states * n_actions), None, None, balance, model.initial_distribution - x.sum(axis=1), lp_options
+    )
+    if res.status != 0:
+        raise RuntimeError(
+            f"no transient flow reaches the LP's occupation measure from the initial state: {res.message}"
+        )
+    return np.maximum(res.x, 0.0).reshape(n_states, n_actions)
+
+
 def _min_costs_stacked(costs: np.ndarray, a_eq: sp.csr_matrix, b_eq: np.ndarray, options: dict | None) -> np.ndarray:
     """Minimum achievable value of each cost row, ``costs`` with shape ``(m, n_variables)``."""
     minima = np.empty(costs.shape[0])
@@ -333,10 +671,16 @@ def _min_costs_stacked(costs: np.ndarray, a_eq: sp.csr_matrix, b_eq: np.ndarray,
 
 
 def _infeasible_message(min_costs: np.ndarray, limits: np.ndarray, what: str = "cost") -> str:
+    alone = min_costs <= limits + 1e-9
     parts = []
     for k, (minimum, limit) in enumerate(zip(min_costs, limits, strict=True)):
-        status = "infeasible" if minimum > limit + 1e-9 else "feasible alone"
+        status = "feasible alone" if alone[k] else "infeasible"
         parts.append(f"constraint {k}: limit {limit:.6g}, minimum achievable {what} {minimum:.6g} ({status})")
+    if alone.all():
+        return (
+            "no policy meets the cost limits together: they are jointly infeasible; " + "; ".join(parts) + ". Each "
+            "limit can be met on its own but not all at once: raise one or more of them."
+        )
     return (
         "no policy meets the cost limit; " + "; ".join(parts) + ". Raise cost_limit to at least the "
         f"minimum achievable long-run average {what}."
@@ -348,7 +692,14 @@ def solve_cmdp(
     cost_limit: float | Sequence[float] | None,
     lp_options: dict | None = None,
 ) -> CMDPSolution:
-    """Exact optimum of a CMDP by the occupation-measure LP (SPEC section 4).
+    """Exact optimum of a CMDP from its initial distribution by the occupation-measure LP (SPEC section 4).
+
+    For a communicating or weakly communicating model (see :attr:`TabularCMDP.structure`) this is the
+    LP of the module docstring; for a multichain model, the multichain LP with the transient
+    variables ``y`` (:func:`_occupancy_rows`), whose optimum is the best reachable from the initial
+    distribution. The optimal policy is built from the LP's solution and checked by its exact
+    evaluation; where no stationary policy reaches the optimum the solution describes a two-phase
+    policy that does, and a :class:`NonStationaryOptimumWarning` says so (see :class:`CMDPSolution`).
 
     :param model: the CMDP
     :param cost_limit: limit on the long-run average per-step cost, one per constraint (a float for
@@ -361,33 +712,41 @@ def solve_cmdp(
         achievable cost
     """
     n_states, n_actions, n_constraints = model.n_states, model.n_actions, model.n_constraints
+    n_pairs = n_states * n_actions
     limits = _limits(cost_limit, n_constraints)
-    a_eq = _flow_rows(model)
-    b_eq = np.zeros(n_states + 1)
-    b_eq[-1] = 1.0
-    costs = model.C.reshape(n_constraints, n_states * n_actions)
+    a_eq, b_eq = _occupancy_rows(model)
+    costs = _padded(model.C.reshape(n_constraints, n_pairs), a_eq.shape[1])
     a_ub = None if limits is None else sp.csr_matrix(costs)
-    res = _solve_lp(-model.R.ravel(), a_ub, limits, a_eq, b_eq, lp_options)
+    res = _solve_lp(_padded(-model.R.reshape(1, n_pairs), a_eq.shape[1])[0], a_ub, limits, a_eq, b_eq, lp_options)
     if res.status == 2:
         assert limits is not None
         min_costs = _min_costs_stacked(costs, a_eq, b_eq, lp_options)
         raise InfeasibleCostLimitError(_infeasible_message(min_costs, limits), min_costs)
     if res.status != 0:
         raise RuntimeError(f"the occupation-measure LP failed (status {res.status}): {res.message}")
-    occupancy = np.maximum(res.x, 0.0).reshape(n_states, n_actions)
+    solution = np.maximum(res.x, 0.0)
+    occupancy = solution[:n_pairs].reshape(n_states, n_actions)
     occupancy /= occupancy.sum()
+    transient = solution[n_pairs:].reshape(n_states, n_actions) if solution.size > n_pairs else None
     if limits is None:
         duals = np.zeros(n_constraints)
     else:
         # HiGHS reports d(objective)/d(b_ub) of the minimization of -reward: <= 0 for <= rows.
         duals = np.maximum(-np.asarray(res.ineqlin.marginals, dtype=np.float64), 0.0)
+    built = _policy_for_occupancy(model, occupancy, transient, lp_options)
     return CMDPSolution(
         reward=float(occupancy.ravel() @ model.R.ravel()),
-        costs=costs @ occupancy.ravel(),
-        policy=_policy_from_occupancy(occupancy),
+        costs=model.C.reshape(n_constraints, n_pairs) @ occupancy.ravel(),
+        policy=built.policy,
         occupancy=occupancy,
         duals=duals,
         status=str(res.message),
+        stationary=built.stationary,
+        policy_reward=built.policy_reward,
+        policy_costs=built.policy_costs,
+        transient_policy=built.transient_policy,
+        switch_probability=built.switch_probability,
+        structure=model.structure,
     )
 
 
@@ -401,7 +760,9 @@ def solve_team_cmdp(
     Without interaction the agents are independent CMDPs; reward and cost are separable, so the
     team problem (maximize the summed reward subject to summed cost <= limit) is one LP over the
     agents' stacked occupation measures: each agent keeps its own flow-balance rows and
-    normalization, and one shared row per constraint sums every agent's cost.
+    normalization (the multichain rows for a multichain agent model, as in :func:`solve_cmdp`), and
+    one shared row per constraint sums every agent's cost. Each agent's policy is checked by its
+    exact evaluation.
 
     :param models: one CMDP per agent (sizes may differ; every model has the same ``m``)
     :param team_cost_limit: limit on the team's summed long-run average cost, one per constraint;
@@ -417,12 +778,15 @@ def solve_team_cmdp(
     if any(m.n_constraints != n_constraints for m in models):
         raise ValueError("every agent model must have the same number of constraints")
     limits = _limits(team_cost_limit, n_constraints)
-    sizes = [m.n_states * m.n_actions for m in models]
+    blocks = [_occupancy_rows(m) for m in models]
+    sizes = [rows.shape[1] for rows, _ in blocks]
     offsets = np.concatenate([[0], np.cumsum(sizes)])
-    a_eq = sp.block_diag([_flow_rows(m) for m in models], format="csr")
-    b_eq = np.concatenate([np.r_[np.zeros(m.n_states), 1.0] for m in models])
-    costs = np.concatenate([m.C.reshape(n_constraints, -1) for m in models], axis=1)
-    rewards = np.concatenate([m.R.ravel() for m in models])
+    a_eq = sp.block_diag([rows for rows, _ in blocks], format="csr")
+    b_eq = np.concatenate([rhs for _, rhs in blocks])
+    costs = np.concatenate(
+        [_padded(m.C.reshape(n_constraints, -1), size) for m, size in zip(models, sizes, strict=True)], axis=1
+    )
+    rewards = np.concatenate([_padded(m.R.reshape(1, -1), size)[0] for m, size in zip(models, sizes, strict=True)])
     a_ub = None if limits is None else sp.csr_matrix(costs)
     res = _solve_lp(-rewards, a_ub, limits, a_eq, b_eq, lp_options)
     if res.status == 2:
@@ -431,15 +795,18 @@ def solve_team_cmdp(
         raise InfeasibleCostLimitError(_infeasible_message(min_costs, limits, "team cost"), min_costs)
     if res.status != 0:
         raise RuntimeError(f"the team occupation-measure LP failed (status {res.status}): {res.message}")
-    x = np.maximum(res.x, 0.0)
-    occupancies, policies = [], []
+    solution = np.maximum(res.x, 0.0)
+    occupancies, built = [], []
     agent_rewards = np.empty(len(models))
     agent_costs = np.empty((len(models), n_constraints))
     for i, m in enumerate(models):
-        q = x[offsets[i] : offsets[i + 1]].reshape(m.n_states, m.n_actions)
+        block = solution[offsets[i] : offsets[i + 1]]
+        n_pairs = m.n_states * m.n_actions
+        q = block[:n_pairs].reshape(m.n_states, m.n_actions)
         q = q / q.sum()
+        transient = block[n_pairs:].reshape(m.n_states, m.n_actions) if block.size > n_pairs else None
         occupancies.append(q)
-        policies.append(_policy_from_occupancy(q))
+        built.append(_policy_for_occupancy(m, q, transient, lp_options))
         agent_rewards[i] = q.ravel() @ m.R.ravel()
         agent_costs[i] = m.C.reshape(n_constraints, -1) @ q.ravel()
     if limits is None:
@@ -451,10 +818,13 @@ def solve_team_cmdp(
         costs=agent_costs.sum(axis=0),
         agent_rewards=agent_rewards,
         agent_costs=agent_costs,
-        policies=policies,
+        policies=[b.policy for b in built],
         occupancies=occupancies,
         duals=duals,
         status=str(res.message),
+        stationary=all(b.stationary for b in built),
+        transient_policies=[b.transient_policy for b in built],
+        switch_probabilities=[b.switch_probability for b in built],
     )
 
 
@@ -570,52 +940,210 @@ def policy_long_run_average(
     tol: float = 1e-13,
     max_iterations: int = 1_000_000,
     aperiodicity: float = 0.5,
+    transient_policy: np.ndarray | None = None,
+    switch_probability: np.ndarray | None = None,
+    method: str = "auto",
 ) -> tuple[float, np.ndarray]:
     """Exact long-run average reward and costs of a stationary policy from the initial distribution.
 
-    The limiting state distribution is found by power iteration on the aperiodicity transform of
-    the policy's chain, started from ``model.initial_distribution``.
+    The limiting (Cesaro) state distribution of the policy's chain started from
+    ``model.initial_distribution``. ``method="direct"`` computes it by sparse linear algebra: the
+    recurrent classes (closed strongly connected components), the stationary distribution of each, and
+    the probability of reaching each from the initial distribution; exact up to rounding, on any
+    chain (several classes, periodic, slowly mixing), but the sparse factorizations grow fast with
+    the size of chains such as the joint grid worlds. ``method="power"`` uses power iteration on the
+    aperiodicity transform of the chain (``tol``, ``max_iterations``, ``aperiodicity``): fast on
+    large chains that mix well, but it stops early on slowly mixing ones (it warns if it runs out of
+    ``max_iterations``). ``"auto"`` takes ``"direct"`` up to :data:`DIRECT_MAX_STATES` states; on larger
+    chains it tries :data:`AUTO_POWER_STEPS` power-iteration steps and solves directly if they do not
+    converge. With ``transient_policy`` and ``switch_probability`` it evaluates the two-phase policy
+    of :class:`CMDPSolution` instead (on the chain over (phase, state)).
 
     :param model: the CMDP
     :param policy: deterministic actions, shape ``(S,)``, or probabilities ``pi(a | s)``, shape ``(S, A)``
-    :param tol: stop when the L1 change of the state distribution is below ``tol``
-    :param max_iterations: maximum number of power-iteration steps
-    :param aperiodicity: ``theta`` in ``(0, 1]`` of ``(1 - theta) I + theta P_pi``
+        (the second phase's policy when ``transient_policy`` is given)
+    :param tol: ``method="power"``: stop when the L1 change of the state distribution is below ``tol``
+    :param max_iterations: ``method="power"``: maximum number of power-iteration steps
+    :param aperiodicity: ``method="power"``: ``theta`` in ``(0, 1]`` of ``(1 - theta) I + theta P_pi``
+    :param transient_policy: the first phase's policy, actions ``(S,)`` or probabilities ``(S, A)``
+    :param switch_probability: the probability of switching to the second phase in each state
+        reached in the first phase, shape ``(S,)``
+    :param method: ``"auto"``, ``"direct"`` or ``"power"``
     :return: ``(reward, costs)`` with ``costs`` of shape ``(m,)``
     """
-    pi = _policy_matrix(model, policy)
-    n_states, n_actions = model.n_states, model.n_actions
-    rows = np.repeat(np.arange(n_states), n_actions)
-    weights = sp.csr_matrix((pi.ravel(), (rows, np.arange(n_states * n_actions))))
-    p_pi = (weights @ model.transition_matrix()).tocsr()
-    p_pi_t = p_pi.T.tocsr()
-    mu = model.initial_distribution.copy()
-    for _ in range(max_iterations):
-        new = (1.0 - aperiodicity) * mu + aperiodicity * (p_pi_t @ mu)
-        change = np.abs(new - mu).sum()
-        mu = new
-        if change < tol:
-            break
+    if (transient_policy is None) != (switch_probability is None):
+        raise ValueError("give both transient_policy and switch_probability, or neither")
+    if transient_policy is not None:
+        model, pi = _two_phase_model(model, policy, transient_policy, switch_probability)
+    else:
+        pi = _policy_matrix(model, policy)
+    if method not in ("auto", "direct", "power"):
+        raise ValueError(f"method must be 'auto', 'direct' or 'power', got {method!r}")
+    chain = _policy_chain(model, pi)
+    mu = None
+    if method == "power" or (method == "auto" and model.n_states > DIRECT_MAX_STATES):
+        steps = max_iterations if method == "power" else min(max_iterations, AUTO_POWER_STEPS)
+        mu, change = _power_iteration(chain, model.initial_distribution, tol, steps, aperiodicity)
+        if change >= tol:
+            if method == "power":
+                warnings.warn(
+                    f"policy_long_run_average: the power iteration did not converge in {steps} steps (L1 change "
+                    f"{change:.3g} > tol {tol:.3g}); the figures may be off. method='direct' is exact.",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+            else:
+                mu = None  # a slowly mixing chain: solve it exactly
+    if mu is None:
+        mu = _limiting_distribution(chain, model.initial_distribution)
     occupancy = mu[:, None] * pi
     reward = float(occupancy.ravel() @ model.R.ravel())
     costs = model.C.reshape(model.n_constraints, -1) @ occupancy.ravel()
     return reward, costs
 
 
+def _power_iteration(
+    chain: sp.csr_matrix, initial: np.ndarray, tol: float, steps: int, aperiodicity: float
+) -> tuple[np.ndarray, float]:
+    """The state distribution after power iteration on ``(1 - theta) I + theta P`` and the last L1 change."""
+    p_t = chain.T.tocsr()
+    mu, change = initial.copy(), math.inf
+    for _ in range(steps):
+        new = (1.0 - aperiodicity) * mu + aperiodicity * (p_t @ mu)
+        change = float(np.abs(new - mu).sum())
+        mu = new
+        if change < tol:
+            break
+    return mu, change
+
+
+def _limiting_distribution(chain: sp.csr_matrix, initial: np.ndarray) -> np.ndarray:
+    """``lim (1/T) sum_t initial P^t`` for a stochastic ``chain`` (sparse ``(S, S)``), by linear algebra.
+
+    The recurrent classes are the closed strongly connected components. The transient states'
+    expected visits ``v = initial_T (I - Q)^-1`` give the mass that enters each class; it spreads
+    over the class as the class's stationary distribution (in proportion to the expected visits
+    between two returns to one of its states).
+    """
+    n_states = chain.shape[0]
+    n_components, labels = connected_components(chain, directed=True, connection="strong")
+    coo = chain.tocoo()
+    leaves = labels[coo.row] != labels[coo.col]
+    closed = np.ones(n_components, dtype=bool)
+    closed[labels[coo.row[leaves]]] = False
+    recurrent = closed[labels]
+    transient = np.flatnonzero(~recurrent)
+    arrivals = np.where(recurrent, initial, 0.0)
+    if transient.size and initial[transient].any():
+        q = chain[transient][:, transient]
+        visits = spsolve((sp.identity(transient.size, format="csc") - q).T.tocsc(), initial[transient])
+        arrivals += np.atleast_1d(visits) @ chain[transient]
+        arrivals[transient] = 0.0
+    limit = np.zeros(n_states)
+    for component in np.flatnonzero(closed):
+        members = np.flatnonzero(labels == component)
+        mass = arrivals[members].sum()
+        if mass <= 0.0:
+            continue
+        if members.size == 1:
+            limit[members] = mass
+            continue
+        # relative to the first member r: pi_rest = P[r, rest] (I - P[rest, rest])^-1, the expected visits
+        # to the other members between two visits to r (a sparse system, unlike replacing a row by ones)
+        block = chain[members][:, members]
+        others = block[1:, 1:]
+        visits = spsolve((sp.identity(members.size - 1, format="csc") - others).T.tocsc(), block[0, 1:].toarray()[0])
+        stationary = np.r_[1.0, np.maximum(np.atleast_1d(visits), 0.0)]
+        limit[members] = mass * stationary / stationary.sum()
+    residual = np.abs(chain.T @ limit - limit).sum() + abs(limit.sum() - initial.sum())
+    if not residual <= 1e-9:
+        warnings.warn(
+            f"policy_long_run_average: the chain is too ill-conditioned for an exact solve (residual {residual:.3g}; "
+            "transition probabilities near zero?); the figures may be off",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+    return limit
+
+
+def _two_phase_model(
+    model: TabularCMDP, policy: np.ndarray, transient_policy: np.ndarray, switch_probability: np.ndarray
+) -> tuple[TabularCMDP, np.ndarray]:
+    """The two-phase policy as a stationary policy of a model over (phase, state) and (action, switch).
+
+    States ``s`` (first phase) and ``S + s`` (second phase); actions ``a`` (stay in the phase) and
+    ``A + a`` (act, and be in the second phase from the next state on).
+    """
+    n_states, n_actions = model.n_states, model.n_actions
+    second, first = _policy_matrix(model, policy), _policy_matrix(model, transient_policy)
+    switch = np.asarray(switch_probability, dtype=np.float64)
+    if switch.shape != (n_states,) or not np.all((switch >= 0) & (switch <= 1)):
+        raise ValueError(f"switch_probability must be probabilities of shape ({n_states},), got {switch!r}")
+    coo = model.transition_matrix().tocoo()
+    state, action = np.divmod(coo.row, n_actions)
+    width = 2 * n_actions
+    rows = np.concatenate(
+        [
+            state * width + action,
+            state * width + n_actions + action,
+            (n_states + state) * width + action,
+            (n_states + state) * width + n_actions + action,
+        ]
+    )
+    cols = np.concatenate([coo.col, n_states + coo.col, n_states + coo.col, n_states + coo.col])
+    transitions = sp.csr_matrix((np.tile(coo.data, 4), (rows, cols)), shape=(2 * n_states * width, 2 * n_states))
+    two_phase = TabularCMDP(
+        transitions,
+        np.tile(model.R, (2, 2)),
+        np.tile(model.C, (1, 2, 2)),
+        initial_distribution=np.r_[model.initial_distribution, np.zeros(n_states)],
+    )
+    pi = np.zeros((2 * n_states, width))
+    pi[:n_states, :n_actions] = (1.0 - switch)[:, None] * first
+    pi[:n_states, n_actions:] = switch[:, None] * second
+    pi[n_states:, :n_actions] = second
+    return two_phase, pi
+
+
+#: Slack allowed when a policy's exactly evaluated cost is compared with the limit.
+FEASIBILITY_ATOL = 1e-9
+#: The smallest probability with which :meth:`_DualSearch.randomize` mixes two actions.
+_MIN_MIXING = 1e-6
+
+
 @dataclass(eq=False)
 class LagrangianSolution:
     """Result of :func:`solve_cmdp_lagrangian`.
 
-    :param bound: ``min_lambda D(lambda)``: an upper bound on the constrained optimum, equal to it
-        up to the tolerances (strong duality holds for CMDPs)
+    The constrained optimum lies in ``[lower_bound, bound]``; ``gap`` is the width.
+
+    :param bound: an upper bound on the constrained optimum: ``D(lambda)`` bounded above by the value
+        iteration's gain bound, at the best multiplier evaluated. Equal to the optimum up to ``gap``
+        (strong duality holds for CMDPs).
     :param multiplier: the minimizing ``lambda`` (the optimal Lagrange multiplier)
-    :param gain: optimal gain of ``r - lambda c`` at ``multiplier``
-    :param feasible_policy: a deterministic policy greedy for a ``lambda`` just above the
-        multiplier, shape ``(S,)``; it meets the limit (with a ``lambdas`` grid: if the grid extends
-        beyond the multiplier)
+    :param gain: the upper bound on the optimal gain of ``r - lambda c`` at ``multiplier``
+    :param feasible_policy: a deterministic policy that meets the limit, shape ``(S,)``: the best
+        (highest reward) of the policies evaluated (greedy policies and their state-by-state
+        combinations), each evaluated exactly from the initial distribution
     :param feasible_reward: its long-run average reward (a lower bound on the optimum)
-    :param feasible_cost: its long-run average cost
-    :param evaluations: number of ``D(lambda)`` evaluations
+    :param feasible_cost: its long-run average cost, at most the limit (plus :data:`FEASIBILITY_ATOL`)
+    :param evaluations: number of ``D(lambda)`` evaluations (value iterations)
+    :param lower_bound: the reward of the best mixture of the evaluated policies that meets the limit:
+        draw ``mixture_policies[i]`` with probability ``mixture_weights[i]`` at the start and follow it
+        (a lower bound on the optimum that a policy reaches; at least ``feasible_reward``)
+    :param converged: whether ``gap <= gap_tol`` was certified (``False`` after ``time_limit``, or when a
+        value iteration ran out of ``max_iterations``; then the bounds are still valid)
+    :param mixture_policies: the deterministic policies of the mixture, each of shape ``(S,)``
+    :param mixture_weights: their probabilities, shape ``(len(mixture_policies),)``
+    :param randomized_policy: a stationary policy ``pi(a | s)``, shape ``(S, A)``, that meets the limit:
+        the mixture's two policies combined state by state, randomizing in one state (see
+        :meth:`_DualSearch.randomize`); often within rounding of the optimum. ``None`` when it would
+        earn no more than ``feasible_policy`` (e.g. when the mixture is a single policy, or when the
+        optimum mixes recurrent classes that no stationary policy can mix; see :class:`CMDPSolution`)
+    :param randomized_reward: its exact long-run average reward (nan without it)
+    :param randomized_cost: its exact long-run average cost, at most the limit (plus
+        :data:`FEASIBILITY_ATOL`)
+    :param elapsed: wall time of the solve, in seconds
     """
 
     bound: float
@@ -625,6 +1153,257 @@ class LagrangianSolution:
     feasible_reward: float
     feasible_cost: float
     evaluations: int
+    lower_bound: float = math.nan
+    converged: bool = True
+    mixture_policies: list[np.ndarray] = field(default_factory=list)
+    mixture_weights: np.ndarray | None = None
+    randomized_policy: np.ndarray | None = None
+    randomized_reward: float = math.nan
+    randomized_cost: float = math.nan
+    elapsed: float = math.nan
+
+    @property
+    def gap(self) -> float:
+        """``bound - lower_bound``: how far the reported bound can be from the optimum."""
+        return self.bound - self.lower_bound
+
+
+@dataclass(frozen=True)
+class LagrangianProgress:
+    """One evaluation of :func:`solve_cmdp_lagrangian`, as given to its ``progress`` callback.
+
+    :param evaluation: number of ``D(lambda)`` evaluations so far
+    :param multiplier: the ``lambda`` just evaluated
+    :param dual_bound: the upper bound on ``D(lambda)`` found there
+    :param policy_reward: exact long-run average reward of the greedy policy found there
+    :param policy_cost: its exact long-run average cost
+    :param bound: the best upper bound on the optimum so far
+    :param lower_bound: the best lower bound so far (see :class:`LagrangianSolution`)
+    :param iterations: sweeps of this value iteration
+    :param elapsed: seconds since the solve started
+    """
+
+    evaluation: int
+    multiplier: float
+    dual_bound: float
+    policy_reward: float
+    policy_cost: float
+    bound: float
+    lower_bound: float
+    iterations: int
+    elapsed: float
+
+
+class _DualSearch:
+    """The state of :func:`solve_cmdp_lagrangian`: the value iterations run and the policies evaluated.
+
+    Each evaluated policy ``k`` gives the line ``J_r(k) + lambda (tau - J_c(k))``, a lower bound on
+    ``D(lambda)`` for every ``lambda``; the lowest point of their upper envelope is the best mixture of
+    the policies that meets the limit (LP duality), found by :meth:`best_mixture`.
+    """
+
+    def __init__(self, model: TabularCMDP, tau: float, rvi_tol: float, max_iterations: int, aperiodicity: float):
+        self.model, self.tau = model, tau
+        self.rvi_tol, self.max_iterations, self.aperiodicity = rvi_tol, max_iterations, aperiodicity
+        self.policies: list[np.ndarray] = []
+        self.figures: list[tuple[float, float]] = []
+        self._seen: dict[bytes, int] = {}
+        self.biases: dict[float, np.ndarray] = {}
+        self.evaluations = 0
+        self.bound, self.gain, self.multiplier = math.inf, math.nan, 0.0  # the best upper bound so far, where
+
+    def line(self, policy: np.ndarray) -> tuple[float, float]:
+        """Exact reward and cost of a deterministic policy from the initial distribution (recorded)."""
+        key = policy.astype(np.int64).tobytes()
+        if key not in self._seen:
+            reward, costs = policy_long_run_average(self.model, policy)
+            self._seen[key] = len(self.policies)
+            self.policies.append(policy.astype(np.int64))
+            self.figures.append((reward, float(costs[0])))
+        return self.figures[self._seen[key]]
+
+    def warm_start(self, lam: float) -> np.ndarray | None:
+        """The bias interpolated between the nearest multipliers evaluated on either side."""
+        if not self.biases:
+            return None
+        below = [x for x in self.biases if x <= lam]
+        above = [x for x in self.biases if x > lam]
+        if below and above:
+            lo, hi = max(below), min(above)
+            w = (lam - lo) / (hi - lo)
+            return (1.0 - w) * self.biases[lo] + w * self.biases[hi]
+        return self.biases[max(below) if below else min(above)]
+
+    def evaluate(
+        self, lam: float, stop: Callable[[float, float], bool] | None
+    ) -> tuple[RVIResult, tuple[float, float]]:
+        """Bound ``D(lambda)`` by a value iteration (until ``stop``) and record its greedy policy's line.
+
+        :return: the value iteration's result and the exact ``(reward, cost)`` of its greedy policy
+        """
+        reward = self.model.R - lam * self.model.C[0]
+        warm = self.biases.get(lam, self.warm_start(lam))
+        result = _relative_value_iteration(
+            self.model, reward, self.rvi_tol, self.max_iterations, self.aperiodicity, warm, stop
+        )
+        self.biases[lam] = result.bias
+        self.evaluations += 1
+        if result.gain_upper + lam * self.tau < self.bound:
+            self.bound, self.gain, self.multiplier = result.gain_upper + lam * self.tau, result.gain_upper, lam
+        return result, self.line(result.policy)
+
+    def start(self, deadline: float, time_limit: float | None) -> None:
+        """Record a policy that meets the limit: the greedy policy for the minimum cost.
+
+        The gain bounds of ``-c`` bracket the minimum achievable cost ``c_min``; the first value
+        iteration stops as soon as they decide feasibility or its greedy policy meets the limit; a
+        second one runs to the tolerance if that policy still misses.
+
+        :raises InfeasibleCostLimitError: if the limit is below ``c_min``
+        :raises TimeoutError: if the deadline passes first
+        """
+        tau = self.tau
+        bias = None
+        for full in (False, True):
+
+            def stop(lower: float, upper: float, full: bool = full) -> bool:
+                decided = not full and (-upper > tau or -lower <= tau)
+                return decided or time.perf_counter() > deadline
+
+            result = _relative_value_iteration(
+                self.model, -self.model.C[0], self.rvi_tol, self.max_iterations, self.aperiodicity, bias, stop
+            )
+            bias = result.bias
+            c_min_lower, c_min_upper = -result.gain_upper, -result.gain_lower
+            if c_min_lower > tau + 1e-9 or (result.converged and -result.gain > tau + self.rvi_tol):
+                bracket = (
+                    f"{-result.gain:.6g}"
+                    if result.converged
+                    else f"at least {c_min_lower:.6g} (at most {c_min_upper:.6g})"
+                )
+                raise InfeasibleCostLimitError(
+                    f"no policy meets the cost limit {tau:.6g}: the minimum achievable long-run average cost is "
+                    f"{bracket}. Raise cost_limit above the minimum achievable cost.",
+                    np.array([c_min_lower]),
+                )
+            if self.line(result.policy)[1] <= tau + FEASIBILITY_ATOL:
+                return
+            if time.perf_counter() > deadline:
+                raise TimeoutError(
+                    f"solve_cmdp_lagrangian found no policy that meets the limit {tau:.6g} within time_limit={time_limit} s"
+                )
+        raise InfeasibleCostLimitError(
+            f"no deterministic policy found meets the cost limit {tau:.6g}: it is within the value iteration's "
+            f"tolerance of the minimum achievable cost ({c_min_lower:.10g} to {c_min_upper:.10g})",
+            np.array([c_min_lower]),
+        )
+
+    def best_mixture(self) -> tuple[float, float, np.ndarray]:
+        """``(value, multiplier, weights)``: the best mixture of the policies that meets the limit.
+
+        It is one policy under the limit, or two on either side mixed to cost ``tau`` exactly (a
+        vertex of the mixture LP); ``value`` is the lowest point of the lines' upper envelope and
+        ``multiplier`` where it lies. A cost within :data:`FEASIBILITY_ATOL` above the limit counts as
+        at the limit.
+        """
+        rewards = np.array([f[0] for f in self.figures])
+        slopes = self.tau - np.array([f[1] for f in self.figures])
+        slopes[(slopes < 0) & (slopes >= -FEASIBILITY_ATOL)] = 0.0
+        under, over = np.flatnonzero(slopes >= 0), np.flatnonzero(slopes < 0)
+        weights = np.zeros(rewards.size)
+        single = under[np.argmax(rewards[under])]
+        value, multiplier = float(rewards[single]), 0.0
+        weights[single] = 1.0
+        if over.size:
+            r_o, s_o = rewards[over][:, None], slopes[over][:, None]
+            r_u, s_u = rewards[under][None, :], slopes[under][None, :]
+            mixed = (s_u * r_o - s_o * r_u) / (s_u - s_o)  # the pair's mixture at cost tau
+            i, j = np.unravel_index(int(np.argmax(mixed)), mixed.shape)
+            if mixed[i, j] > value:
+                a, b = over[i], under[j]
+                value = float(mixed[i, j])
+                multiplier = max(0.0, float((rewards[a] - rewards[b]) / (slopes[b] - slopes[a])))
+                weights[:] = 0.0
+                weights[a] = slopes[b] / (slopes[b] - slopes[a])
+                weights[b] = 1.0 - weights[a]
+        return value, multiplier, weights
+
+    def best_feasible(self) -> int | None:
+        feasible = [k for k, (_, cost) in enumerate(self.figures) if cost <= self.tau + FEASIBILITY_ATOL]
+        return max(feasible, key=lambda k: self.figures[k][0]) if feasible else None
+
+    def randomize(self, deadline: float) -> tuple[np.ndarray, float, float] | None:
+        """A stationary policy near the best mixture, meeting the limit: ``(policy (S, A), reward, cost)``.
+
+        The best mixture draws one of two deterministic policies, one over the limit and one under.
+        Bisection over the states where they differ (taking the second policy's actions in more and
+        more of them) finds two neighbours that differ in one state, one over the limit and one under
+        (recorded as lines, so the feasible one also competes for the feasible policy); randomizing
+        between their actions in that state, with the probability found by regula falsi on the exact
+        cost, gives the policy. ``None`` if the mixture is one policy, if time runs out, or if the policy
+        earns no more than the best deterministic one that meets the limit.
+        """
+        _, _, weights = self.best_mixture()
+        parts = sorted(np.flatnonzero(weights > 0), key=lambda k: -self.figures[k][1])
+        if len(parts) != 2 or self.figures[parts[0]][1] <= self.tau + FEASIBILITY_ATOL:
+            return None
+        over, under = self.policies[parts[0]], self.policies[parts[1]]
+        differ = np.flatnonzero(over != under)
+
+        def hybrid(k: int) -> np.ndarray:
+            policy = over.copy()
+            policy[differ[:k]] = under[differ[:k]]
+            return policy
+
+        lo, hi = 0, differ.size  # hybrid(lo) is over the limit, hybrid(hi) under it
+        while hi - lo > 1:
+            if time.perf_counter() > deadline:
+                return None
+            mid = (lo + hi) // 2
+            if self.line(hybrid(mid))[1] > self.tau + FEASIBILITY_ATOL:
+                lo = mid
+            else:
+                hi = mid
+        state, first, second = differ[lo], hybrid(lo), hybrid(hi)
+        n_states, n_actions = self.model.n_states, self.model.n_actions
+        base = np.zeros((n_states, n_actions))
+        base[np.arange(n_states), first] = 1.0
+
+        def mixed(p: float) -> np.ndarray:
+            policy = base.copy()
+            policy[state] = 0.0
+            policy[state, first[state]] = 1.0 - p
+            policy[state, second[state]] += p
+            return policy
+
+        # regula falsi (Illinois) on cost(p) - tau, keeping the end under the limit; p stays in
+        # [_MIN_MIXING, 1] so that no transition is too rare for an exact evaluation
+        (r_hi, c_hi), c_lo = self.line(second), self.line(first)[1]
+        p_lo, p_hi, f_lo, f_hi = 0.0, 1.0, c_lo - self.tau, c_hi - self.tau
+        best = (mixed(1.0), r_hi, c_hi)
+        side = 0
+        for _ in range(60):
+            if time.perf_counter() > deadline or p_hi - p_lo <= 1e-13 or abs(f_hi) <= 1e-12 or p_hi <= _MIN_MIXING:
+                break
+            p = min(max(p_hi - f_hi * (p_hi - p_lo) / (f_hi - f_lo), p_lo, _MIN_MIXING), p_hi)
+            with warnings.catch_warnings():
+                warnings.simplefilter("error", RuntimeWarning)  # an ill-conditioned evaluation is not used
+                try:
+                    reward, costs = policy_long_run_average(self.model, mixed(p))
+                except RuntimeWarning:
+                    break
+            if reward + self.multiplier * (self.tau - costs[0]) > self.bound + 1e-9:
+                break  # above the dual bound, which no policy's line crosses: not an exact evaluation
+            if costs[0] <= self.tau:
+                p_hi, f_hi = p, costs[0] - self.tau
+                if reward > best[1]:
+                    best = (mixed(p), reward, float(costs[0]))
+                f_lo, side = (f_lo / 2, 1) if side == 1 else (f_lo, 1)
+            else:
+                p_lo, f_lo = p, costs[0] - self.tau
+                f_hi, side = (f_hi / 2, -1) if side == -1 else (f_hi, -1)
+        feasible = self.best_feasible()
+        return best if feasible is None or best[1] > self.figures[feasible][0] else None
 
 
 def solve_cmdp_lagrangian(
@@ -636,107 +1415,150 @@ def solve_cmdp_lagrangian(
     max_iterations: int = 200_000,
     aperiodicity: float = 0.5,
     evaluate_policy: bool = True,
+    *,
+    gap_tol: float = 2e-10,
+    time_limit: float | None = None,
+    progress: Callable[[LagrangianProgress], object] | None = None,
+    verbose: bool = False,
 ) -> LagrangianSolution:
     """Constrained optimum by the Lagrangian dual, for models too large for the LP.
 
     ``D(lambda) = max_pi J_{r - lambda c}(pi) + lambda tau`` is convex in ``lambda``; its minimum over
-    ``lambda >= 0`` is the constrained optimum (strong duality of CMDPs, Altman 1999). Each gain is
-    found by :func:`relative_value_iteration` over the sparse transition matrix, warm-started from
-    the previous ``lambda``. Without ``lambdas`` the minimum is found by golden-section search on
-    ``[0, lambda_max]`` with ``lambda_max = (max r - min r) / (tau - c_min)`` (a Slater bound on the
-    multiplier, ``c_min`` the minimum achievable cost); with ``lambdas`` it is the minimum over
-    that grid. Single constraint only.
+    ``lambda >= 0`` is the constrained optimum (strong duality of CMDPs, Altman 1999). Each ``D(lambda)``
+    is bounded above by :func:`relative_value_iteration` over the sparse transition matrix (its gain
+    upper bound, valid at every sweep), warm-started from the nearest multipliers evaluated. Each
+    greedy policy found is evaluated exactly from the initial distribution; its reward and cost give a
+    line below ``D``. Without ``lambdas`` the next multiplier is the lowest point of the upper
+    envelope of these lines (a cutting-plane search: the envelope's minimum is the best mixture of
+    the policies found that meets the limit, so the optimum is bracketed at every step), and a value
+    iteration stops as soon as it either certifies the bracket to ``gap_tol`` or has a greedy policy
+    that raises the envelope by half of what is left. With ``lambdas`` the bound is the minimum over
+    that grid. Single constraint only, and a model whose optimal gain does not depend on the
+    initial state (communicating or weakly communicating; for a multichain model use
+    :func:`solve_cmdp`).
 
     :param model: the CMDP (``m = 1``)
     :param cost_limit: limit ``tau`` on the long-run average per-step cost
-    :param lambdas: optional grid of multipliers to evaluate instead of the golden-section search
-    :param lambda_tol: width of the final bracket of the golden-section search
+    :param lambdas: optional grid of multipliers to evaluate instead of the search
+    :param lambda_tol: kept for compatibility; the search stops on ``gap_tol``
     :param rvi_tol: tolerance of each relative value iteration (gain bounds)
     :param max_iterations: maximum sweeps of each relative value iteration
     :param aperiodicity: ``theta`` of the aperiodicity transform used by the value iteration
-    :param evaluate_policy: also evaluate the feasible greedy policy exactly (power iteration)
-    :return: the dual bound, the multiplier and a feasible deterministic policy
+    :param evaluate_policy: kept for compatibility: the feasible policy is always evaluated exactly
+    :param gap_tol: stop when ``bound - lower_bound <= gap_tol`` (at least ``2 * rvi_tol``)
+    :param time_limit: seconds after which to stop and return the bounds and the feasible policy
+        found so far, with ``converged=False``; ``None`` for no limit
+    :param progress: called with a :class:`LagrangianProgress` after each evaluation
+    :param verbose: print one line per evaluation
+    :return: the bounds on the optimum, the multiplier and a feasible deterministic policy
     :raises InfeasibleCostLimitError: if the limit is below the minimum achievable cost
+    :raises TimeoutError: if ``time_limit`` ends before any policy that meets the limit is found
     """
+    start = time.perf_counter()
     if model.n_constraints != 1:
         raise ValueError(f"solve_cmdp_lagrangian handles one constraint, the model has {model.n_constraints}")
-    tau = float(cost_limit)
-    r, c = model.R, model.C[0]
-    rvi_kwargs = dict(tol=rvi_tol, max_iterations=max_iterations, aperiodicity=aperiodicity)
-
-    # Minimum achievable cost c_min: the gain bounds of -c bracket -c_min. Stop as soon as they
-    # decide feasibility and give the slack tau - c_min to within a factor of two.
-    def decided(lower: float, upper: float) -> bool:
-        return -upper > tau or (-lower < tau and upper - lower <= 0.5 * (tau + lower))
-
-    min_cost = _relative_value_iteration(model, -c, rvi_tol, max_iterations, aperiodicity, None, decided)
-    if -min_cost.gain_upper > tau + 1e-9 or (min_cost.converged and -min_cost.gain > tau + rvi_tol):
-        c_min_lower, c_min_upper = -min_cost.gain_upper, -min_cost.gain_lower
-        bracket = (
-            f"{-min_cost.gain:.6g}" if min_cost.converged else f"at least {c_min_lower:.6g} (at most {c_min_upper:.6g})"
+    if cost_limit is None:
+        raise ValueError("solve_cmdp_lagrangian needs a cost limit; solve the unconstrained problem with solve_cmdp")
+    tau = float(_limits(cost_limit, 1)[0])
+    if time_limit is not None and not (math.isfinite(time_limit) and time_limit > 0):
+        raise ValueError(f"time_limit must be a positive number of seconds or None, got {time_limit!r}")
+    if model.structure == "multichain":
+        raise ValueError(
+            "solve_cmdp_lagrangian needs a model whose optimal long-run average does not depend on the initial "
+            "state (communicating or weakly communicating); this model is multichain (see TabularCMDP.structure): "
+            "use solve_cmdp, which solves the multichain LP from the initial distribution"
         )
-        raise InfeasibleCostLimitError(
-            f"no policy meets the cost limit {tau:.6g}: the minimum achievable long-run average cost is "
-            f"{bracket}. Raise cost_limit above the minimum achievable cost.",
-            np.array([c_min_lower]),
+    gap_tol = max(float(gap_tol), 2.0 * rvi_tol)
+    deadline = math.inf if time_limit is None else start + time_limit
+    search = _DualSearch(model, tau, rvi_tol, max_iterations, aperiodicity)
+
+    def timed_out(lower: float, upper: float) -> bool:
+        return time.perf_counter() > deadline
+
+    def report(lam: float, result: RVIResult, figures: tuple[float, float]) -> None:
+        step = LagrangianProgress(
+            evaluation=search.evaluations,
+            multiplier=lam,
+            dual_bound=result.gain_upper + lam * tau,
+            policy_reward=figures[0],
+            policy_cost=figures[1],
+            bound=search.bound,
+            lower_bound=search.best_mixture()[0],
+            iterations=result.iterations,
+            elapsed=time.perf_counter() - start,
         )
-    c_min_upper = -min_cost.gain_lower  # an upper bound on c_min: the slack is at least tau - c_min_upper
-    state = {"bias": None, "evaluations": 0}
-    cache: dict[float, RVIResult] = {}
+        if verbose:
+            print(
+                f"solve_cmdp_lagrangian: evaluation {step.evaluation}, lambda {lam:.9g}: D <= {step.dual_bound:.10f}; "
+                f"greedy policy: reward {figures[0]:.10f}, cost {figures[1]:.10f}; optimum in "
+                f"[{step.lower_bound:.10f}, {step.bound:.10f}] ({result.iterations} sweeps, {step.elapsed:.1f} s)",
+                flush=True,
+            )
+        if progress is not None:
+            progress(step)
 
-    def dual(lam: float) -> float:
-        if lam not in cache:
-            result = relative_value_iteration(model, r - lam * c, initial_bias=state["bias"], **rvi_kwargs)
-            state["bias"] = result.bias
-            state["evaluations"] += 1
-            cache[lam] = result
-        return cache[lam].gain_upper + lam * tau
-
+    search.start(deadline, time_limit)
+    converged = True
     if lambdas is not None:
         grid = sorted(float(x) for x in lambdas)
-        if not grid or grid[0] < 0:
-            raise ValueError("lambdas must be a nonempty sequence of nonnegative multipliers")
-        values = [dual(lam) for lam in grid]
-        best = int(np.argmin(values))
-        multiplier = grid[best]
-        above = grid[min(best + 1, len(grid) - 1)]
+        if not grid or grid[0] < 0 or not all(math.isfinite(x) for x in grid):
+            raise ValueError("lambdas must be a nonempty sequence of finite nonnegative multipliers")
+        for lam in grid:
+            result, figures = search.evaluate(lam, timed_out)
+            report(lam, result, figures)
+            converged &= result.converged
+            if time.perf_counter() > deadline:
+                converged = False
+                break
     else:
-        slack = max(tau - c_min_upper, 1e-9)
-        lam_max = max(float(r.max() - r.min()) / slack, lambda_tol) * 1.01
-        inv_phi = (math.sqrt(5.0) - 1.0) / 2.0
-        lo, hi = 0.0, lam_max
-        x1, x2 = hi - inv_phi * (hi - lo), lo + inv_phi * (hi - lo)
-        f1, f2 = dual(x1), dual(x2)
-        while hi - lo > lambda_tol:
-            if f1 <= f2:
-                hi, x2, f2 = x2, x1, f1
-                x1 = hi - inv_phi * (hi - lo)
-                f1 = dual(x1)
+        patient = False  # run the next value iteration to certification or its tolerance
+        for _ in range(10_000):
+            target, lam, _ = search.best_mixture()
+
+            def enough(
+                lower: float, upper: float, lam: float = lam, target: float = target, patient: bool = patient
+            ) -> bool:
+                upper_d, lower_d = upper + lam * tau, lower + lam * tau
+                certified = upper_d <= target + gap_tol
+                improving = not patient and lower_d - target >= max(0.5 * gap_tol, 0.5 * (upper_d - target))
+                return certified or improving or time.perf_counter() > deadline
+
+            result, figures = search.evaluate(lam, enough)
+            report(lam, result, figures)
+            if search.bound <= target + gap_tol:
+                break
+            if time.perf_counter() > deadline:
+                converged = False
+                break
+            if search.best_mixture()[0] > target + 0.25 * gap_tol:
+                patient = False  # the new policy raised the envelope
+            elif not patient:
+                patient = True  # a known policy: look again, longer
             else:
-                lo, x1, f1 = x1, x2, f2
-                x2 = lo + inv_phi * (hi - lo)
-                f2 = dual(x2)
-        candidates = [lo, x1, x2, hi]
-        values = [dual(lam) for lam in candidates]
-        best = int(np.argmin(values))
-        multiplier = candidates[best]
-        above = hi
-    # the greedy policy for a multiplier above the optimum meets the limit (subgradient >= 0)
-    if above <= multiplier:
-        above = multiplier + max(lambda_tol, 1e-9)
-    dual(above)
-    feasible_policy = cache[above].policy
-    if evaluate_policy:
-        feasible_reward, feasible_costs = policy_long_run_average(model, feasible_policy)
-        feasible_cost = float(feasible_costs[0])
-    else:
-        feasible_reward, feasible_cost = math.nan, math.nan
+                converged = False  # no progress: out of sweeps
+                break
+        else:
+            converged = False
+    randomized = search.randomize(deadline)
+    lower_bound, _, weights = search.best_mixture()
+    mixture = [k for k in np.argsort(-weights) if weights[k] > 0]
+    best = search.best_feasible()
+    assert best is not None
+    feasible_reward, feasible_cost = search.figures[best]
     return LagrangianSolution(
-        bound=dual(multiplier),
-        multiplier=multiplier,
-        gain=cache[multiplier].gain_upper,
-        feasible_policy=feasible_policy,
+        bound=search.bound,
+        multiplier=search.multiplier,
+        gain=search.gain,
+        feasible_policy=search.policies[best],
         feasible_reward=feasible_reward,
         feasible_cost=feasible_cost,
-        evaluations=state["evaluations"],
+        evaluations=search.evaluations,
+        lower_bound=lower_bound,
+        converged=converged and search.bound - lower_bound <= gap_tol,
+        mixture_policies=[search.policies[k] for k in mixture],
+        mixture_weights=weights[mixture] / weights[mixture].sum(),
+        randomized_policy=None if randomized is None else randomized[0],
+        randomized_reward=math.nan if randomized is None else randomized[1],
+        randomized_cost=math.nan if randomized is None else randomized[2],
+        elapsed=time.perf_counter() - start,
     )
