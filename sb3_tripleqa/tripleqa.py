@@ -49,6 +49,13 @@ from sb3_tripleqa.policies import (
 
 SelfTripleQA = TypeVar("SelfTripleQA", bound="TripleQA")
 
+#: Spawn keys of the learner's generators: from ``seed`` SB3 seeds the environments (``env.seed(seed)``,
+#: ``seed + i`` for the i-th of a VecEnv), so the learner's own streams must differ from every env's; with
+#: ``default_rng(seed)`` the learner's exploration and tie-break uniforms were the env's transition uniforms,
+#: shifted by one step.
+LEARNER_STREAM = 2
+PREDICT_STREAM = 1
+
 #: ``info`` keys of per-agent signals (set by :class:`sb3_tripleqa.wrappers.PerAgentWrapper`).
 AGENT_REWARDS_KEY = "agent_rewards"
 AGENT_COSTS_KEY = "agent_costs"
@@ -347,8 +354,8 @@ class TripleQA(BaseAlgorithm):
         self.last_loop_reason = ""
         #: The figures logged at each frame end and log point: a dict of lists.
         self.constraint_history: dict[str, list] = {}
-        self._rng = np.random.default_rng(seed)
-        self._predict_rng = np.random.default_rng(None if seed is None else [seed, 1])
+        self._rng = np.random.default_rng(None if seed is None else [seed, LEARNER_STREAM])
+        self._predict_rng = np.random.default_rng(None if seed is None else [seed, PREDICT_STREAM])
         if _init_setup_model:
             self._setup_model()
 
@@ -466,8 +473,8 @@ class TripleQA(BaseAlgorithm):
         seed = _check_seed(seed)
         super().set_random_seed(seed)
         if seed is not None:
-            self._rng = np.random.default_rng(seed)
-            self._predict_rng = np.random.default_rng([seed, 1])
+            self._rng = np.random.default_rng([seed, LEARNER_STREAM])
+            self._predict_rng = np.random.default_rng([seed, PREDICT_STREAM])
             if hasattr(self, "policy"):
                 self.policy.rng = self._predict_rng
 

@@ -227,15 +227,17 @@ OLD_FILE = pathlib.Path(__file__).parent / "data" / "tiny_saved_by_a7124cf.zip"
 
 
 def test_a_file_of_the_previous_version_loads_and_continues(tmp_path):
+    """A file of the previous version loads, and learns on exactly as a copy saved again by this version does
+    (its learner stream came from the seed as that version drew it)."""
     old = TripleQA.load(OLD_FILE, env=tiny_env())
-    fresh = _trained(300)
-    assert_same_tables(snapshot(old), snapshot(fresh))
-    assert old._rng.bit_generator.state == fresh._rng.bit_generator.state
-    fresh.save(tmp_path / "new.zip")
-    new = TripleQA.load(tmp_path / "new.zip", env=tiny_env())
+    old.save(tmp_path / "again.zip")
+    again = TripleQA.load(tmp_path / "again.zip", env=tiny_env())
+    assert_same_tables(snapshot(old), snapshot(again))
+    assert old._rng.bit_generator.state == again._rng.bit_generator.state
     old.learn(200, reset_num_timesteps=False)
-    new.learn(200, reset_num_timesteps=False)
-    assert_same_tables(snapshot(old), snapshot(new))
+    again.learn(200, reset_num_timesteps=False)
+    assert_same_tables(snapshot(old), snapshot(again))
+    assert int(old.policy.counters[core.CNT_STEPS]) == 500
 
 
 # ============================================================================ the safe load (D3)

@@ -1091,3 +1091,11 @@ def test_an_unpack_error_of_the_env_itself_is_left_alone():
     with pytest.raises(ValueError, match="too many values to unpack") as error:
         TripleQA("TabularPolicy", Buggy(), seed=0).learn(10)
     assert "gymnasium's tuples" not in str(error.value)
+
+
+def test_the_learners_uniforms_are_not_the_environments():
+    """With the same seed SB3 seeds the env; the learner's own stream must not be the env's, even shifted (it was:
+    the exploration and tie-break uniforms were the next transition's, so exploring was tied to the state)."""
+    model = grid_model()
+    env_draws = set(model.env.envs[0].unwrapped.np_random.random(1000).tolist())
+    assert not env_draws & set(model._rng.random(1000).tolist())
