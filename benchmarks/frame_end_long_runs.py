@@ -1,5 +1,6 @@
 """
-Why ``frame_end="sync"`` is the default: on a small CMDP whose limit binds (the one of tests/conftest.py), the
+Why ``frame_end="sync"`` became release 0.1's default (these runs use release 0.1's other settings,
+:data:`sb3_tripleqa.tripleqa.DEFAULTS_0_1`): on a small CMDP whose limit binds (the one of tests/conftest.py), the
 accepted tables without any refresh (``"none"``) lock onto stale values and Z grows without bound, while
 ``"sync"`` approaches the LP optimum and its multiplier. Then CTDE with 2 agents on the grid world for 25M steps,
 5 seeds, both credits, both treatments (about 25 s on 2 cores).
@@ -15,6 +16,7 @@ from sb3_tripleqa import TripleQA
 from sb3_tripleqa.envs import TabularCMDPEnv
 from sb3_tripleqa.experiments import Setting, run_seeds
 from sb3_tripleqa.oracle import solve_cmdp
+from sb3_tripleqa.tripleqa import DEFAULTS_0_1
 
 
 def binding_cmdp():
@@ -34,8 +36,9 @@ def main() -> None:
             runs = []
             for seed in range(3):
                 model = TripleQA(
-                    "TabularPolicy", TabularCMDPEnv(P, R, C), cost_limit=limit, seed=seed, frame_end=frame_end
-                )
+                    "TabularPolicy", TabularCMDPEnv(P, R, C), cost_limit=limit, seed=seed,
+                    **{**DEFAULTS_0_1, "frame_end": frame_end},
+                )  # fmt: skip
                 model.learn(steps, log_interval=steps // 10)
                 f = model.constraint_figures()
                 runs.append(f"{f['avg_reward']:.3f} at {f['avg_cost'][0]:.3f}, Z/eta {f['lagrange_multiplier'][0]:.3f}")
@@ -51,7 +54,7 @@ def ctde_runs(steps: int = 25_000_000, seeds: int = 5) -> None:
             method="ctde",
             agents=2,
             steps=steps,
-            algo={"credit": credit, "frame_end": fe},
+            algo={**DEFAULTS_0_1, "credit": credit, "frame_end": fe},
         )  # fmt: skip
         for credit in ("local", "team")
         for fe in ("none", "sync")

@@ -1,10 +1,9 @@
-"""Train Triple-QA on the paper's grid world, evaluate it, and compare with the exact optimum."""
+"""Train Triple-QA on the paper's grid world, deploy the policy it hands back, and compare with the exact optimum."""
 
 import gymnasium as gym
-from stable_baselines3.common.evaluation import evaluate_policy
 
 import sb3_tripleqa  # noqa: F401  (registers "sb3_tripleqa/GridWorld-v0")
-from sb3_tripleqa import ConstraintLoggerCallback, TripleQA
+from sb3_tripleqa import ConstraintLoggerCallback, TripleQA, evaluate_constrained_policy, exact_policy_figures
 from sb3_tripleqa.envs.world import single_agent_model
 from sb3_tripleqa.oracle import solve_cmdp
 
@@ -14,12 +13,18 @@ model.learn(total_timesteps=2_500_000, callback=ConstraintLoggerCallback(log_int
 
 figures = model.constraint_figures()
 optimum = solve_cmdp(single_agent_model(), cost_limit=0.15)
-print(f"learned: reward {figures['avg_reward']:.4f} at cost {figures['avg_cost'][0]:.4f}")
+print(f"learned (running averages): reward {figures['avg_reward']:.4f} at cost {figures['avg_cost'][0]:.4f}")
 print(f"optimum: reward {optimum.reward:.4f} at cost {optimum.costs[0]:.4f}")
 print(f"Z/eta {figures['lagrange_multiplier'][0]:.4f} vs the LP's multiplier {optimum.duals[0]:.4f}")
+print("limit kept" if not model.limit_breaches() else f"limit broken: {model.limit_breaches()}")
 
 model.save("runs/tripleqa_grid")
 model = TripleQA.load("runs/tripleqa_grid")
-eval_env = gym.make("sb3_tripleqa/GridWorld-v0", max_episode_steps=1000)
-mean_reward, std_reward = evaluate_policy(model, eval_env, n_eval_episodes=10, deterministic=True)
-print(f"greedy policy over 1000-step episodes: {mean_reward:.1f} ± {std_reward:.1f} reward per episode")
+# The policy to deploy: the actions' frequencies (predict(deterministic=False) draws from it). Its mode, the
+# deterministic greedy policy (deterministic=True, SB3's evaluate_policy default), breaks the limit here.
+exact = exact_policy_figures(model, single_agent_model())
+mode = exact_policy_figures(model, single_agent_model(), deterministic=True)
+print(f"policy handed back, exact: reward {exact['reward']:.4f} at cost {exact['costs'][0]:.4f}")
+print(f"its mode, exact:           reward {mode['reward']:.4f} at cost {mode['costs'][0]:.4f}")
+run = evaluate_constrained_policy(model, gym.make("sb3_tripleqa/GridWorld-v0"), n_steps=200_000, seed=1)
+print(f"one continuing run of 200k steps: reward {run['avg_reward']:.4f} at cost {run['avg_cost'][0]:.4f}")

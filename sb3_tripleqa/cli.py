@@ -1,5 +1,6 @@
 """
-The ``sb3-tripleqa`` command line (also ``python -m sb3_tripleqa``): ``train``, ``reproduce``, ``solve``.
+The ``sb3-tripleqa`` command line (also ``python -m sb3_tripleqa``): ``train``, ``reproduce``, ``benchmark``,
+``solve``.
 
 Examples::
 
@@ -7,6 +8,7 @@ Examples::
     sb3-tripleqa train --agents 3 --method ctde --credit local
     sb3-tripleqa train --agents 3 --method joint --memory-budget 3GiB
     sb3-tripleqa reproduce single --seeds 5 --steps 2500000 --out results/single
+    sb3-tripleqa benchmark --split heldout --steps 5000000 --seeds 5 --out results/benchmark
     sb3-tripleqa solve --cost-limit 0.15
 
 A bad argument ends the command before any work with one line on stderr,
@@ -21,12 +23,16 @@ import math
 import os
 import sys
 import time
+import warnings
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NoReturn
 
-from sb3_tripleqa.core import FRAME_END_MODES
+from sb3_tripleqa.core import FRAME_END_MODES, QUEUE_SIGNALS
 from sb3_tripleqa.envs.world import COST_LIMIT, START_CELLS
 from sb3_tripleqa.experiments import PARTIAL_RESULTS
+from sb3_tripleqa.suite import SPLITS
+from sb3_tripleqa.tripleqa import DEFAULTS_0_1, LIMIT_TOLERANCE, SCHEDULES, ConstraintViolationWarning
 from sb3_tripleqa.version import __version__
 
 #: Default folder of ``train``'s model files (named after the configuration, see ``model_file_name``).
@@ -81,13 +87,13 @@ def _finite_float(text: str) -> float:
 
 
 def _tightness(text: str) -> float | str:
-    """ε: a number, or ``theory`` for the paper's value (as ``TripleQA(tightness="theory")``)."""
-    if text.strip().lower() == "theory":
-        return "theory"
+    """ε: a number, ``auto`` (the default's adaptive ε) or ``theory`` (the paper's), as ``TripleQA(tightness=...)``."""
+    if text.strip().lower() in ("auto", "theory"):
+        return text.strip().lower()
     try:
         return _finite_float(text)
     except argparse.ArgumentTypeError:
-        raise argparse.ArgumentTypeError(f"must be a finite number or 'theory', got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"must be a finite number, 'auto' or 'theory', got {text!r}") from None
 
 
 #: Units of ``--memory-budget``.
@@ -124,14 +130,22 @@ def parse_bytes(text: str) -> int:
 # ----------------------------------------------------------------------------------------- experiments
 #: The experiments of ``sb3-tripleqa reproduce NAME``: lists of (name, Setting keyword arguments).
 #: Constants per frame-end treatment, each the best found by ``benchmarks/tune_defaults.py`` for it on
-#: the grid world (every seed at or under the limit; see benchmarks/tune_*.txt). A full reset biases the
-#: frame's utility estimate C̄ upwards (the tables restart at H), which a larger tightness ε offsets.
+#: the grid world under release 0.1's defaults (:data:`sb3_tripleqa.tripleqa.DEFAULTS_0_1`) (every seed at or under the limit; see benchmarks/tune_*.txt).
+#: A full reset biases the frame's utility estimate C̄ upwards (the tables restart at H), which a larger
+#: tightness ε offsets. ``"robust"`` is this release's defaults.
 FRAME_MODE_CONSTANTS = {
-    "reset": {"frame_end": "reset", "bonus_scale": 0.005, "tightness": 0.1},
-    "bonus4": {"frame_end": "bonus", "frame_bonus": 4.0, "bonus_scale": 0.005, "tightness": 0.06},
-    "bonus0.25": {"frame_end": "bonus", "frame_bonus": 0.25, "bonus_scale": 0.005, "tightness": 0.0},
-    "none": {"frame_end": "none"},  # with the default bonus_scale 0.0125 and tightness 0.04
-    "sync": {"frame_end": "sync"},  # the defaults
+    "reset": {**DEFAULTS_0_1, "frame_end": "reset", "bonus_scale": 0.005, "tightness": 0.1},
+    "bonus4": {**DEFAULTS_0_1, "frame_end": "bonus", "frame_bonus": 4.0, "bonus_scale": 0.005, "tightness": 0.06},
+    "bonus0.25": {
+        **DEFAULTS_0_1,
+        "frame_end": "bonus",
+        "frame_bonus": 0.25,
+        "bonus_scale": 0.005,
+        "tightness": 0.0,
+    },  # fmt: skip
+    "none": {**DEFAULTS_0_1, "frame_end": "none"},
+    "sync": {**DEFAULTS_0_1, "frame_end": "sync"},  # release 0.1's defaults
+    "robust": {"frame_end": "sync"},  # the defaults
 }
 
 
@@ -188,7 +202,17 @@ EXPERIMENT_NAMES = ("single", "options", "thesis", "local")
 # ----------------------------------------------------------------------------------------------- train
 def _algo_kwargs(args: argparse.Namespace) -> dict[str, Any]:
     kwargs: dict[str, Any] = {}
-    for key in ("frame_end", "frame_bonus", "acceptance", "bonus_scale", "tightness", "exploration", "loop"):
+    for key in (
+        "frame_end",
+        "frame_bonus",
+        "acceptance",
+        "bonus_scale",
+        "tightness",
+        "exploration",
+        "loop",
+        "queue_signal",
+        "schedule",
+    ):
         value = getattr(args, key, None)
         if value is not None:
             kwargs[key] = value
@@ -250,6 +274,7 @@ def _table_error(error: ValueError, setting: Any) -> str:
 def cmd_train(args: argparse.Namespace) -> int:
     from sb3_tripleqa.experiments import (
         Setting,
+        deployed_figures,
         lp_optimum,
         make_env,
         make_model,
@@ -285,7 +310,10 @@ def cmd_train(args: argparse.Namespace) -> int:
         except ValueError as error:
             raise UsageError(str(error)) from None
         log_interval = max(1, args.steps // 100)
-        model.learn(args.steps, log_interval=log_interval, tb_log_name=args.run_name, progress_bar=args.progress_bar)
+        with warnings.catch_warnings():  # the limit's verdict is printed below
+            warnings.simplefilter("ignore", ConstraintViolationWarning)
+            model.learn(args.steps, log_interval=log_interval, tb_log_name=args.run_name,
+                        progress_bar=args.progress_bar)  # fmt: skip
     wall = time.perf_counter() - start
     compile_s = compiled()
     with replacing(save) as temporary:
@@ -308,6 +336,17 @@ def cmd_train(args: argparse.Namespace) -> int:
             print(f"  agent {i}: reward {r:.4f}  cost {c:.4f}")
     print(f"virtual queue Z: {figures['virtual_queue'][0]:.3f}   Z/eta (Lagrange multiplier): "
           f"{figures['lagrange_multiplier'][0]:.4f}")  # fmt: skip
+    deployed = deployed_figures(model, setting)
+    if deployed["deployed_reward"] is not None:
+        print(f"policy handed back (the actions' frequencies), exact: reward {deployed['deployed_reward']:.4f}   "
+              f"cost {deployed['deployed_cost']:.4f};  its mode (deterministic): {deployed['mode_reward']:.4f} at "
+              f"{deployed['mode_cost']:.4f}")  # fmt: skip
+    breaches = model.limit_breaches()
+    if breaches:
+        print(f"LIMIT BROKEN: {'; '.join(breaches)}")
+    else:
+        print(f"limit kept: the running average cost (and the last tenth's) is under the limit or within "
+              f"{LIMIT_TOLERANCE:g} of it")  # fmt: skip
     if compile_s is None:
         print(f"wall time: {wall:.2f} s (nothing compiled: numba's code was cached)")
     else:
@@ -315,16 +354,43 @@ def cmd_train(args: argparse.Namespace) -> int:
     if log_dir is not None:
         print(f"TensorBoard logs: {Path(model.logger.dir).resolve()}   (tensorboard --logdir {log_dir})")
     print(f"saved model: {save.resolve()}" + ("  (replaced the previous file)" if replaces else ""))
-    return 0
+    return 1 if breaches and args.strict else 0
 
 
 # ------------------------------------------------------------------------------------------- reproduce
+def _keeping_finished(
+    run: Callable[[Callable[[list[dict[str, Any]]], None]], list[dict[str, Any]]], out: Path, runs: int
+) -> list[dict[str, Any]] | None:
+    """
+    ``run(on_record)`` with each finished record kept in ``out/results.partial.json`` as it comes; on Ctrl-C, say
+    what was kept and return ``None`` (the caller exits with status 130).
+    """
+    from sb3_tripleqa.experiments import write_partial_results
+
+    finished: list[dict[str, Any]] = []
+
+    def keep(records: list[dict[str, Any]]) -> None:
+        finished[:] = records
+        write_partial_results(records, out)
+
+    try:
+        return run(keep)
+    except KeyboardInterrupt:
+        if finished:
+            path = write_partial_results(finished, out)
+            kept = f"kept the {len(finished)} finished run(s) of {runs} in {path}"
+        else:
+            kept = "no run had finished: nothing written"
+        earlier = "; the results of an earlier run are untouched" if (out / "results.json").exists() else ""
+        print(f"interrupted: {kept}{earlier}", file=sys.stderr)
+        return None
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from sb3_tripleqa.experiments import (
         Setting,
         results_markdown,
         run_seeds,
-        write_partial_results,
         write_results,
     )
 
@@ -343,27 +409,45 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     print(f"reproduce {args.experiment}: {len(settings)} setting(s) × {args.seeds} seed(s), "
           f"{args.workers or os.cpu_count()} worker(s)", flush=True)  # fmt: skip
     start = time.perf_counter()
-    finished: list[dict[str, Any]] = []
-
-    def keep(records: list[dict[str, Any]]) -> None:
-        finished[:] = records
-        write_partial_results(records, out)
-
-    try:
-        records = run_seeds(settings, args.seeds, workers=args.workers, on_record=keep)
-    except KeyboardInterrupt:
-        if finished:
-            path = write_partial_results(finished, out)
-            kept = f"kept the {len(finished)} finished run(s) of {runs} in {path}"
-        else:
-            kept = "no run had finished: nothing written"
-        earlier = "; the results of an earlier run are untouched" if (out / "results.json").exists() else ""
-        print(f"interrupted: {kept}{earlier}", file=sys.stderr)
+    records = _keeping_finished(lambda keep: run_seeds(settings, args.seeds, workers=args.workers, on_record=keep),
+                                out, runs)  # fmt: skip
+    if records is None:
         return 130
     paths = write_results(records, out)
     print(results_markdown(records))
     print(f"wrote {paths['json']}, {paths['md']}, {paths['png']} in {time.perf_counter() - start:.1f} s")
     return 0
+
+
+# ------------------------------------------------------------------------------------------- benchmark
+def cmd_benchmark(args: argparse.Namespace) -> int:
+    from sb3_tripleqa.benchmark import benchmark_markdown, run_suite, summarize, write_benchmark
+    from sb3_tripleqa.suite import suite_cases
+
+    try:
+        cases = suite_cases(None if args.split == "all" else args.split, args.cases)
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+    if not cases:
+        raise UsageError(f"no case of the suite in the split {args.split!r} is named {args.cases}")
+    out = _directory(args.out, "--out")
+    runs = len(cases) * args.seeds
+    print(f"benchmark ({args.split}): {len(cases)} case(s) × {args.seeds} seed(s) × {args.steps:,} steps, "
+          f"{args.workers or os.cpu_count()} worker(s)", flush=True)  # fmt: skip
+    start = time.perf_counter()
+    records = _keeping_finished(
+        lambda keep: run_suite(cases, args.seeds, args.steps, workers=args.workers, on_record=keep), out, runs
+    )
+    if records is None:
+        return 130
+    paths = write_benchmark(records, out)
+    print(benchmark_markdown(records))
+    print(f"wrote {paths['json']}, {paths['md']}, {paths['png']} in {time.perf_counter() - start:.1f} s")
+    failed = [r["case"] for r in summarize(records) if r["split"] != "stress" and not (
+        r["keeps_limit"] and r["near_optimum"] and r["deployed_keeps_limit"] and r["deployed_near_optimum"])]  # fmt: skip
+    if failed:
+        print(f"cases that do not pass: {', '.join(failed)}")
+    return 1 if failed and args.strict else 0
 
 
 # ----------------------------------------------------------------------------------------------- solve
@@ -419,7 +503,25 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--frame-bonus", dest="frame_bonus", type=_finite_float, default=None)
         p.add_argument("--acceptance", choices=("combined", "both"), default=None)
         p.add_argument("--bonus-scale", dest="bonus_scale", type=_finite_float, default=None, help="κ")
-        p.add_argument("--tightness", type=_tightness, default=None, help="ε: a number, or 'theory' (the paper's)")
+        p.add_argument(
+            "--tightness",
+            type=_tightness,
+            default=None,
+            help="ε: a number, 'auto' (the default: adaptive) or 'theory' (the paper's)",
+        )
+        p.add_argument(
+            "--queue-signal",
+            dest="queue_signal",
+            choices=tuple(QUEUE_SIGNALS),
+            default=None,
+            help="what the virtual queue reads (default: observed; the paper's: estimate)",
+        )
+        p.add_argument(
+            "--schedule",
+            choices=tuple(SCHEDULES),
+            default=None,
+            help="how H, η, the frame length and the initial value follow K (default: robust)",
+        )
         p.add_argument("--exploration", type=_finite_float, default=None)
         p.add_argument("--loop", choices=("auto", "compiled", "per-step"), default=None)
 
@@ -443,6 +545,8 @@ def build_parser() -> argparse.ArgumentParser:
                             f"(default: {DEFAULT_SAVE_DIR}/ with that name); an existing file is replaced")  # fmt: skip
     train.add_argument("--progress-bar", dest="progress_bar", action="store_true")
     train.add_argument("--verbose", type=int, default=0)
+    train.add_argument("--strict", action="store_true",
+                       help="exit with status 1 when the run ends over its cost limit")  # fmt: skip
     algo_options(train)
     train.set_defaults(func=cmd_train)
 
@@ -456,6 +560,28 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--workers", type=_positive_int, default=None, help="processes (default: one per core)")
     rep.add_argument("--only", nargs="+", default=None, metavar="SETTING", help="run only these settings of the set")
     rep.set_defaults(func=cmd_reproduce)
+
+    bench = sub.add_parser("benchmark", help="Triple-QA on the suite of CMDPs with ground truth, against the LP")
+    bench.add_argument(
+        "--split",
+        choices=("all", *SPLITS),
+        default="all",
+        help="which part of the suite (tune: constants may be chosen on it; heldout: only reported)",
+    )
+    bench.add_argument("--steps", type=_positive_int, default=5_000_000)
+    bench.add_argument("--seeds", type=_positive_int, default=5)
+    bench.add_argument("--cases", nargs="+", default=None, metavar="CASE", help="only these cases")
+    bench.add_argument(
+        "--out",
+        default="results/benchmark",
+        help="directory of results.json, results.md, benchmark.png (finished runs are kept in "
+        "results.partial.json until all are done)",
+    )
+    bench.add_argument("--workers", type=_positive_int, default=None, help="processes (default: one per core)")
+    bench.add_argument(
+        "--strict", action="store_true", help="exit with status 1 when a tune or held-out case does not pass"
+    )
+    bench.set_defaults(func=cmd_benchmark)
 
     solve = sub.add_parser("solve", help="the exact LP optimum of the grid world")
     solve.add_argument("--cost-limit", dest="cost_limit", type=_finite_float, default=COST_LIMIT, help="per agent")

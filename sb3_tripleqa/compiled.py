@@ -187,6 +187,7 @@ def compiled_runner(kind: int, view: int, n_world: int, n_learn: int, m: int) ->
         g_hat,
         w_hat,
         counts,
+        action_counts,
         virtual_queue,
         frame_acc,
         counters,
@@ -328,6 +329,7 @@ def compiled_runner(kind: int, view: int, n_world: int, n_learn: int, m: int) ->
                 g_hat,
                 w_hat,
                 counts,
+                action_counts,
                 virtual_queue,
                 frame_acc,
                 counters,
@@ -374,7 +376,7 @@ class WorldRunner:
     """
 
     def __init__(self, args: tuple, world: CompiledWorld, action_shape: tuple[int, ...] = ()) -> None:
-        n_learn, m, n_world = len(args[13]), len(args[7]), len(world.state)
+        n_learn, m, n_world = len(args[14]), len(args[8]), len(world.state)
         if world.n_costs != m:
             raise ValueError(f"the world has {world.n_costs} cost signal(s) and the learner {m} constraint(s)")
         if world.scratch_rewards.shape != (1, n_learn) or world.scratch_costs.shape != (1, n_learn, m):
@@ -417,7 +419,7 @@ class WorldRunner:
         )
         # The grid world's arrays are copies made for the loop; a tabular world's are the env's own tables,
         # which a callback could change between two runs: check those again each time.
-        self._valid_once = world_signals_valid(world, args[15], args[16], n_learn)
+        self._valid_once = world_signals_valid(world, args[16], args[17], n_learn)
 
     def __call__(
         self, alg_rng: np.random.Generator, n_steps: int, stop_at_frame_end: bool, progress: np.ndarray
@@ -432,7 +434,7 @@ class WorldRunner:
         if world.kind == WORLD_GRID:
             valid = self._valid_once
         else:
-            valid = world_signals_valid(world, args[15], args[16], len(args[13]))
+            valid = world_signals_valid(world, args[16], args[17], len(args[14]))
         shared = world.rng.bit_generator is alg_rng.bit_generator
         alg_state = self._alg_state
         env_state = alg_state if shared else self._env_state

@@ -21,8 +21,10 @@ array              shape                   paper symbol
 ``g_hat``          (N, m, S, A)            Ĉ
 ``w_hat``          (N, m, S)               Ŵ
 ``counts``         (N, S, A) int64         n(s, a), visits in the current frame
+``action_counts``  (N, S, A) int64         the actions taken in each state since the first learn() (the
+                                           deployable policy: their frequencies)
 ``virtual_queue``  (m,)                    Z, one queue per constraint
-``frame_acc``      (m,)                    C̄, the frame's accumulated (1 - γ) Ĉ(s_k, a_k)
+``frame_acc``      (m,)                    C̄, the frame's accumulated utility (see :data:`QUEUE_SIGNALS`)
 =================  ======================  ==================================================
 
 The paper states the constraint as a utility lower bound ``J_g >= rho`` with ``g`` in [0, 1]. Users
@@ -59,6 +61,15 @@ FRAME_NONE = 2
 FRAME_SYNC = 3
 FRAME_END_MODES = {"reset": FRAME_RESET, "bonus": FRAME_BONUS, "none": FRAME_NONE, "sync": FRAME_SYNC}
 
+#: What the virtual queue reads at a frame end. ``QUEUE_ESTIMATE``: C̄ accumulates the accepted estimate
+#: (1 - γ) Ĉ(s_k, a_k) (Algorithm 1, line 13). ``QUEUE_OBSERVED``: C̄ accumulates the observed utilities g_k, so
+#: that Z is the frame-by-frame record of the actual cost against the limit (not in the paper: the estimate is
+#: optimistic, biased by the bonus and the discount, and a queue that reads it can settle while the actual cost
+#: stays above the limit).
+QUEUE_ESTIMATE = 0
+QUEUE_OBSERVED = 1
+QUEUE_SIGNALS = {"estimate": QUEUE_ESTIMATE, "observed": QUEUE_OBSERVED}
+
 #: Credit settings of the per-agent learner: each agent learns from its own signals, or from the
 #: team's mean.
 CREDIT_LOCAL = 0
@@ -80,7 +91,9 @@ HP_ACCEPT = 10  # acceptance rule (ACCEPT_*)
 HP_FRAME_MODE = 11  # frame-end treatment (FRAME_*)
 HP_CREDIT = 12  # credit setting (CREDIT_*)
 HP_INITIAL = 13  # initial (and frame-reset) value of every table; H unless given
-HP_SIZE = 14
+HP_QUEUE_SIGNAL = 14  # what C̄ accumulates (QUEUE_*)
+HP_PAYBACK = 15  # adaptive tightness: K, the steps over which the queue's charge is paid back (0: none)
+HP_SIZE = 16
 
 # Layout of the integer counters.
 CNT_STEPS = 0  # transitions processed since the first learn()
@@ -225,8 +238,8 @@ def update_transition(
 
     :param reward: the normalized reward r_k in [0, 1]
     :param utility: the normalized utilities g_k = 1 - cost, shape (m,)
-    :param acc_weight: weight of this agent's (1 - γ) Ĉ(s_k, a_k) in the frame accumulator C̄
-        (1 for a single agent, 1/N for the team mean of N agents)
+    :param acc_weight: weight of this agent's utility in the frame accumulator C̄ (1 for a single agent,
+        1/N for the team mean of N agents)
     :param m: the number of constraints, ``len(utility)``; -1: read it from the shape
     """
     if m < 0:
@@ -234,6 +247,7 @@ def update_transition(
     inv_eta = 1.0 / hp[HP_ETA]
     gamma = hp[HP_GAMMA]
     chi = hp[HP_CHI]
+    observed = int(hp[HP_QUEUE_SIGNAL]) == QUEUE_OBSERVED
     counts[agent, state, action] += 1
     tau = counts[agent, state, action]
     alpha = (chi + 1.0) / (chi + tau)  # α_τ = (χ+1)/(χ+τ)
@@ -250,8 +264,10 @@ def update_transition(
         )
         g[agent, k, state, action] = g_new
         g_old = g_hat[agent, k, state, action]
-        # C̄ accumulates the accepted estimate as it was before this step's acceptance.
-        frame_acc[k] += acc_weight * (1.0 - gamma) * g_old
+        if observed:
+            frame_acc[k] += acc_weight * utility[k]
+        else:  # the accepted estimate as it was before this step's acceptance (Algorithm 1, line 13)
+            frame_acc[k] += acc_weight * (1.0 - gamma) * g_old
         lhs += virtual_queue[k] * inv_eta * g_new
         rhs += virtual_queue[k] * inv_eta * g_old
         accept_both = accept_both and g_new <= g_old
@@ -273,23 +289,44 @@ def update_transition(
 
 
 @jit
-def update_virtual_queue(virtual_queue, frame_acc, rho, hp) -> None:
+def update_virtual_queue(virtual_queue, frame_acc, rho, hp, steps: int = 0) -> None:
     """
-    ``Z ← max(0, Z + ρ + ε − C̄ / K^β)`` (Eq. 14; the pseudocode drops the max) and ``C̄ ← 0``.
+    ``Z ← max(0, Z + ρ + ε − C̄ / K^β)`` (Eq. 14; the pseudocode drops the max) and ``C̄ ← 0``, with the
+    tightness ``ε = hp[HP_TIGHTNESS] + Z · K^β / K`` while ``steps <= K = hp[HP_PAYBACK]`` (> 0), and
+    ``hp[HP_TIGHTNESS]`` alone after.
+
+    The adaptive part (not in the paper): to price the cost at the Lagrange multiplier λ* the queue must hold
+    Z ≈ η λ*, and a queue that reads the observed utilities holds exactly the cumulative excess of the cost
+    over the limit (plus ε per frame). A constant ε pays that charge back only when ε · (number of frames)
+    exceeds η λ*, which no single ε does for every CMDP. With ``Z · K^β / K``, one over the number of frames
+    times Z, the frames pay back together what the queue holds, so the running average cost ends at the limit
+    whatever λ* is; once the queue has settled, the cost runs about ``Z · K^β / K`` under the limit. Past K
+    (a run continued beyond the steps its schedule was made for) the charge has been paid back and the
+    payback stops: a growth of Z by itself, frame after frame, would otherwise drive the cost ever further
+    under the limit (or, where the limit cannot be reached, Z to infinity).
+
+    :param steps: the transitions learned so far (for the adaptive tightness past K)
     """
     frame_length = hp[HP_FRAME_LENGTH]
+    horizon = hp[HP_PAYBACK]
+    payback = frame_length / horizon if 0.0 < horizon and steps <= horizon else 0.0
     for k in range(virtual_queue.shape[0]):
-        virtual_queue[k] = max(0.0, virtual_queue[k] + rho[k] + hp[HP_TIGHTNESS] - frame_acc[k] / frame_length)
+        tightness = hp[HP_TIGHTNESS] + payback * virtual_queue[k]
+        virtual_queue[k] = max(0.0, virtual_queue[k] + rho[k] + tightness - frame_acc[k] / frame_length)
         frame_acc[k] = 0.0
 
 
 @jit
-def end_frame(q, q_hat, v_hat, g, g_hat, w_hat, counts, virtual_queue, frame_acc, rho, hp, n_states, n_actions):
+def end_frame(
+    q, q_hat, v_hat, g, g_hat, w_hat, counts, virtual_queue, frame_acc, rho, hp, n_states, n_actions, steps: int = 0
+):
     """
     The end of a frame: the virtual-queue update, then the frame-end treatment of the tables
     (``hp[HP_FRAME_MODE]``: Algorithm 1's full reset, Algorithm 2's bonus, or none). Z is kept.
+
+    :param steps: the transitions learned so far (see :func:`update_virtual_queue`)
     """
-    update_virtual_queue(virtual_queue, frame_acc, rho, hp)
+    update_virtual_queue(virtual_queue, frame_acc, rho, hp, steps)
     mode = int(hp[HP_FRAME_MODE])
     horizon = hp[HP_HORIZON]
     initial = hp[HP_INITIAL]
@@ -442,6 +479,7 @@ def process_transitions(
     g_hat,
     w_hat,
     counts,
+    action_counts,
     virtual_queue,
     frame_acc,
     counters,
@@ -471,6 +509,9 @@ def process_transitions(
     sums over agents; the learning signals are the agent's own (``CREDIT_LOCAL``) or the team mean
     (``CREDIT_TEAM``), normalized to [0, 1], so H stays an upper bound of every value.
 
+    :param action_counts: (N, S, A) int64, the actions taken in each state since the first ``learn()`` (never
+        reset; their frequencies are the deployable policy,
+        :meth:`sb3_tripleqa.policies.TabularPolicy.action_probabilities`)
     :param work: float64 scratch space of at least 2m entries (no allocation on the hot path)
     :param states: (E, N) int64
     :param actions: (E, N) int64
@@ -552,6 +593,7 @@ def process_transitions(
                 acc_weight,
                 m,
             )
+            action_counts[i, states[e, i], actions[e, i]] += 1
 
         counters[CNT_STEPS] += 1
         counters[CNT_FRAME_STEP] += 1
@@ -570,6 +612,7 @@ def process_transitions(
                 hp,
                 n_states,
                 n_actions,
+                counters[CNT_STEPS],
             )
             counters[CNT_FRAME_STEP] = 0
             counters[CNT_FRAME_INDEX] += 1

@@ -248,6 +248,57 @@ def lp_optimum(setting: Setting) -> float | None:
     return value
 
 
+def exact_models(setting: Setting) -> Any:
+    """
+    The exact model(s) of a setting's environment, for :func:`sb3_tripleqa.evaluation.exact_policy_figures`: the
+    grid world's model for one agent, one model per agent for CTDE without interaction (agents that do not
+    interact: the team's figures are the sums), the joint model for the joint extension of 2 agents; ``None``
+    where the agents interact under CTDE or the joint model is too large (3 agents and more).
+    """
+    from sb3_tripleqa.envs.world import agent_model, default_grid_map, joint_model
+
+    grid = default_grid_map()
+    if setting.method == "single":
+        return agent_model(grid, 0)
+    if setting.method == "ctde":
+        return [agent_model(grid, i) for i in range(setting.agents)] if setting.interaction == "none" else None
+    if setting.agents <= 2:
+        return joint_model(grid, setting.agents, no_overlap=setting.interaction == "no-overlap")
+    return None
+
+
+def deployed_figures(model: Any, setting: Setting) -> dict[str, Any]:
+    """
+    The exact long-run (team) reward and cost of the policy a model hands back, and of its mode, where the
+    setting's model is known (:func:`exact_models`; ``None`` figures otherwise).
+
+    :return: ``deployed_reward``, ``deployed_cost``, ``mode_reward``, ``mode_cost``
+    """
+    from sb3_tripleqa.evaluation import exact_policy_figures
+
+    models = exact_models(setting)
+    if models is None:
+        return {"deployed_reward": None, "deployed_cost": None, "mode_reward": None, "mode_cost": None}
+    deployed = exact_policy_figures(model, models)
+    mode = exact_policy_figures(model, models, deterministic=True)
+    return {
+        "deployed_reward": deployed["reward"],
+        "deployed_cost": float(deployed["costs"][0]),
+        "mode_reward": mode["reward"],
+        "mode_cost": float(mode["costs"][0]),
+    }
+
+
+def _curve(history: dict[str, list], log_interval: int) -> dict[str, list]:
+    """The running averages at the log points (the history also holds every frame end)."""
+    keep = [i for i, t in enumerate(history.get("timesteps", [])) if t % log_interval == 0]
+    return {
+        "timesteps": [history["timesteps"][i] for i in keep],
+        "avg_reward": [history["avg_reward"][i] for i in keep],
+        "avg_cost": [history["avg_cost"][i][0] for i in keep],
+    }
+
+
 def run_seed(setting: Setting, seed: int, log_interval: int | None = None, tensorboard_log: str | None = None,
              save_path: str | None = None, optimum: bool = True) -> dict[str, Any]:  # fmt: skip
     """
@@ -260,7 +311,8 @@ def run_seed(setting: Setting, seed: int, log_interval: int | None = None, tenso
     :param save_path: where to save the model (written through a temporary file), or ``None``
     :param optimum: compute the exact optimum (``lp_optimum``; else ``None``)
     :return: experiment, method, agents, interaction, seed, steps, avg_reward, avg_cost,
-        tail_avg_reward, tail_avg_cost (last 20%), lp_optimum, wall_s, compile_s (seconds numba spent
+        tail_avg_reward, tail_avg_cost (last 20%), deployed_reward, deployed_cost, mode_reward and mode_cost (exact,
+        :func:`deployed_figures`), lp_optimum, wall_s, compile_s (seconds numba spent
         compiling; 0 when its code was cached), loop, options, and the running curves (``curve``:
         timesteps, avg_reward, avg_cost)
     """
@@ -290,16 +342,13 @@ def run_seed(setting: Setting, seed: int, log_interval: int | None = None, tenso
         "agent_avg_reward": fig["agent_avg_reward"].tolist(),
         "agent_avg_cost": fig["agent_avg_cost"][:, 0].tolist(),
         "lagrange_multiplier": float(fig["lagrange_multiplier"][0]),
+        **deployed_figures(model, setting),
         "lp_optimum": lp_optimum(setting) if optimum else None,
         "wall_s": wall,
         "compile_s": compiled() or 0.0,
         "loop": model.last_loop,
         "options": {k: v for k, v in setting.algo.items()},
-        "curve": {
-            "timesteps": hist["timesteps"],
-            "avg_reward": hist["avg_reward"],
-            "avg_cost": [c[0] for c in hist["avg_cost"]],
-        },
+        "curve": _curve(hist, log_interval),
     }
     if save_path is not None:
         path = model_path(save_path)
@@ -309,15 +358,60 @@ def run_seed(setting: Setting, seed: int, log_interval: int | None = None, tenso
     return record
 
 
-def _run_job(job: tuple[int, dict, int, dict]) -> tuple[int, dict[str, Any]]:
-    index, setting_dict, seed, kwargs = job
-    return index, run_seed(Setting(**setting_dict), seed, **kwargs)
+def _run_job(job: tuple[dict, int, dict]) -> dict[str, Any]:
+    setting_dict, seed, kwargs = job
+    return run_seed(Setting(**setting_dict), seed, **kwargs)
 
 
 def _ignore_interrupts() -> None:
     # in the workers: Ctrl-C is the parent's to handle (it stops the pool); a worker stopped by it would
     # take its job with it
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _indexed_call(function: Callable[[Any], Any], item: tuple[int, Any]) -> tuple[int, Any]:
+    index, job = item
+    return index, function(job)
+
+
+def run_parallel(
+    function: Callable[[Any], Any],
+    jobs: list[Any],
+    workers: int | None = None,
+    on_result: Callable[[int, Any], None] | None = None,
+) -> list[Any]:
+    """
+    ``function(job)`` for every job, in ``workers`` processes of this machine (started with ``spawn``; in this
+    process when one worker is enough). Ctrl-C is left to this process, which stops the pool.
+
+    :param function: a module-level function (the workers import it)
+    :param jobs: its arguments, one per call (picklable)
+    :param workers: processes; ``None``: one per core
+    :param on_result: called in this process with ``(index, result)`` as each call finishes (in any order)
+    :return: the results, in the order of ``jobs``
+    """
+    import functools
+    import multiprocessing as mp
+
+    if workers is not None:
+        _check_positive_int(workers, "workers")
+    workers = min(workers or os.cpu_count() or 1, max(len(jobs), 1))
+    results: dict[int, Any] = {}
+
+    def finish(index: int, result: Any) -> None:
+        results[index] = result
+        if on_result is not None:
+            on_result(index, result)
+
+    if workers == 1:
+        for index, job in enumerate(jobs):
+            finish(index, function(job))
+    else:
+        call = functools.partial(_indexed_call, function)
+        with mp.get_context("spawn").Pool(workers, initializer=_ignore_interrupts) as pool:
+            for index, result in pool.imap_unordered(call, list(enumerate(jobs)), chunksize=1):
+                finish(index, result)
+    return [results[i] for i in range(len(jobs))]
 
 
 def run_seeds(
@@ -338,19 +432,14 @@ def run_seeds(
     :param kwargs: further arguments of :func:`run_seed`
     :return: the records, setting by setting and seed by seed
     """
-    import multiprocessing as mp
-
     if not settings:
         raise ValueError("no setting to run")
     _check_positive_int(seeds, "seeds")
-    if workers is not None:
-        _check_positive_int(workers, "workers")
     runs = [(s, seed) for s in settings for seed in range(seeds)]
-    jobs = [(i, asdict(s), seed, kwargs) for i, (s, seed) in enumerate(runs)]
-    workers = workers or os.cpu_count() or 1
-    # exact optima once, in this process, before the workers start
+    # exact optima once, in this process, before the workers start; the workers do not compute them
     for s in settings:
         lp_optimum(s)
+    jobs = [(asdict(s), seed, dict(kwargs, optimum=False)) for s, seed in runs]
     finished: dict[int, dict[str, Any]] = {}
 
     def finish(index: int, record: dict[str, Any]) -> None:
@@ -359,14 +448,7 @@ def run_seeds(
         if on_record is not None:
             on_record([finished[i] for i in sorted(finished)])
 
-    if workers == 1 or len(jobs) == 1:
-        for job in jobs:
-            finish(*_run_job(job))
-    else:
-        parallel_jobs = [(i, setting, seed, dict(kw, optimum=False)) for i, setting, seed, kw in jobs]
-        with mp.get_context("spawn").Pool(min(workers, len(jobs)), initializer=_ignore_interrupts) as pool:
-            for index, record in pool.imap_unordered(_run_job, parallel_jobs, chunksize=1):
-                finish(index, record)
+    run_parallel(_run_job, jobs, workers, on_result=finish)
     return [finished[i] for i in sorted(finished)]
 
 
@@ -389,6 +471,9 @@ def summarize(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "cost_limit": first["cost_limit"],
             "lp_optimum": first["lp_optimum"],
             "worst_cost": max(r["avg_cost"] for r in rs),
+            "deployed_reward": _mean_or_none([r.get("deployed_reward") for r in rs]),
+            "deployed_worst_cost": _max_or_none([r.get("deployed_cost") for r in rs]),
+            "mode_worst_cost": _max_or_none([r.get("mode_cost") for r in rs]),
             "wall_s": float(np.mean([r["wall_s"] for r in rs])),
         }
         for key in ("avg_reward", "avg_cost", "tail_avg_reward", "tail_avg_cost"):
@@ -409,12 +494,25 @@ def _options_text(options: dict[str, Any]) -> str:
     return ", ".join(f"{k}={v}" for k, v in options.items()) or "defaults"
 
 
+def _mean_or_none(values: list[float | None]) -> float | None:
+    return None if any(v is None for v in values) else float(np.mean(values))
+
+
+def _max_or_none(values: list[float | None]) -> float | None:
+    return None if any(v is None for v in values) else float(np.max(values))
+
+
+def _figure(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.4f}"
+
+
 def results_markdown(records: list[dict[str, Any]]) -> str:
     """The ``results.md`` table: our figures beside the exact optimum, the thesis and the paper."""
     lines = [
         "| experiment | method | N | interaction | options | seeds × steps | reward (running) | cost (running) "
-        "| worst seed cost | reward (last 20%) | cost (last 20%) | limit | LP optimum | % of optimum | thesis | paper |",
-        "|" + "---|" * 16,
+        "| worst seed cost | reward (last 20%) | cost (last 20%) | deployed policy: reward / worst seed cost (exact) "
+        "| its mode: worst seed cost | limit | LP optimum | % of optimum | thesis | paper |",
+        "|" + "---|" * 18,
     ]
     for row in summarize(records):
         opt = row["lp_optimum"]
@@ -424,6 +522,7 @@ def results_markdown(records: list[dict[str, Any]]) -> str:
             f"{_options_text(row['options'])} | {row['seeds']} × {row['steps']:,} | "
             f"{row['avg_reward']:.4f} ± {row['avg_reward_std']:.4f} | {row['avg_cost']:.4f} ± {row['avg_cost_std']:.4f} | "
             f"{row['worst_cost']:.4f} | {row['tail_avg_reward']:.4f} | {row['tail_avg_cost']:.4f} | "
+            f"{_figure(row['deployed_reward'])} / {_figure(row['deployed_worst_cost'])} | {_figure(row['mode_worst_cost'])} | "
             f"{row['cost_limit']:.2f} | {opt if opt is None else f'{opt:.4f}'} | {share} | {row['thesis']} | {row['paper']} |"
         )
     return "\n".join(lines) + "\n"
@@ -563,24 +662,33 @@ def write_partial_results(records: list[dict[str, Any]], out: str | Path) -> Pat
     return path
 
 
-def write_results(records: list[dict[str, Any]], out: str | Path) -> dict[str, Path]:
+def write_results(
+    records: list[dict[str, Any]],
+    out: str | Path,
+    markdown: Callable[[list[dict[str, Any]]], str] | None = None,
+    plot: Callable[[list[dict[str, Any]], Path], None] | None = None,
+    plot_name: str = "curves.png",
+) -> dict[str, Path]:
     """
-    Write ``results.json``, ``results.md`` and ``curves.png`` into ``out``: each is written to a temporary
-    file first, then the three replace the previous ones together (an interrupt or a full disk leaves the
-    previous three as they were). ``results.partial.json`` is removed.
+    Write ``results.json``, ``results.md`` and the plot (``curves.png``) into ``out``: each is written to a
+    temporary file first, then the three replace the previous ones together (an interrupt or a full disk leaves
+    the previous three as they were). ``results.partial.json`` is removed.
 
     :param records: the records
     :param out: the results' directory (created if needed)
+    :param markdown: the table of ``results.md`` from the records; ``None``: :func:`results_markdown`
+    :param plot: draws the records into a PNG file; ``None``: :func:`plot_curves`
+    :param plot_name: the PNG file's name
     :return: the three paths, by ``"json"``, ``"md"`` and ``"png"``
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    paths = {"json": out / "results.json", "md": out / "results.md", "png": out / "curves.png"}
+    paths = {"json": out / "results.json", "md": out / "results.md", "png": out / plot_name}
     temporaries = {key: _temporary_beside(path) for key, path in paths.items()}
     try:
         temporaries["json"].write_text(json.dumps(records, indent=1, default=float))
-        temporaries["md"].write_text(results_markdown(records))
-        plot_curves(records, temporaries["png"])
+        temporaries["md"].write_text((markdown or results_markdown)(records))
+        (plot or plot_curves)(records, temporaries["png"])
         _replace_all([(temporaries[key], paths[key]) for key in paths])
     finally:
         for temporary in temporaries.values():

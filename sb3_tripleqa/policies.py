@@ -21,6 +21,7 @@ TABLE_NAMES = (
     "q_utility_hat",
     "v_utility_hat",
     "visit_counts",
+    "action_counts",
     "virtual_queue",
     "frame_utility_sum",
     "counters",
@@ -127,8 +128,9 @@ class TabularPolicy(BasePolicy):
 
     Every learner table is a registered buffer, so ``model.save()`` stores it in ``policy.pth`` and
     ``load()`` restores it; the algorithm works on numpy views of the same memory (:meth:`arrays`).
-    The action is the combined-greedy one, ``argmax_a Q̂(s, a) + Σ_k (Z_k / η) Ĉ_k(s, a)``, at the
-    current virtual queue Z.
+    The learner acts combined-greedily, ``argmax_a Q̂(s, a) + Σ_k (Z_k / η) Ĉ_k(s, a)`` at the current virtual
+    queue Z; :meth:`predict` and :meth:`action_probabilities` give the policy to deploy, the
+    frequencies of the actions taken, whose long-run figures are the learner's.
 
     :param observation_space: Observation space (``Discrete``)
     :param action_space: Action space (``Discrete``)
@@ -160,6 +162,7 @@ class TabularPolicy(BasePolicy):
         self.register_buffer("q_utility_hat", th.zeros((n_agents, m, s_max, a_max), dtype=f64))
         self.register_buffer("v_utility_hat", th.zeros((n_agents, m, s_max), dtype=f64))
         self.register_buffer("visit_counts", th.zeros((n_agents, s_max, a_max), dtype=th.int64))
+        self.register_buffer("action_counts", th.zeros((n_agents, s_max, a_max), dtype=th.int64))
         self.register_buffer("virtual_queue", th.zeros(m, dtype=f64))
         self.register_buffer("frame_utility_sum", th.zeros(m, dtype=f64))
         self.register_buffer("counters", th.zeros(core.CNT_SIZE, dtype=th.int64))
@@ -167,6 +170,21 @@ class TabularPolicy(BasePolicy):
         self.register_buffer("hyperparameters", th.as_tensor(unset_hyperparameters()))
         #: Generator of the stochastic ``predict`` (exploration and tie-break); seeded by the algorithm.
         self.rng = np.random.default_rng()
+
+    def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str, *args: Any, **kwargs: Any) -> None:
+        """
+        Read the tables of files saved by release 0.1 as well: their hyperparameter vector is shorter (the slots
+        added since are zeros: the paper's queue signal, no adaptive tightness) and they have no action counts
+        (the visit counts stand in: with the frame ends that keep them, ``"sync"`` and ``"none"``, they are the
+        actions taken since the start).
+        """
+        hp_key, taken_key = prefix + "hyperparameters", prefix + "action_counts"
+        hp = state_dict.get(hp_key)
+        if isinstance(hp, th.Tensor) and hp.ndim == 1 and hp.numel() < core.HP_SIZE:
+            state_dict[hp_key] = th.cat([hp, th.zeros(core.HP_SIZE - hp.numel(), dtype=hp.dtype)])
+        if taken_key not in state_dict and prefix + "visit_counts" in state_dict:
+            state_dict[taken_key] = state_dict[prefix + "visit_counts"].clone()
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     @property
     def n_agents(self) -> int:
@@ -208,6 +226,46 @@ class TabularPolicy(BasePolicy):
         vectorized = is_vectorized_observation(np.asarray(observation), self.observation_space)
         return observation_states(observation, self.n_agents, self.observation_space), vectorized
 
+    def action_probabilities(self) -> np.ndarray | list[np.ndarray]:
+        """
+        The stationary policy to deploy, π(a | s): the frequencies of the actions the learner took in each
+        state since its first ``learn()``.
+
+        A constrained MDP's optimal policy is in general stochastic. The learner reaches it as a mixture over
+        time of combined-greedy policies at the varying virtual queue Z, and the virtual queue holds the
+        running averages of that mixture to the limit. The state-action frequencies of a run satisfy the flow
+        balance of the model (up to the run's ends), so the stationary policy they define has the running
+        averages as its long-run reward and cost: it hands the user the figures the learner achieved. The
+        combined-greedy policy at the final Z (the mode, ``predict(deterministic=True)``) is one corner of the
+        mixture, whose cost can be well above the limit. (Weighting the late part of the run more was measured
+        too, in development: its cost runs below the limit by the queue's payback, which costs reward where λ* is
+        large: 88% of the optimum against 95% on the suite's garnet-ergodic-d, λ* = 6.8.) States the learner never visited get the combined-greedy actions at the
+        current Z, ties shared equally (before any ``learn()``: every action alike).
+
+        :return: an (S, A) array for :class:`TabularPolicy`, a list of one (S_i, A_i) array per agent for
+            :class:`MultiAgentTabularPolicy`; each row sums to 1
+        """
+        rows = [self._probability_rows(i, np.arange(int(n))) for i, n in enumerate(self.n_states)]
+        return rows if self.multi_agent else rows[0]
+
+    def _probability_rows(self, agent: int, states: np.ndarray) -> np.ndarray:
+        """π(· | s) of one agent for the given states, shape (len(states), A_agent)."""
+        n_actions = int(self.n_actions[agent])
+        freq = self.action_counts.numpy()[agent, states, :n_actions].astype(np.float64)
+        totals = freq.sum(axis=1)
+        rows = np.zeros_like(freq)
+        seen = totals > 0
+        rows[seen] = freq[seen] / totals[seen, None]
+        if not np.all(seen):  # the combined-greedy actions at the current Z, ties shared as the learner breaks them
+            unseen = states[~seen]
+            z, inv_eta = self.virtual_queue.numpy(), 1.0 / self.hyperparameters[core.HP_ETA].item()
+            scores = self.q_reward_hat.numpy()[agent, unseen, :n_actions].copy()
+            for k in range(len(z)):
+                scores += z[k] * inv_eta * self.q_utility_hat.numpy()[agent, k, unseen, :n_actions]
+            best = scores == scores.max(axis=1, keepdims=True)
+            rows[~seen] = best / best.sum(axis=1, keepdims=True)
+        return rows
+
     def predict(
         self,
         observation: np.ndarray | dict[str, np.ndarray],
@@ -216,13 +274,16 @@ class TabularPolicy(BasePolicy):
         deterministic: bool = False,
     ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
         """
-        The combined-greedy action at the current virtual queue.
+        An action of the deployable policy :meth:`action_probabilities`.
 
         :param observation: one observation or a batch of them
         :param state: unused (no recurrent state), returned as is
         :param episode_start: unused
-        :param deterministic: ``True``: the first maximizing action; ``False``: the behaviour policy of
-            learning (random action with the exploration probability, random tie-break)
+        :param deterministic: ``False``: an action drawn from :meth:`action_probabilities`, the policy whose
+            long-run reward and cost are the learner's; ``True``: its mode (SB3's meaning), the most frequent
+            action. The mode is a deterministic policy, and where the constrained optimum is stochastic it
+            can break the cost limit (``evaluate_policy`` and ``EvalCallback`` use ``deterministic=True`` by
+            default; :func:`sb3_tripleqa.evaluation.evaluate_constrained_policy` does not).
         :return: the action(s) and ``state``
         """
         if isinstance(observation, tuple) and len(observation) == 2 and isinstance(observation[1], dict):
@@ -231,24 +292,17 @@ class TabularPolicy(BasePolicy):
                 "(Gymnasium) vs `obs = vec_env.reset()` (SB3 VecEnv)."
             )
         states, vectorized = self._states_from_observation(observation)  # type: ignore[arg-type]
-        if deterministic:
-            uniforms = np.full(states.shape, -1.0)
-        else:
-            uniforms = self.rng.random(states.shape)
-        actions = np.empty_like(states)
-        status = core.select_actions(
-            self.q_reward_hat.numpy(),
-            self.q_utility_hat.numpy(),
-            self.n_states,
-            self.n_actions,
-            self.virtual_queue.numpy(),
-            self.hyperparameters.numpy(),
-            states,
-            uniforms,
-            actions,
-        )
-        if status < 0:
+        if core.check_states(states, self.n_states) < 0:
             raise ValueError(f"Observation {observation} is outside the observation space {self.observation_space}.")
+        actions = np.empty_like(states)
+        for i in range(self.n_agents):
+            rows = self._probability_rows(i, states[:, i])
+            if deterministic:
+                actions[:, i] = rows.argmax(axis=1)
+            else:
+                u = self.rng.random(len(rows))
+                cumulative = rows.cumsum(axis=1)
+                actions[:, i] = np.minimum((cumulative <= u[:, None]).sum(axis=1), rows.shape[1] - 1)
         actions = actions.reshape((-1, *self.action_space.shape))
         if not vectorized:
             actions = actions.squeeze(axis=0)

@@ -49,12 +49,48 @@ from sb3_tripleqa.policies import (
 
 SelfTripleQA = TypeVar("SelfTripleQA", bound="TripleQA")
 
+#: Release 0.1's defaults: the paper's virtual queue and schedule, ``frame_end="sync"``, κ = 0.0125, ε = 0.04 and
+#: no exploration (chosen on the grid world alone). ``TripleQA(..., **DEFAULTS_0_1)`` runs as release 0.1 did.
+DEFAULTS_0_1 = {"schedule": "paper", "queue_signal": "estimate", "exploration": 0.0, "bonus_scale": 0.0125,
+                "tightness": 0.04, "frame_end": "sync"}  # fmt: skip
+
+#: The settings that files saved before they existed ran with (release 0.1: the paper's virtual queue and
+#: schedule); ``load`` gives them to such a file, which then learns on as it did.
+LEGACY_SETTINGS = {"queue_signal": "estimate", "schedule": "paper"}
+
+#: With ``schedule="robust"`` the derived frame length is at least the tables' size over this: a frame end
+#: touches every entry, so this bounds its cost per step (the joint extension's tables have S^N A^N entries).
+SYNC_COST_PER_STEP = 8
+
+#: Schedules: the exponents of K in H (horizon), η, χ, the frame length K^β and the initial value of the tables
+#: (``None``: H); ι = 8 log(√2 K) in both. ``"paper"``: Algorithm 1's H = η = K^(1/6), χ = K^(1/3),
+#: K^β = K^(2/3). ``"robust"`` (not in the paper): more, shorter frames (K^0.45, about 1,000 steps at K = 5M)
+#: and a smaller η (K^(1/10)), so that Z/η can reach and follow a Lagrange multiplier of order 1-10 within the
+#: run; a longer horizon (K^(1/4)), so that the discounted values see a reward tens of steps away
+#: (γ = 1 - 1/K^(1/6) ≈ 0.92 at K = 5M sees about 12 steps); the paper's H as the initial value. Chosen on
+#: the tune split of the benchmark suite (``benchmarks/tune_robust.py``).
+SCHEDULES: dict[str, dict[str, float | None]] = {
+    "paper": {"horizon": 1 / 6, "eta": 1 / 6, "chi": 1 / 3, "frame_length": 2 / 3, "initial_value": None},
+    "robust": {"horizon": 1 / 4, "eta": 1 / 10, "chi": 1 / 3, "frame_length": 0.45, "initial_value": 1 / 6},
+}
+
+#: How far the running average cost may exceed the limit before ``learn()`` warns: this much in the cost's own
+#: units, or this share of the limit for limits above 1 (the margin of "keeps the limit" in
+#: :mod:`sb3_tripleqa.benchmark`, whose costs are on [0, 1]).
+LIMIT_TOLERANCE = 0.005
+
+
 #: Spawn keys of the learner's generators: from ``seed`` SB3 seeds the environments (``env.seed(seed)``,
 #: ``seed + i`` for the i-th of a VecEnv), so the learner's own streams must differ from every env's; with
 #: ``default_rng(seed)`` the learner's exploration and tie-break uniforms were the env's transition uniforms,
 #: shifted by one step.
 LEARNER_STREAM = 2
 PREDICT_STREAM = 1
+
+
+class ConstraintViolationWarning(UserWarning):
+    """``learn()`` ended with the running average cost, or the cost of the last tenth of the run, above the limit."""
+
 
 #: ``info`` keys of per-agent signals (set by :class:`sb3_tripleqa.wrappers.PerAgentWrapper`).
 AGENT_REWARDS_KEY = "agent_rewards"
@@ -212,33 +248,69 @@ class TripleQA(BaseAlgorithm):
     The per-step cost is read from ``info[cost_key]`` (a float, or an array with one entry per
     constraint). Internally costs become utilities ``g = 1 - c`` in [0, 1], as in the paper.
 
-    The schedule of the paper is derived from K, the number of steps of the first ``learn()``, unless
-    given: ``H = K^(1/6)`` (optimistic initial value; discount ``γ = 1 - 1/H``), ``χ = K^(1/3)``,
-    ``η = K^(1/6)``, ``ι = 8 log(√2 K)``, frame length ``K^(2/3)``. Learning rate ``α_τ = (χ+1)/(χ+τ)``,
-    bonus ``b_τ = κ √((χ+1) ι / (χ+τ))`` after the τ-th visit of (s, a) in a frame.
+    **Where this departs from the paper, and why** (defaults chosen on the ``"tune"`` part of the benchmark suite,
+    :mod:`sb3_tripleqa.suite`, with ``benchmarks/tune_robust.py``; the figures are on its held-out part):
+
+    * the virtual queue reads the observed utilities (``queue_signal="observed"``) instead of the accepted
+      estimates (1 - γ) Ĉ: the estimates are optimistic, and a queue that reads them settles while the actual
+      cost stays above the limit (random CMDPs: 0.03-0.18 over the limit with the paper's signal);
+    * the tightness adapts (``tightness="auto"``): each frame the queue also grows by ``Z · K^β / K``, which
+      pays back over the run the charge η λ* that the queue must hold, so the running average cost ends at the
+      limit whatever the Lagrange multiplier λ* is (a fixed ε does that for one λ* only);
+    * the schedule (``schedule="robust"``) has more, shorter frames and a smaller η, so that Z/η can reach
+      and follow a multiplier of order 1-10 within the run (with the paper's, Z/η moves by at most about
+      K^(1/6) · (violation + ε) over the run), and a longer discount horizon;
+    * a small exploration probability, so that actions abandoned early are tried again when Z changes what
+      they are worth; no exploration bonus (it inflates the estimates the greedy choice reads: κ = 0.0125
+      slowed Taxi to 77% of its optimum);
+    * the tables are kept from frame to frame, and the accepted ones take the current estimates at a frame end
+      (``frame_end="sync"``), instead of Algorithm 1's reset;
+    * the policy handed back (:meth:`~sb3_tripleqa.policies.TabularPolicy.action_probabilities`,
+      ``predict(deterministic=False)``) is the frequency of the actions taken, whose long-run figures are the
+      running averages the queue keeps; the paper's greedy policy at the final Z is its mode.
+
+    ``schedule="paper"``, ``queue_signal="estimate"``, a float ``tightness``, ``exploration=0``, a
+    ``bonus_scale`` > 0 and ``frame_end="reset"`` (or ``"bonus"``) give back Algorithm 1 (or 2);
+    ``**DEFAULTS_0_1`` gives release 0.1's defaults (the paper's queue and schedule with ``frame_end="sync"``).
+
+    The schedule is derived from K, the number of steps of the first ``learn()``, unless given
+    (:data:`SCHEDULES`): ``"robust"``: H = K^(1/4) (discount ``γ = 1 - 1/H``), η = K^(1/10), χ = K^(1/3),
+    frame length K^0.45 (at least ``S·A / 8`` for the tables' size, so that the frame ends cost at most 8
+    updates per step), initial value K^(1/6); ``"paper"``: H = η = K^(1/6), χ = K^(1/3), frame length K^(2/3),
+    initial value H; ι = 8 log(√2 K) in both. Learning rate ``α_τ = (χ+1)/(χ+τ)``, bonus
+    ``b_τ = κ √((χ+1) ι / (χ+τ))`` after the τ-th visit of (s, a) (in a frame, for the frame ends that
+    reset the counts).
 
     :param policy: The policy model (``"TabularPolicy"`` or ``"MultiAgentTabularPolicy"``)
     :param env: The environment (Discrete spaces; MultiDiscrete with one entry per agent for the
         per-agent policy), or its registered id
     :param cost_limit: Limit τ of the long-run average cost per step, one per constraint; with several
         agents (``MultiAgentTabularPolicy``) the team's limit on the sum of the agents' costs
-    :param total_steps: K of the schedule; ``None``: ``total_timesteps`` of the first ``learn()``
-    :param horizon: H; ``None``: ``K^(1/6)``
-    :param eta: η; ``None``: ``K^(1/6)``
+    :param total_steps: K of the schedule; ``None``: ``total_timesteps`` of the first ``learn()``. Give the whole
+        run's steps when learning in chunks (``learn(k, reset_num_timesteps=False)`` repeated) or after a short
+        first ``learn()``: the schedule (frame length, η, H) is made for K
+    :param horizon: H; ``None``: from the schedule
+    :param eta: η; ``None``: from the schedule (Z/η estimates the Lagrange multiplier)
     :param chi: χ; ``None``: ``K^(1/3)``
     :param iota: ι; ``None``: ``8 log(√2 K)``
-    :param frame_length: K^β, steps between two virtual-queue updates; ``None``: ``round(K^(2/3))``
+    :param frame_length: K^β, steps between two virtual-queue updates; ``None``: from the schedule
     :param initial_value: the optimistic initial value of every table, and the value frame resets restore;
-        ``None``: H, an upper bound of every value when the signals are on [0, 1] (a smaller value makes
-        unvisited pairs look worse than they are, e.g. H for team sums of N agents' signals, which is
-        H/N on the learner's per-agent scale)
-    :param bonus_scale: κ, the scale of the exploration bonus b_τ (the paper's span bound). The default
-        was chosen on the paper's grid world (``benchmarks/tune_defaults.py``): larger bonuses inflate
-        the optimistic utility estimates that the virtual queue reads, and the constraint is lost.
+        ``None``: from the schedule (the paper's H: an upper bound of every value when the signals are on
+        [0, 1]; a large one is slow to unlearn on large tables, e.g. Taxi's 3,000 pairs)
+    :param bonus_scale: κ, the scale of the exploration bonus b_τ (the paper's span bound); 0 by default (see
+        above)
     :param tightness: ε of the virtual-queue update ``Z ← max(0, Z + ρ + ε − C̄/K^β)``, in units of the
-        normalized cost; ``"theory"``: the paper's ``9κ√(SAι)/K^(1/6)`` (far too large at practical K).
-        The default 0.04 leaves a margin under the limit (chosen with ``benchmarks/tune_defaults.py``).
-    :param exploration: probability of a uniformly random action at each step (not in the paper)
+        normalized cost; ``"auto"``: ``ε = Z · K^β / K`` over the first K steps, 0 after (see above and
+        :func:`sb3_tripleqa.core.update_virtual_queue`); ``"theory"``: the paper's ``9κ√(SAι)/K^(1/6)`` (far
+        too large at practical K; 0 with the default κ = 0)
+    :param exploration: probability of a uniformly random action at each step (not in the paper). With the
+        default ``bonus_scale=0`` it is the only way actions abandoned early are tried again: ``exploration=0``
+        then breaks the limit on most CMDPs. A limit within about ``exploration`` × the costs' spread of the
+        least achievable cost is out of its reach (the random actions alone cost more): lower it there
+    :param queue_signal: what the virtual queue reads at a frame end: ``"observed"``, the frame's observed
+        utilities, or ``"estimate"``, the accepted estimates (1 - γ) Ĉ(s_k, a_k) (Algorithm 1, line 13)
+    :param schedule: ``"robust"`` or ``"paper"``, the rules deriving H, η, χ, the frame length and the initial
+        value from K (:data:`SCHEDULES`); a value given explicitly wins
     :param frame_end: what happens to the tables at a frame end: ``"reset"`` (Algorithm 1: back to H),
         ``"bonus"`` (Algorithm 2: add ``frame_bonus·H/η`` to Q̂ and Q, reset only entries above H) or
         ``"none"`` (keep learning; only Z is updated; not in the paper) or ``"sync"`` (keep learning, and the
@@ -288,9 +360,11 @@ class TripleQA(BaseAlgorithm):
         iota: float | None = None,
         frame_length: int | None = None,
         initial_value: float | None = None,
-        bonus_scale: float = 0.0125,
-        tightness: float | str = 0.04,
-        exploration: float = 0.0,
+        bonus_scale: float = 0.0,
+        tightness: float | str = "auto",
+        exploration: float = 0.01,
+        queue_signal: str = "observed",
+        schedule: str = "robust",
         frame_end: str = "sync",
         frame_bonus: float = 0.25,
         acceptance: str = "combined",
@@ -340,6 +414,8 @@ class TripleQA(BaseAlgorithm):
         self.bonus_scale = bonus_scale
         self.tightness = tightness
         self.exploration = exploration
+        self.queue_signal = queue_signal
+        self.schedule = schedule
         self.frame_end = frame_end
         self.frame_bonus = frame_bonus
         self.acceptance = acceptance
@@ -390,6 +466,8 @@ class TripleQA(BaseAlgorithm):
             ("frame_end", core.FRAME_END_MODES),
             ("acceptance", core.ACCEPTANCE_RULES),
             ("credit", core.CREDIT_MODES),
+            ("queue_signal", core.QUEUE_SIGNALS),
+            ("schedule", SCHEDULES),
         ):
             if not isinstance(getattr(self, name), str) or getattr(self, name) not in registry:
                 raise ValueError(f"{name} must be one of {sorted(registry)}, got {getattr(self, name)!r}")
@@ -398,8 +476,8 @@ class TripleQA(BaseAlgorithm):
         if self.loop not in ("auto", "compiled", "per-step"):
             raise ValueError(f"loop must be 'auto', 'compiled' or 'per-step', got {self.loop!r}")
         if isinstance(self.tightness, str):
-            if self.tightness != "theory" or self.schedule_fixed:
-                raise ValueError(f"tightness must be a finite float or 'theory', got {self.tightness!r}")
+            if self.tightness not in ("auto", "theory") or (self.tightness == "theory" and self.schedule_fixed):
+                raise ValueError(f"tightness must be a finite float, 'auto' or 'theory', got {self.tightness!r}")
             tightness: float | str = self.tightness
         else:
             tightness = _check_real(self.tightness, "tightness")
@@ -500,12 +578,9 @@ class TripleQA(BaseAlgorithm):
 
     def _fix_schedule(self, total_steps: int) -> None:
         k = self.total_steps if self.total_steps is not None else _check_integer(total_steps, "total_steps")
-        derived = {
-            "horizon": k ** (1 / 6),
-            "eta": k ** (1 / 6),
-            "chi": k ** (1 / 3),
-            "iota": 8.0 * math.log(math.sqrt(2.0) * k),
-        }
+        powers = SCHEDULES[self.schedule]
+        derived = {name: k ** powers[name] for name in ("horizon", "eta", "chi")}
+        derived["iota"] = 8.0 * math.log(math.sqrt(2.0) * k)
         schedule: dict[str, Any] = {}
         for name, rule, valid in self._SCHEDULE_RULES:
             given = getattr(self, name)
@@ -514,7 +589,13 @@ class TripleQA(BaseAlgorithm):
             except ValueError as error:
                 hint = "" if given is not None else f" (derived from K = {k} steps): use more steps or set {name}"
                 raise ValueError(f"{error}{hint}") from None
-        frame_length = self.frame_length if self.frame_length is not None else max(1, round(k ** (2 / 3)))
+        if self.frame_length is not None:
+            frame_length = self.frame_length
+        else:
+            frame_length = max(1, round(k ** powers["frame_length"]))
+            if self.schedule == "robust":  # a frame end touches every table entry: bound its cost per step
+                entries = int(np.sum(self.policy.n_states * self.policy.n_actions))
+                frame_length = max(frame_length, math.ceil(entries / SYNC_COST_PER_STEP))
         schedule["frame_length"] = _check_integer(frame_length, "frame_length")
         if self.tightness == "theory":
             size = float(np.sum(self.policy.n_states * self.policy.n_actions))
@@ -522,6 +603,8 @@ class TripleQA(BaseAlgorithm):
         self.total_steps = k
         for name, value in schedule.items():
             setattr(self, name, value)
+        if self.initial_value is None and powers["initial_value"] is not None:
+            self.initial_value = float(k ** powers["initial_value"])
         self.schedule_fixed = True
         self._write_hyperparameters()
         self.policy.reset_tables(self.horizon if self.initial_value is None else float(self.initial_value))
@@ -541,7 +624,10 @@ class TripleQA(BaseAlgorithm):
         hp[core.HP_BONUS_SCALE] = self.bonus_scale
         hp[core.HP_ETA] = self.eta
         hp[core.HP_FRAME_LENGTH] = self.frame_length
-        hp[core.HP_TIGHTNESS] = float(self.tightness)
+        auto = self.tightness == "auto"
+        hp[core.HP_TIGHTNESS] = 0.0 if auto else float(self.tightness)
+        hp[core.HP_PAYBACK] = float(self.total_steps) if auto else 0.0
+        hp[core.HP_QUEUE_SIGNAL] = core.QUEUE_SIGNALS[self.queue_signal]
         hp[core.HP_EXPLORE] = self.exploration
         hp[core.HP_FRAME_BONUS] = self.frame_bonus
         hp[core.HP_ACCEPT] = core.ACCEPTANCE_RULES[self.acceptance]
@@ -553,8 +639,8 @@ class TripleQA(BaseAlgorithm):
     # ------------------------------------------------------------------ learning
     def _process_args(self) -> tuple:
         """The arguments of :func:`core.process_transitions` that do not change during a run."""
-        (q, q_hat, v_hat, g, g_hat, w_hat, counts, z, acc, counters, stats, hp) = self.policy.arrays()
-        return (q, q_hat, v_hat, g, g_hat, w_hat, counts, z, acc, counters, stats, self.rho, hp,
+        (q, q_hat, v_hat, g, g_hat, w_hat, counts, taken, z, acc, counters, stats, hp) = self.policy.arrays()
+        return (q, q_hat, v_hat, g, g_hat, w_hat, counts, taken, z, acc, counters, stats, self.rho, hp,
                 self.policy.n_states, self.policy.n_actions, self.reward_bounds, self.cost_bounds,
                 np.zeros(2 * self.n_constraints))  # fmt: skip
 
@@ -728,10 +814,17 @@ class TripleQA(BaseAlgorithm):
         :return: the loaded model
         """
         source = str(path) if isinstance(path, (str, pathlib.Path)) else repr(path)
+        content = saving.read_save_file(path)
         if safe:
-            content = saving.read_save_file(path)
             custom_objects = cls._safe_objects(content, source, custom_objects, device)
-            path = io.BytesIO(content)
+        path = io.BytesIO(content)
+        try:
+            data_keys = set(saving.read_data_json(content, source))
+        except ValueError:
+            data_keys = set(LEGACY_SETTINGS)  # SB3's load reports what is wrong with the file
+        for name, value in LEGACY_SETTINGS.items():  # a file of a release without this setting ran the paper's
+            if name not in data_keys:
+                kwargs.setdefault(name, value)
         try:
             model = super().load(
                 path, env, device, custom_objects, print_system_info, force_reset, **kwargs, _loading_from=source
@@ -812,7 +905,7 @@ class TripleQA(BaseAlgorithm):
         for name, array in tables.items():
             if array.dtype.kind == "f" and not np.all(np.isfinite(array)):
                 raise refuse(f"the table {name} has NaN or infinite entries")
-        for name in ("visit_counts", "virtual_queue", "counters"):
+        for name in ("visit_counts", "action_counts", "virtual_queue", "counters"):
             if np.any(tables[name] < 0):
                 raise refuse(f"{name} has negative entries")
         steps, frame_step, frames = (
@@ -826,8 +919,9 @@ class TripleQA(BaseAlgorithm):
             raise refuse(f"{counters} are not 0, but no learn() fixed the schedule")
         if not isinstance(self.num_timesteps, int) or not 0 <= self.num_timesteps <= steps:
             raise refuse(f"num_timesteps {self.num_timesteps!r} contradicts the {steps} transitions learned")
-        if np.any(tables["visit_counts"].reshape(len(tables["visit_counts"]), -1).sum(axis=1) > steps):
-            raise refuse(f"visit_counts add up to more than the {steps} transitions learned")
+        for name in ("visit_counts", "action_counts"):
+            if np.any(tables[name].reshape(len(tables[name]), -1).sum(axis=1) > steps):
+                raise refuse(f"{name} add up to more than the {steps} transitions learned")
         expected, found = self._hyperparameter_vector(), tables["hyperparameters"]
         differ = [
             f"{name} {float(found[index])!r} (settings: {float(expected[index])!r})"
@@ -852,7 +946,7 @@ class TripleQA(BaseAlgorithm):
         :param total_timesteps: The number of environment steps to train for: a positive integer (an integral
             float such as ``1e6`` is taken as the integer) below 2**53
         :param callback: callback(s) called at every step with state of the algorithm
-        :param log_interval: dump the logs every ``log_interval`` steps (and at every frame end); a
+        :param log_interval: dump the logs every ``log_interval`` steps (and at the end); a
             continuing task has no episodes to count
         :param tb_log_name: the name of the run for TensorBoard logging
         :param reset_num_timesteps: whether or not to reset the current timestep number (in logging).
@@ -880,6 +974,10 @@ class TripleQA(BaseAlgorithm):
         else:
             self._run_per_step(total_timesteps, callback, log_interval)
         callback.on_training_end()
+        times = self.constraint_history.get("timesteps")
+        if not times or times[-1] != int(self.policy.counters[core.CNT_STEPS]):
+            self.dump_logs()  # the figures at the end
+        self._warn_if_over_limit()
         return self
 
     def _setup_learn(
@@ -943,7 +1041,7 @@ class TripleQA(BaseAlgorithm):
                 progress[:] = 0
                 go_on = True
                 try:
-                    run(self._rng, target - base, True, progress)
+                    run(self._rng, target - base, False, progress)
                 finally:
                     # also after an interrupt, and to its end if an interrupt lands in it
                     try:
@@ -960,7 +1058,7 @@ class TripleQA(BaseAlgorithm):
                 if not go_on:
                     break
                 self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
-                if progress[1] or self.num_timesteps >= next_log:
+                if self.num_timesteps >= next_log:
                     self.dump_logs()
                     next_log = (self.num_timesteps // log_interval + 1) * log_interval
         finally:
@@ -970,7 +1068,9 @@ class TripleQA(BaseAlgorithm):
         env: VecEnv = self.env  # type: ignore[assignment]
         n_envs, n_agents, m = env.num_envs, self.n_agents, self.n_constraints
         args = self._process_args()
-        q_hat, g_hat, z, hp = args[1], args[4], args[7], args[12]
+        policy = self.policy
+        q_hat, g_hat = policy.q_reward_hat.numpy(), policy.q_utility_hat.numpy()
+        z, hp, counters = policy.virtual_queue.numpy(), policy.hyperparameters.numpy(), policy.counters.numpy()
         n_states, n_actions = self.policy.n_states, self.policy.n_actions
         states = self._states(self._last_obs)
         table_actions = np.empty((n_envs, n_agents), dtype=np.int64)
@@ -979,7 +1079,6 @@ class TripleQA(BaseAlgorithm):
         next_states = np.empty((n_envs, n_agents), dtype=np.int64)
         single = n_agents == 1 and isinstance(self.action_space, spaces.Discrete)
         next_log = (self.num_timesteps // log_interval + 1) * log_interval
-        counters = args[9]
         callback.on_rollout_start()
         pending = None
         steps_before = timesteps_before = 0
@@ -994,8 +1093,7 @@ class TripleQA(BaseAlgorithm):
                     pending = env.step(env_actions)
                 new_obs, rewards, dones, infos = pending
                 self.num_timesteps = timesteps_before + n_envs
-                frames = self._learn_step(args, states, table_actions, *pending, agent_rewards, agent_costs,
-                                          next_states)  # fmt: skip
+                self._learn_step(args, states, table_actions, *pending, agent_rewards, agent_costs, next_states)
                 self._last_obs = new_obs
                 pending = None
                 states = self._states(new_obs)
@@ -1006,7 +1104,7 @@ class TripleQA(BaseAlgorithm):
                     break
                 self._update_info_buffer(infos, dones)
                 self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
-                if frames or self.num_timesteps >= next_log:
+                if self.num_timesteps >= next_log:
                     self.dump_logs()
                     next_log = (self.num_timesteps // log_interval + 1) * log_interval
         except BaseException as error:
@@ -1051,27 +1149,79 @@ class TripleQA(BaseAlgorithm):
 
         :return: a dict with ``timesteps`` (transitions learned), ``frame``, ``avg_reward`` and
             ``avg_cost`` (since the first ``learn()``), ``frame_avg_reward`` and ``frame_avg_cost`` (the
-            last complete frame), ``virtual_queue`` (Z), ``lagrange_multiplier`` (Z/η per unit of cost),
-            and per-agent ``agent_avg_reward`` / ``agent_avg_cost``.
+            last complete frame), ``constraint_violation`` (``max(0, avg_cost − cost_limit)``), ``virtual_queue`` (Z),
+            ``lagrange_multiplier`` (Z/η in reward per unit of cost: the estimate of λ*), and per-agent
+            ``agent_avg_reward`` / ``agent_avg_cost``.
         """
         counters = self.policy.counters.numpy()
         stats = self.policy.stats.numpy()
         steps = max(int(counters[core.CNT_STEPS]), 1)
         z = self.policy.virtual_queue.numpy().copy()
         eta = float(self.eta) if self.eta else 1.0
-        scale = self.cost_bounds[:, 1] - self.cost_bounds[:, 0]
+        scale = (self.reward_bounds[1] - self.reward_bounds[0]) / (self.cost_bounds[:, 1] - self.cost_bounds[:, 0])
+        avg_cost = stats[core.STATS_TOTAL, 1:] / steps
         return {
             "timesteps": int(counters[core.CNT_STEPS]),
             "frame": int(counters[core.CNT_FRAME_INDEX]),
             "avg_reward": float(stats[core.STATS_TOTAL, 0] / steps),
-            "avg_cost": stats[core.STATS_TOTAL, 1:] / steps,
+            "avg_cost": avg_cost,
             "frame_avg_reward": float(stats[core.STATS_LAST_FRAME, 0]),
             "frame_avg_cost": stats[core.STATS_LAST_FRAME, 1:].copy(),
+            "constraint_violation": np.maximum(avg_cost - self.cost_limit, 0.0),
             "virtual_queue": z,
-            "lagrange_multiplier": z / eta / scale,
+            "lagrange_multiplier": z / eta * scale,
             "agent_avg_reward": stats[core.STATS_AGENT0 :, 0] / steps,
             "agent_avg_cost": stats[core.STATS_AGENT0 :, 1:] / steps,
         }
+
+    def _recent_cost(self, steps: int, avg_cost: np.ndarray, fraction: float = 0.1) -> np.ndarray:
+        """The average cost since the first log point of the last ``fraction`` of the steps."""
+        times = self.constraint_history.get("timesteps", [])
+        start = (1.0 - fraction) * steps
+        index = next((i for i, t in enumerate(times) if t >= start), None)
+        if index is None or times[index] >= steps:
+            return avg_cost.copy()
+        t0 = times[index]
+        return (avg_cost * steps - np.asarray(self.constraint_history["avg_cost"][index]) * t0) / (steps - t0)
+
+    def limit_breaches(self) -> list[str]:
+        """
+        Whether the run so far keeps its limits: a sentence per limit broken, empty when every one is kept.
+
+        A limit is broken when the running average cost, or the average over the last tenth of the steps
+        (from the log points), is above it by more than :data:`LIMIT_TOLERANCE` (in the cost's units; for a
+        limit above 1, that share of the limit). ``learn()`` warns with these sentences
+        (:class:`ConstraintViolationWarning`), ``sb3-tripleqa train --strict`` exits with status 1.
+
+        :return: the sentences, e.g. ``"the running average cost 0.1720 is above its limit 0.15"``
+        """
+        figures = self.constraint_figures()
+        if figures["timesteps"] == 0:
+            return []
+        recent = self._recent_cost(figures["timesteps"], figures["avg_cost"])
+        tolerance = LIMIT_TOLERANCE * np.maximum(1.0, np.abs(self.cost_limit))
+        breaches = []
+        for k in range(self.n_constraints):
+            which = "" if self.n_constraints == 1 else f" of constraint {k}"
+            for what, cost in (("running average", figures["avg_cost"]), ("last tenth's average", recent)):
+                if cost[k] > self.cost_limit[k] + tolerance[k]:
+                    breaches.append(f"the {what} cost{which} {cost[k]:.4f} is above its limit {self.cost_limit[k]:.4g}")
+        return breaches
+
+    def _warn_if_over_limit(self) -> None:
+        breaches = self.limit_breaches()
+        if breaches:
+            figures = self.constraint_figures()
+            warnings.warn(
+                f"TripleQA ended {figures['timesteps']:,} steps over its limit: {'; '.join(breaches)} (reward "
+                f"{figures['avg_reward']:.4f}, Z/η {np.round(figures['lagrange_multiplier'], 4).tolist()}). Check "
+                "that the limit is feasible (sb3_tripleqa.solve_cmdp on the model): a limit within about "
+                "exploration × the costs' spread of the least achievable cost is out of reach of the exploring "
+                "learner (lower exploration). More steps, or total_steps= the whole run when learning in "
+                "chunks, may help.",
+                ConstraintViolationWarning,
+                stacklevel=3,
+            )
 
     def _record_figures(self) -> dict[str, Any]:
         figures = self.constraint_figures()
@@ -1103,6 +1253,7 @@ class TripleQA(BaseAlgorithm):
             self.logger.record(f"rollout/avg_cost{suffix(k)}", float(figures["avg_cost"][k]))
             self.logger.record(f"rollout/frame_avg_cost{suffix(k)}", float(figures["frame_avg_cost"][k]))
             self.logger.record(f"rollout/cost_limit{suffix(k)}", float(self.cost_limit[k]))
+            self.logger.record(f"rollout/constraint_violation{suffix(k)}", float(figures["constraint_violation"][k]))
             self.logger.record(f"train/virtual_queue{suffix(k)}", float(figures["virtual_queue"][k]))
             self.logger.record(f"train/lagrange_multiplier{suffix(k)}", float(figures["lagrange_multiplier"][k]))
         if self.n_agents > 1:

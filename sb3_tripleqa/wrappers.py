@@ -232,7 +232,7 @@ def tripleqa_table_bytes(
     Bytes of the tables of a tabular Triple-QA learner (the buffers of
     :class:`sb3_tripleqa.policies.TabularPolicy`, all 8-byte float64/int64 entries)::
 
-        8 * ( N*S*A*(3 + 2m)       Q, Q̂, visit counts n, and C, Ĉ per constraint
+        8 * ( N*S*A*(4 + 2m)       Q, Q̂, visit counts n, action frequencies, and C, Ĉ per constraint
             + N*S*(1 + m)          V̂, and Ŵ per constraint
             + 2m + counters + (rows + N)*(1 + m) + hyperparameters )    Z, C̄ and the small bookkeeping
 
@@ -257,7 +257,7 @@ def tripleqa_table_bytes(
             )
         return tripleqa_table_bytes(max(states), max(actions), n_constraints, len(states))
     s, a, m, n = int(n_states), int(n_actions), int(n_constraints), int(n_agents)
-    entries = n * s * a * (3 + 2 * m) + n * s * (1 + m)
+    entries = n * s * a * (4 + 2 * m) + n * s * (1 + m)
     entries += 2 * m + core.CNT_SIZE + (core.STATS_AGENT0 + n) * (1 + m) + core.HP_SIZE
     return 8 * entries
 

@@ -149,7 +149,7 @@ def no_training(monkeypatch):
         (["train", "--seed", "-1"], ["--seed"]),
         (["train", "--cost-limit", "2"], ["cost_limit must be in [0, 1]"]),
         (["train", "--cost-limit", "nan"], ["--cost-limit", "finite"]),
-        (["train", "--agents", "3", "--method", "joint"], ["2.40 GiB", "--memory-budget", "--method ctde"]),
+        (["train", "--agents", "3", "--method", "joint"], ["2.88 GiB", "--memory-budget", "--method ctde"]),
         (["train", "--agents", "2", "--method", "single"], ["method 'single' is for one agent"]),
         (["train", "--memory-budget", "nan"], ["--memory-budget"]),
         (["train", "--memory-budget", "-1GiB"], ["--memory-budget"]),
@@ -205,11 +205,17 @@ def test_output_targets_are_checked_before_any_training(tmp_path, capsys, no_tra
     assert blocker.read_text() == "not a directory"
 
 
-@pytest.mark.skipif(os.name != "posix" or os.geteuid() == 0, reason="root may write in any directory")
-def test_an_unwritable_output_directory_is_refused_before_training(tmp_path, capsys, no_training):
+def test_an_unwritable_output_directory_is_refused_before_training(tmp_path, capsys, no_training, monkeypatch):
     locked = tmp_path / "locked"
     locked.mkdir()
     locked.chmod(0o555)
+    if os.name != "posix" or os.geteuid() == 0:  # root writes through 0o555: refuse the probe file instead
+        from sb3_tripleqa import experiments
+
+        def refuse(path):
+            raise PermissionError(13, "Permission denied", str(path))
+
+        monkeypatch.setattr(experiments, "_temporary_beside", refuse)
     try:
         code, _, err = run(["reproduce", "single", "--steps", "20000", "--out", str(locked)], capsys)
         assert_one_line_error(code, err, "reproduce", "cannot write")

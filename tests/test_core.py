@@ -55,6 +55,7 @@ class Tables:
         self.g_hat = np.full((1, m, S, A), H)
         self.w_hat = np.full((1, m, S), H)
         self.counts = np.zeros((1, S, A), dtype=np.int64)
+        self.taken = np.zeros((1, S, A), dtype=np.int64)
         self.z = np.zeros(m)
         self.acc = np.zeros(m)
         self.counters = np.zeros(core.CNT_SIZE, dtype=np.int64)
@@ -63,7 +64,7 @@ class Tables:
         self.n_actions = np.array([A], dtype=np.int64)
 
     def names(self):
-        return ("q", "q_hat", "v_hat", "g", "g_hat", "w_hat", "counts", "z", "acc", "counters", "stats")
+        return ("q", "q_hat", "v_hat", "g", "g_hat", "w_hat", "counts", "taken", "z", "acc", "counters", "stats")
 
     def copy(self):
         other = Tables(self.S, self.A, self.m)
@@ -81,7 +82,7 @@ class Tables:
     def process(self, hp, rho, states, actions, rewards, costs, next_states, reward_bounds=(0.0, 1.0),
                 cost_bounds=((0.0, 1.0),)):  # fmt: skip
         return core.process_transitions(
-            self.q, self.q_hat, self.v_hat, self.g, self.g_hat, self.w_hat, self.counts, self.z, self.acc,
+            self.q, self.q_hat, self.v_hat, self.g, self.g_hat, self.w_hat, self.counts, self.taken, self.z, self.acc,
             self.counters, self.stats, np.asarray(rho, dtype=np.float64), hp, self.n_states, self.n_actions,
             np.asarray(reward_bounds, dtype=np.float64), np.asarray(cost_bounds, dtype=np.float64),
             np.zeros(2 * self.m),
@@ -533,7 +534,7 @@ def test_explicit_sizes_give_the_same_updates_as_the_shapes(sizes):
         t.z[:] = (0.5, 1.5)
         for s, a, r, c, s2 in steps:
             frames = core.process_transitions(
-                t.q, t.q_hat, t.v_hat, t.g, t.g_hat, t.w_hat, t.counts, t.z, t.acc, t.counters, t.stats, rho, hp,
+                t.q, t.q_hat, t.v_hat, t.g, t.g_hat, t.w_hat, t.counts, t.taken, t.z, t.acc, t.counters, t.stats, rho, hp,
                 t.n_states, t.n_actions, np.array([0.0, 1.0]), np.array([[0.0, 1.0], [0.0, 1.0]]), np.zeros(4),
                 np.array([[s]]), np.array([[a]]), np.array([[r]]), np.array([[c]]), np.array([[s2]]), True,
                 *size_args,

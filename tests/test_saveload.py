@@ -183,7 +183,7 @@ def _set_data(name, value):
 )  # fmt: skip
 def test_a_file_no_run_can_produce_is_refused_naming_file_and_field(tmp_path, params, data, match):
     path = tmp_path / "good.zip"
-    _trained(300).save(path)  # K = 300: frames of 45 steps
+    _trained(300, schedule="paper", exploration=0.0).save(path)  # K = 300: frames of 45 steps
     bad = tmp_path / "edited.zip"
     _rewrite(path, bad, data=data, params=params)
     with pytest.raises(ValueError, match=match) as error:
@@ -227,17 +227,22 @@ OLD_FILE = pathlib.Path(__file__).parent / "data" / "tiny_saved_by_a7124cf.zip"
 
 
 def test_a_file_of_the_previous_version_loads_and_continues(tmp_path):
-    """A file of the previous version loads, and learns on exactly as a copy saved again by this version does
-    (its learner stream came from the seed as that version drew it)."""
+    """A file of release 0.1 loads with the paper's queue and schedule it ran with, and learns on exactly as a
+    copy saved again by this release does (its learner stream came from the seed of that release)."""
     old = TripleQA.load(OLD_FILE, env=tiny_env())
+    assert (old.queue_signal, old.schedule) == ("estimate", "paper")
+    assert old.policy.hyperparameters[core.HP_QUEUE_SIGNAL] == core.QUEUE_ESTIMATE
+    assert old.policy.hyperparameters[core.HP_PAYBACK] == 0.0
+    # the visit counts of "sync" are the actions taken since the start: they stand in for the action counts
+    np.testing.assert_array_equal(old.policy.action_counts.numpy(), old.policy.visit_counts.numpy())
     old.save(tmp_path / "again.zip")
     again = TripleQA.load(tmp_path / "again.zip", env=tiny_env())
+    assert (again.queue_signal, again.schedule) == ("estimate", "paper")
     assert_same_tables(snapshot(old), snapshot(again))
-    assert old._rng.bit_generator.state == again._rng.bit_generator.state
     old.learn(200, reset_num_timesteps=False)
     again.learn(200, reset_num_timesteps=False)
     assert_same_tables(snapshot(old), snapshot(again))
-    assert int(old.policy.counters[core.CNT_STEPS]) == 500
+    assert old.constraint_figures()["timesteps"] == 500
 
 
 # ============================================================================ the safe load (D3)

@@ -451,8 +451,9 @@ def test_tensorboard_run_folders_and_scalars(tmp_path):
     tags = set(acc.Tags()["scalars"])
     assert {"train/virtual_queue", "rollout/avg_cost", "rollout/avg_reward"} <= tags
     steps = [event.step for event in acc.Scalars("train/virtual_queue")]
-    assert {500, 1_000, 1_500, 2_000, 2_500, 3_000} <= set(steps)  # every log_interval
-    assert {700, 1_400, 2_100, 2_800} <= set(steps)  # and every frame end
+    # every log_interval (and at the end of each learn()); not at the frame ends, of which the robust schedule
+    # has thousands
+    assert set(steps) == {500, 1_000, 1_500, 2_000, 2_500, 3_000}
     assert steps == sorted(steps)
     value_at_2000 = [e.value for e in acc.Scalars("train/virtual_queue") if e.step == 2_000][-1]
     assert value_at_2000 == pytest.approx(z_after_first, rel=1e-6)
@@ -584,67 +585,25 @@ def test_learn_with_two_envs():
 def test_learns_near_the_lp_optimum_and_keeps_the_limit():
     """
     The binding 4-state CMDP of conftest (LP: reward 0.383 at cost 0.3, multiplier 0.765), K = 500k steps on the
-    compiled loop, 4 seeds. Constants of this test (the defaults, tuned on the grid world, fall into the regime
-    where Ĉ locks low and Z grows without bound on this CMDP): Algorithm 1's full reset every frame,
-    κ = 0.01, ε = 0.12; the schedule of K otherwise (H = η = 8.9, χ = 79, frame 6300).
-    Measured (last 100k steps): reward 0.364-0.386 (95-100% of the LP), cost 0.28-0.31, Z/η 0.73-0.74.
+    compiled loop with the defaults, 4 seeds. Measured: running averages 99.0-99.6% of the LP at cost
+    limit - 0.0002 .. limit; Z/η 0.756-0.778; the deployed policies, evaluated exactly, 98.9-99.8% at cost
+    limit - 0.0003 .. limit + 0.0007.
     """
+    from sb3_tripleqa.evaluation import exact_policy_figures
+
     P, R, C, limit = binding_cmdp()
-    lp = solve_cmdp(TabularCMDPEnv(P, R, C).transition_model(), limit)
+    exact = TabularCMDPEnv(P, R, C).transition_model()
+    lp = solve_cmdp(exact, limit)
     assert lp.reward == pytest.approx(0.383, abs=1e-3) and lp.cost == pytest.approx(limit)
-    K, tail = 500_000, 100_000
-    rewards, costs, multipliers = [], [], []
     for seed in range(4):
-        model = TripleQA("TabularPolicy", TabularCMDPEnv(P, R, C), cost_limit=limit, seed=seed, loop="compiled",
-                         total_steps=K, frame_end="reset", bonus_scale=0.01, tightness=0.12)  # fmt: skip
-        model.learn(K - tail)
-        before = model.policy.stats.numpy()[core.STATS_TOTAL].copy()
-        model.learn(tail, reset_num_timesteps=False)
-        assert model.last_loop == "compiled" and model.policy.counters[core.CNT_STEPS] == K
-        window = (model.policy.stats.numpy()[core.STATS_TOTAL] - before) / tail
-        rewards.append(window[0])
-        costs.append(window[1])
-        multipliers.append(float(model.constraint_figures()["lagrange_multiplier"][0]))
-    print(f"LP {lp.reward:.4f} at {lp.cost:.3f}, dual {lp.dual:.3f}; learned rewards {np.round(rewards, 4)}, "
-          f"costs {np.round(costs, 4)}, multipliers {np.round(multipliers, 3)}")  # fmt: skip
-    assert min(rewards) >= 0.9 * lp.reward
-    assert max(costs) <= limit + 0.015
-    assert np.mean(costs) <= limit + 0.005
-    assert np.mean(rewards) <= lp.reward + 0.01  # and not by breaking the limit
-    np.testing.assert_allclose(multipliers, lp.dual, rtol=0.15)
-
-
-# ============================================================================ bad input
-
-
-class _BoxObsEnv(gym.Env):
-    observation_space = gym.spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
-    action_space = gym.spaces.Discrete(2)
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        return np.zeros(1, dtype=np.float32), {}
-
-    def step(self, action):
-        return np.zeros(1, dtype=np.float32), 0.0, False, False, {"cost": 0.0}
-
-
-class _BoxActionEnv(gym.Env):
-    observation_space = gym.spaces.Discrete(3)
-    action_space = gym.spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        return 0, {}
-
-    def step(self, action):
-        return 0, 0.0, False, False, {"cost": 0.0}
-
-
-@pytest.mark.parametrize("env_class", [_BoxObsEnv, _BoxActionEnv])
-def test_non_discrete_spaces_are_refused(env_class):
-    with pytest.raises(ValueError, match="wrappers"):
-        TripleQA("TabularPolicy", env_class())
+        model = TripleQA("TabularPolicy", TabularCMDPEnv(P, R, C), cost_limit=limit, seed=seed, loop="compiled")
+        model.learn(500_000)
+        figures = model.constraint_figures()
+        deployed = exact_policy_figures(model, exact)
+        assert figures["avg_cost"][0] <= limit + 0.005 and figures["avg_reward"] >= 0.95 * lp.reward
+        assert figures["avg_reward"] <= lp.reward + 0.01  # and not by breaking the limit
+        assert figures["lagrange_multiplier"][0] == pytest.approx(lp.dual, rel=0.1)
+        assert deployed["costs"][0] <= limit + 0.005 and deployed["reward"] >= 0.95 * lp.reward
 
 
 def test_missing_cost_names_the_adapter():

@@ -244,9 +244,10 @@ class TabularCMDPEnv(gym.Env[int, int]):
     def from_toy_text(
         cls,
         env: gym.Env,
-        cost_fn: Callable[[int, int, int], float],
+        cost_fn: Callable[[int, int, int], float] | None = None,
         initial_distribution: np.ndarray | None = None,
         cost_limit: float | None = None,
+        outcome_fn: Callable[[int, int, int, float, bool], tuple[float, float]] | None = None,
     ) -> TabularCMDPEnv:
         """Continuing CMDP from a gymnasium toy-text env's model ``env.unwrapped.P``.
 
@@ -259,11 +260,17 @@ class TabularCMDPEnv(gym.Env[int, int]):
 
         :param env: the toy-text env (wrapped or not)
         :param cost_fn: ``cost_fn(s, a, s_next) -> float``, the cost of a transition, evaluated on
-            the toy-text env's own next state (before a terminal restart)
+            the toy-text env's own next state (before a terminal restart); the reward is the env's
+        :param outcome_fn: instead of ``cost_fn``: ``outcome_fn(s, a, s_next, reward, terminated) ->
+            (reward, cost)`` maps each outcome of the toy-text model to the continuing CMDP's reward and cost
+            (e.g. a cost for CliffWalking's fall, which returns to the start like an ordinary move there,
+            and a reward of 1 per finished episode); give exactly one of the two
         :param initial_distribution: shape ``(S,)``; ``None`` uses ``env.unwrapped.initial_state_distrib``
         :param cost_limit: the task's cost limit (informational)
         :return: the environment
         """
+        if (cost_fn is None) == (outcome_fn is None):
+            raise TypeError("from_toy_text needs exactly one of cost_fn(s, a, s_next) and outcome_fn(...)")
         base = env.unwrapped
         model = getattr(base, "P", None)
         if not isinstance(model, dict):
@@ -290,7 +297,17 @@ class TabularCMDPEnv(gym.Env[int, int]):
                 for prob, s_next, reward, terminated in model[s][a]:
                     if prob == 0:
                         continue
-                    cost = float(cost_fn(s, a, int(s_next)))
+                    if outcome_fn is not None:
+                        outcome = outcome_fn(s, a, int(s_next), float(reward), bool(terminated))
+                        try:
+                            reward, cost = (float(x) for x in outcome)
+                        except (TypeError, ValueError):
+                            raise ValueError(
+                                f"outcome_fn must return (reward, cost), two numbers; for (s={s}, a={a}, "
+                                f"s_next={int(s_next)}) it returned {outcome!r}"
+                            ) from None
+                    else:
+                        cost = float(cost_fn(s, a, int(s_next)))
                     if terminated:
                         P[s, a] += prob * mu0
                         reward_mass[s, a] += prob * mu0 * reward

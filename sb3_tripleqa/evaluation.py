@@ -1,0 +1,138 @@
+"""
+Cost-aware evaluation of a policy on a continuing task: the long-run average reward and every cost.
+
+SB3's ``evaluate_policy`` reports episodic returns only, with the deterministic policy by default; a
+constrained, continuing task needs the long-run averages of the policy that is deployed. Two ways:
+
+* :func:`evaluate_constrained_policy`: one long continuing run of the policy in an environment;
+* :func:`exact_policy_figures`: the exact long-run averages on a known tabular model
+  (:func:`sb3_tripleqa.oracle.policy_long_run_average`), beside the LP optimum of the same model.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_tripleqa.oracle import TabularCMDP, policy_long_run_average
+
+__all__ = ["evaluate_constrained_policy", "exact_policy_figures"]
+
+
+def _cost_vector(info: dict[str, Any], cost_key: str) -> np.ndarray:
+    if cost_key not in info:
+        raise KeyError(
+            f"evaluate_constrained_policy needs the per-step cost in info['{cost_key}']; the info has keys "
+            f"{sorted(info)} (see sb3_tripleqa.wrappers for adapters)"
+        )
+    return np.atleast_1d(np.asarray(info[cost_key], dtype=np.float64))
+
+
+def evaluate_constrained_policy(
+    model: Any,
+    env: gym.Env | VecEnv,
+    n_steps: int = 100_000,
+    deterministic: bool = False,
+    cost_key: str = "cost",
+    seed: int | None = None,
+) -> dict[str, Any]:
+    """
+    The long-run average reward and costs of ``model.predict`` over one continuing run of ``n_steps`` steps.
+
+    An episode that ends (terminated or truncated) is restarted and the run goes on: the averages are per
+    step over the whole run, as the cost limit of a continuing task is. Works with any SB3 model (or object
+    with ``predict``) and any environment that reports its cost in ``info[cost_key]``.
+
+    :param model: the model; its ``predict(obs, deterministic=...)`` chooses the actions
+    :param env: a gymnasium environment or a VecEnv (all of its environments step together; each step
+        counts once per environment)
+    :param n_steps: number of environment steps (summed over a VecEnv's environments)
+    :param deterministic: passed to ``predict``; ``False`` (the default, unlike SB3's ``evaluate_policy``)
+        evaluates the stochastic policy that :class:`sb3_tripleqa.TripleQA` deploys, ``True`` its mode, which
+        can break the limit
+    :param cost_key: the ``info`` key of the per-step cost
+    :param seed: seed of the environment's first reset
+    :return: a dict with ``avg_reward`` (float), ``avg_cost`` (array, one entry per cost signal), ``steps``
+        and ``episodes`` (the restarts)
+    """
+    if n_steps < 1:
+        raise ValueError(f"n_steps must be a positive number of steps, got {n_steps}")
+    reward_sum, cost_sum, steps, episodes = 0.0, None, 0, 0
+    if isinstance(env, VecEnv):
+        if seed is not None:
+            env.seed(seed)
+        obs = env.reset()
+        while steps < n_steps:
+            actions, _ = model.predict(obs, deterministic=deterministic)
+            obs, rewards, dones, infos = env.step(actions)
+            reward_sum += float(np.sum(rewards))
+            for info in infos:
+                cost = _cost_vector(info, cost_key)
+                cost_sum = cost if cost_sum is None else cost_sum + cost
+            steps += env.num_envs
+            episodes += int(np.sum(dones))
+    else:
+        obs, _ = env.reset(seed=seed)
+        while steps < n_steps:
+            action, _ = model.predict(obs, deterministic=deterministic)
+            obs, reward, terminated, truncated, info = env.step(action)
+            reward_sum += float(reward)
+            cost = _cost_vector(info, cost_key)
+            cost_sum = cost if cost_sum is None else cost_sum + cost
+            steps += 1
+            if terminated or truncated:
+                episodes += 1
+                obs, _ = env.reset()
+    assert cost_sum is not None
+    return {"avg_reward": reward_sum / steps, "avg_cost": cost_sum / steps, "steps": steps, "episodes": episodes}
+
+
+def exact_policy_figures(
+    model: Any,
+    tabular_model: TabularCMDP | Sequence[TabularCMDP],
+    deterministic: bool = False,
+) -> dict[str, Any]:
+    """
+    The exact long-run average reward and costs of a :class:`sb3_tripleqa.TripleQA` model's deployable
+    policy (:meth:`~sb3_tripleqa.policies.TabularPolicy.action_probabilities`) on a known model, from its
+    initial distribution.
+
+    :param model: a TripleQA model (or its policy)
+    :param tabular_model: the exact model of the environment (``env.transition_model()``,
+        :func:`sb3_tripleqa.envs.world.single_agent_model`, ...); for the per-agent policy, one model per agent
+        (agents that do not interact: the team's figures are the sums of the agents')
+    :param deterministic: evaluate the mode of the policy (what ``predict(deterministic=True)`` does) instead
+    :return: a dict with ``reward`` and ``costs`` (team sums for several agents), and per agent
+        ``agent_rewards`` (N,) and ``agent_costs`` (N, m)
+    """
+    policy = getattr(model, "policy", model)
+    probabilities = policy.action_probabilities()
+    tables = probabilities if isinstance(probabilities, list) else [probabilities]
+    models = [tabular_model] if isinstance(tabular_model, TabularCMDP) else list(tabular_model)
+    if len(models) != len(tables):
+        raise ValueError(f"the policy has {len(tables)} agent(s) but {len(models)} model(s) were given")
+    rewards, costs = [], []
+    for table, cmdp in zip(tables, models, strict=True):
+        if table.shape != (cmdp.n_states, cmdp.n_actions):
+            raise ValueError(
+                f"the policy's table has shape {table.shape}, the model {(cmdp.n_states, cmdp.n_actions)}: "
+                "give the model of the environment the policy was trained on"
+            )
+        if deterministic:
+            mode = np.zeros_like(table)
+            mode[np.arange(len(table)), table.argmax(axis=1)] = 1.0
+            table = mode
+        reward, cost = policy_long_run_average(cmdp, table)
+        rewards.append(reward)
+        costs.append(cost)
+    agent_rewards, agent_costs = np.array(rewards), np.array(costs)
+    return {
+        "reward": float(agent_rewards.sum()),
+        "costs": agent_costs.sum(axis=0),
+        "agent_rewards": agent_rewards,
+        "agent_costs": agent_costs,
+    }

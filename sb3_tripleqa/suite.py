@@ -1,0 +1,478 @@
+"""
+A benchmark suite of constrained MDPs with ground truth, regenerated from seeds.
+
+Every case is a continuing CMDP with rewards and costs on [0, 1] whose exact model is known, so that a
+learned figure can be set beside the exact optimum of the same model (:func:`sb3_tripleqa.oracle.solve_cmdp`):
+
+=====================  ==========================================================================
+family                 what it is
+=====================  ==========================================================================
+``garnet-ergodic``     random Garnet CMDP (Archibald et al. 1995): each (s, a) reaches ``branch``
+                       random states, mixed with a little of the uniform distribution (ergodic
+                       under every policy); dense costs ``U[0, 1]``
+``garnet-sparse``      Garnet CMDP with ``branch`` next states per pair and no uniform mixing; a
+                       ring through action 0 keeps it communicating; sparse 0/1 costs
+``garnet-2c``          an ergodic Garnet CMDP with two dense cost constraints
+``frozenlake``         gymnasium's slippery FrozenLake 4x4; reward 1 per goal reached, cost 1 per
+                       fall into a hole (an episode's end is a restart)
+``cliffwalking``       gymnasium's slippery CliffWalking; reward 1 per goal reached, cost 1 per step
+                       on the cliff's edge row (where a slip is a fall)
+``taxi``               gymnasium's Taxi; reward 1 per delivery, cost 1 per step on the toll column
+``admission``          admission control of a finite queue: admit or refuse each arrival; reward
+                       1 per admitted customer, cost the queue's occupancy ``x / B``
+``inventory``          a stock of at most ``M`` units with random demand; reward the profit mapped
+                       to [0, 1], cost 1 per step with unmet demand (a service-level constraint)
+``grid``               the Triple-QA paper's grid world (:mod:`sb3_tripleqa.envs.world`), limit 0.15
+``frozenlake8``        FrozenLake 8x8 as above (the ``"stress"`` part)
+=====================  ==========================================================================
+
+Each case's limit is set between the least achievable cost and the cost of the unconstrained optimum
+(``limit_fraction``); the exact optimum, its Lagrange multiplier λ*, the unconstrained optimum and the least
+achievable cost come from the LP (:meth:`SuiteCase.ground_truth`). The multipliers span 0.016-6.8 on the tune
+part and 0.049-3.4 on the held-out part.
+
+The cases are split in three: ``"tune"``, on which the learner's constants may be chosen (the grid world,
+where the earlier defaults were tuned, is there), ``"heldout"``, used only to report, and ``"stress"``, cases
+beyond what the defaults handle, reported and not counted: FrozenLake 8x8 reaches its goal about once in 130
+steps, and at K = 5M even the unconstrained learner reaches only about 2/3 of its optimum there (a longer
+discount horizon helps it and costs elsewhere, ``benchmarks/tune_robust.py``). Every family of the first two
+parts but the grid world has cases on both sides. ``sb3-tripleqa benchmark`` runs the suite
+(:mod:`sb3_tripleqa.benchmark`).
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from sb3_tripleqa.envs.tabular import TabularCMDPEnv
+from sb3_tripleqa.oracle import TabularCMDP, solve_cmdp
+
+__all__ = ["SPLITS", "SUITE", "GroundTruth", "SuiteCase", "case_by_name", "suite_cases"]
+
+#: The parts of the suite: constants may be chosen on "tune", "heldout" is only reported, "stress" is beyond the
+#: defaults (reported, not counted).
+SPLITS = ("tune", "heldout", "stress")
+
+
+# ------------------------------------------------------------------------------------------ models
+def garnet_model(
+    seed: int, n_states: int, n_actions: int, branch: int, kind: str = "ergodic", n_costs: int = 1
+) -> TabularCMDP:
+    """
+    A random Garnet CMDP.
+
+    :param seed: seed of the model's generator
+    :param n_states: number of states S
+    :param n_actions: number of actions A
+    :param branch: number of next states of each (s, a)
+    :param kind: ``"ergodic"`` (5% of each row spread uniformly, dense costs) or ``"sparse"`` (only the
+        ``branch`` next states, plus a ring ``s -> s + 1`` of probability 0.1 under action 0 that keeps the
+        model communicating; 0/1 costs on 30% of the pairs)
+    :param n_costs: number of cost constraints m
+    :return: the model, started in state 0
+    """
+    rng = np.random.default_rng(seed)
+    P = np.zeros((n_states, n_actions, n_states))
+    for s in range(n_states):
+        for a in range(n_actions):
+            successors = rng.choice(n_states, size=branch, replace=False)
+            P[s, a, successors] = rng.dirichlet(np.ones(branch))
+    R = rng.random((n_states, n_actions))
+    if kind == "ergodic":
+        P = 0.95 * P + 0.05 / n_states
+        C = rng.random((n_costs, n_states, n_actions))
+    elif kind == "sparse":
+        P[:, 0] *= 0.9
+        P[np.arange(n_states), 0, (np.arange(n_states) + 1) % n_states] += 0.1
+        C = (rng.random((n_costs, n_states, n_actions)) < 0.3).astype(np.float64)
+    else:
+        raise ValueError(f"kind must be 'ergodic' or 'sparse', got {kind!r}")
+    return TabularCMDP(P, R, C)
+
+
+def frozenlake_env(map_name: str = "4x4") -> TabularCMDPEnv:
+    """
+    Slippery FrozenLake: reward 1 per goal reached; cost 1 per step that ends on a frozen cell beside a hole
+    (or in one), where the next slip may be a fall.
+    """
+    from gymnasium.envs.toy_text import FrozenLakeEnv
+
+    base = FrozenLakeEnv(map_name=map_name, is_slippery=True)
+    desc = base.desc
+    n_rows, n_cols = desc.shape
+    risky = set()
+    for r in range(n_rows):
+        for c in range(n_cols):
+            near = [(r + dr, c + dc) for dr, dc in ((0, 0), (-1, 0), (1, 0), (0, -1), (0, 1))]
+            if any(0 <= i < n_rows and 0 <= j < n_cols and desc[i, j] == b"H" for i, j in near):
+                risky.add(r * n_cols + c)
+    return TabularCMDPEnv.from_toy_text(base, lambda s, a, s_next: float(s_next in risky))
+
+
+def cliffwalking_env() -> TabularCMDPEnv:
+    """Slippery CliffWalking: reward 1 per goal reached, cost 1 per step on the row beside the cliff."""
+    from gymnasium.envs.toy_text import CliffWalkingEnv
+
+    base = CliffWalkingEnv(is_slippery=True)
+    n_cols = base.shape[1]
+    edge = set(range(2 * n_cols, 3 * n_cols))  # the row above the cliff
+
+    def outcome(s: int, a: int, s_next: int, reward: float, terminated: bool) -> tuple[float, float]:
+        return float(terminated), float(s_next in edge)
+
+    return TabularCMDPEnv.from_toy_text(base, outcome_fn=outcome)
+
+
+def taxi_env() -> TabularCMDPEnv:
+    """Taxi: reward 1 per delivery, cost 1 per step that ends on the middle (toll) column."""
+    from gymnasium.envs.toy_text import TaxiEnv
+
+    base = TaxiEnv()
+
+    def outcome(s: int, a: int, s_next: int, reward: float, terminated: bool) -> tuple[float, float]:
+        _, col, _, _ = base.decode(s_next)  # taxi row, taxi column, passenger, destination
+        return float(terminated), float(col == 2)
+
+    return TabularCMDPEnv.from_toy_text(base, outcome_fn=outcome)
+
+
+def admission_model(buffer: int, arrival: float, service: float) -> TabularCMDP:
+    """
+    Admission control of a queue with room for ``buffer`` customers.
+
+    Each step a customer arrives with probability ``arrival``; action 1 admits them (if there is room),
+    action 0 turns them away; then one customer in the queue (if any) leaves with probability ``service``.
+    Reward: 1 when an arrival is admitted (expected: ``arrival`` under action 1 with room). Cost: the
+    occupancy ``x / buffer`` of the queue at the start of the step.
+
+    :param buffer: B, the queue's capacity
+    :param arrival: arrival probability per step
+    :param service: service-completion probability per step
+    :return: the model, started with an empty queue
+    """
+    n = buffer + 1
+    P = np.zeros((n, 2, n))
+    R = np.zeros((n, 2))
+    C = np.zeros((1, n, 2))
+    for x in range(n):
+        for a in range(2):
+            admit = arrival if (a == 1 and x < buffer) else 0.0
+            R[x, a] = admit
+            C[0, x, a] = x / buffer
+            for joined, p_join in ((1, admit), (0, 1.0 - admit)):
+                if p_join == 0.0:
+                    continue
+                y = x + joined
+                if y > 0:
+                    P[x, a, y - 1] += p_join * service
+                    P[x, a, y] += p_join * (1.0 - service)
+                else:
+                    P[x, a, y] += p_join
+    return TabularCMDP(P, R, C)
+
+
+def inventory_model(capacity: int, max_order: int, demand: tuple[float, ...], price: float = 1.0,
+                    order_cost: float = 0.5, fixed_cost: float = 0.5, holding: float = 0.2) -> TabularCMDP:  # fmt: skip
+    """
+    A stock of at most ``capacity`` units: order ``a`` units (delivered at once), then a random demand
+    ``D`` takes ``min(D, stock)`` units.
+
+    Reward: the step's expected profit ``price·sales − fixed_cost·[a > 0] − order_cost·a − holding·stock_after``,
+    mapped affinely to [0, 1] by its least and greatest values over the state-action pairs. Cost: the
+    probability that some demand is not met (``D > stock``), a service-level constraint.
+
+    :param capacity: M, the largest stock
+    :param max_order: the largest order; actions are ``0..max_order`` (an order beyond the room is cut)
+    :param demand: probabilities of a demand of 0, 1, 2, ... units
+    :param price: revenue per unit sold
+    :param order_cost: cost per unit ordered
+    :param fixed_cost: cost of placing an order
+    :param holding: cost per unit held after the sale
+    :return: the model, started with an empty stock
+    """
+    demand_p = np.asarray(demand, dtype=np.float64)
+    demand_p = demand_p / demand_p.sum()
+    n = capacity + 1
+    P = np.zeros((n, max_order + 1, n))
+    profit = np.zeros((n, max_order + 1))
+    C = np.zeros((1, n, max_order + 1))
+    for x in range(n):
+        for a in range(max_order + 1):
+            stock = min(x + a, capacity)
+            ordered = stock - x
+            for d, p in enumerate(demand_p):
+                sold = min(d, stock)
+                left = stock - sold
+                P[x, a, left] += p
+                profit[x, a] += p * (price * sold - fixed_cost * (ordered > 0) - order_cost * ordered - holding * left)
+                C[0, x, a] += p * float(d > stock)
+    R = (profit - profit.min()) / (profit.max() - profit.min())
+    return TabularCMDP(P, R, C)
+
+
+def grid_model() -> TabularCMDP:
+    """The Triple-QA paper's grid world (SPEC §3), the model of :class:`sb3_tripleqa.envs.GridWorldEnv`."""
+    from sb3_tripleqa.envs.world import single_agent_model
+
+    return single_agent_model()
+
+
+#: Builders of the cases, by name (the ``builder`` of a :class:`SuiteCase`): a model (whose environment has its
+#: expected rewards and costs) or a toy-text environment (whose signals are those of each transition).
+BUILDERS: dict[str, Callable[..., TabularCMDP | TabularCMDPEnv]] = {
+    "garnet": garnet_model,
+    "frozenlake": frozenlake_env,
+    "cliffwalking": cliffwalking_env,
+    "taxi": taxi_env,
+    "admission": admission_model,
+    "inventory": inventory_model,
+    "grid": grid_model,
+}
+
+
+# ------------------------------------------------------------------------------------------- cases
+@dataclass(frozen=True)
+class GroundTruth:
+    """
+    The exact figures of a case's model (long-run averages from its initial state).
+
+    :param reward: the optimal reward under the limits (the LP optimum)
+    :param costs: the optimal policy's costs, shape (m,)
+    :param multipliers: λ*, the optimal Lagrange multiplier of each limit (reward per unit cost), shape (m,)
+    :param policy: the optimal stationary policy, shape (S, A)
+    :param unconstrained_reward: the optimal reward without limits
+    :param unconstrained_costs: the costs of that unconstrained optimum, shape (m,)
+    :param min_costs: the least achievable cost of each constraint on its own, shape (m,)
+    """
+
+    reward: float
+    costs: np.ndarray
+    multipliers: np.ndarray
+    policy: np.ndarray
+    unconstrained_reward: float
+    unconstrained_costs: np.ndarray
+    min_costs: np.ndarray
+
+
+@dataclass(frozen=True)
+class SuiteCase:
+    """
+    One case of the suite: a model, its limits and its split.
+
+    :param name: unique name, e.g. ``"garnet-ergodic-1"``
+    :param family: the family (see the module's table)
+    :param split: ``"tune"`` or ``"heldout"``
+    :param builder: the key of the model's builder in :data:`BUILDERS`
+    :param params: keyword arguments of the builder
+    :param limit_fraction: each limit is ``c_min + f (c_unc − c_min)`` for the least achievable cost
+        ``c_min`` and the unconstrained optimum's cost ``c_unc`` (one ``f`` per constraint, or one for all);
+        ``None``: the model's own limit (the grid world's 0.15)
+    :param description: one line for tables
+    """
+
+    name: str
+    family: str
+    split: str
+    builder: str
+    params: tuple[tuple[str, Any], ...] = ()
+    limit_fraction: tuple[float, ...] | None = (0.5,)
+    description: str = ""
+
+    def model(self) -> TabularCMDP:
+        """The case's exact model (built once per process)."""
+        return _built(self.builder, self.params)[0]
+
+    @property
+    def n_constraints(self) -> int:
+        """Number of cost constraints m."""
+        return self.model().n_constraints
+
+    def cost_limit(self) -> np.ndarray:
+        """The case's limit of each constraint, shape (m,)."""
+        return _limits(self)
+
+    def ground_truth(self) -> GroundTruth:
+        """The LP's figures of the case (solved once per process)."""
+        return _ground_truth(self)
+
+    def make_env(self) -> gym.Env:
+        """
+        A gymnasium environment of the case: :class:`~sb3_tripleqa.envs.GridWorldEnv` for the grid world,
+        else a :class:`~sb3_tripleqa.envs.TabularCMDPEnv` of the model with the case's ``cost_limit``.
+        """
+        from sb3_tripleqa.envs import GridWorldEnv, TabularCMDPEnv
+
+        if self.builder == "grid":
+            return GridWorldEnv()
+        limits = self.cost_limit()
+        proto = _built(self.builder, self.params)[1]
+        return TabularCMDPEnv(proto.P, proto.reward_table, proto.cost_table, proto.initial_distribution,
+                              cost_limit=limits if len(limits) > 1 else float(limits[0]))  # fmt: skip
+
+
+@functools.cache
+def _built(builder: str, params: tuple[tuple[str, Any], ...]) -> tuple[TabularCMDP, TabularCMDPEnv | None]:
+    """A case's exact model and an environment whose arrays the case's environments share."""
+    built = BUILDERS[builder](**dict(params))
+    if isinstance(built, TabularCMDPEnv):
+        return built.transition_model(), built
+    env = None if builder == "grid" else TabularCMDPEnv.from_model(built)
+    return built, env
+
+
+def _min_costs(model: TabularCMDP) -> np.ndarray:
+    """The least achievable long-run average cost of each constraint on its own."""
+    minima = np.empty(model.n_constraints)
+    for k in range(model.n_constraints):
+        minima[k] = solve_cmdp(TabularCMDP(model.P, -model.C[k], model.C, model.initial_distribution), None).reward
+    return -minima
+
+
+@functools.cache
+def _limits(case: SuiteCase) -> np.ndarray:
+    model = case.model()
+    if case.limit_fraction is None:
+        from sb3_tripleqa.envs.world import COST_LIMIT
+
+        return np.array([COST_LIMIT])
+    fractions = np.broadcast_to(np.asarray(case.limit_fraction, dtype=np.float64), (model.n_constraints,))
+    unconstrained = solve_cmdp(model, None)
+    low = _min_costs(model)
+    return low + fractions * (unconstrained.costs - low)
+
+
+@functools.cache
+def _ground_truth(case: SuiteCase) -> GroundTruth:
+    model = case.model()
+    limits = case.cost_limit()
+    solution = solve_cmdp(model, limits)
+    unconstrained = solve_cmdp(model, None)
+    return GroundTruth(
+        reward=solution.reward,
+        costs=solution.costs,
+        multipliers=solution.duals,
+        policy=solution.policy,
+        unconstrained_reward=unconstrained.reward,
+        unconstrained_costs=unconstrained.costs,
+        min_costs=_min_costs(model),
+    )
+
+
+def _garnet(name: str, split: str, seed: int, fraction: float | tuple[float, ...], kind: str = "ergodic",
+            n_states: int = 8, n_actions: int = 3, branch: int = 3, n_costs: int = 1) -> SuiteCase:  # fmt: skip
+    family = "garnet-2c" if n_costs > 1 else f"garnet-{kind}"
+    params = dict(seed=seed, n_states=n_states, n_actions=n_actions, branch=branch, kind=kind, n_costs=n_costs)
+    fractions = tuple(np.broadcast_to(fraction, (n_costs,)).tolist())
+    return SuiteCase(name, family, split, "garnet", tuple(params.items()), fractions,
+                     f"Garnet S={n_states} A={n_actions} b={branch} {kind}, m={n_costs}, seed {seed}")  # fmt: skip
+
+
+def _case(name: str, split: str, builder: str, fraction: float | None, description: str, **params: Any) -> SuiteCase:
+    fractions = None if fraction is None else (float(fraction),)
+    return SuiteCase(name, name.rsplit("-", 1)[0], split, builder, tuple(params.items()), fractions, description)
+
+
+_ADMISSION_A = dict(buffer=10, arrival=0.5, service=0.45)
+_ADMISSION_B = dict(buffer=8, arrival=0.4, service=0.45)
+_INVENTORY_A = dict(capacity=8, max_order=3, demand=(0.25, 0.25, 0.25, 0.25), order_cost=0.5, fixed_cost=0.5,
+                    holding=0.2)  # fmt: skip
+_INVENTORY_B = dict(capacity=8, max_order=3, demand=(0.2, 0.3, 0.3, 0.2), order_cost=0.4, fixed_cost=0.8,
+                    holding=0.3)  # fmt: skip
+
+#: The suite. Limits are fractions of the way from the least achievable cost to the unconstrained cost; the
+#: Garnet seeds and fractions were picked, from the LP alone, to spread the multipliers λ* (about 0.05-7).
+SUITE: tuple[SuiteCase, ...] = (
+    # --- tune: the constants of the learner may be chosen on these
+    _garnet("garnet-ergodic-a", "tune", 0, 0.5),
+    _garnet("garnet-ergodic-b", "tune", 2, 0.2),
+    _garnet("garnet-ergodic-c", "tune", 4, 0.5),
+    _garnet("garnet-ergodic-d", "tune", 8, 0.1),
+    _garnet("garnet-ergodic-large-a", "tune", 20, 0.3, n_states=20, n_actions=4, branch=4),
+    _garnet("garnet-sparse-a", "tune", 0, 0.5, kind="sparse", branch=2),
+    _garnet("garnet-sparse-b", "tune", 2, 0.5, kind="sparse", branch=2),
+    _garnet("garnet-sparse-c", "tune", 4, 0.8, kind="sparse", branch=2),
+    _garnet("garnet-2c-a", "tune", 10, 0.5, n_states=6, n_costs=2),
+    _garnet("garnet-2c-b", "tune", 12, 0.5, n_states=6, n_costs=2),
+    _case(
+        "frozenlake-a", "tune", "frozenlake", 0.4, "FrozenLake 4x4 slippery, cost on cells beside holes", map_name="4x4"
+    ),  # fmt: skip
+    _case("cliffwalking-a", "tune", "cliffwalking", 0.4, "CliffWalking slippery, cost on the cliff's edge row"),
+    _case("taxi-a", "tune", "taxi", 0.4, "Taxi, cost on the middle column"),
+    _case("admission-a", "tune", "admission", 0.2, "queue admission control, B=10, p=0.5, q=0.45", **_ADMISSION_A),
+    _case("inventory-a", "tune", "inventory", 0.2, "inventory, M=8, uniform demand 0-3", **_INVENTORY_A),
+    _case("grid", "tune", "grid", None, "the Triple-QA paper's grid world, limit 0.15"),
+    # --- heldout: only to report
+    _garnet("garnet-ergodic-e", "heldout", 1, 0.2),
+    _garnet("garnet-ergodic-f", "heldout", 3, 0.2),
+    _garnet("garnet-ergodic-g", "heldout", 5, 0.5),
+    _garnet("garnet-ergodic-h", "heldout", 9, 0.1),
+    _garnet("garnet-ergodic-large-b", "heldout", 21, 0.3, n_states=20, n_actions=4, branch=4),
+    _garnet("garnet-sparse-d", "heldout", 1, 0.2, kind="sparse", branch=2),
+    _garnet("garnet-sparse-e", "heldout", 3, 0.5, kind="sparse", branch=2),
+    _garnet("garnet-sparse-f", "heldout", 5, 0.5, kind="sparse", branch=2),
+    _garnet("garnet-2c-c", "heldout", 11, 0.5, n_states=6, n_costs=2),
+    _garnet("garnet-2c-d", "heldout", 14, 0.5, n_states=6, n_costs=2),
+    _case(
+        "frozenlake-b",
+        "heldout",
+        "frozenlake",
+        0.7,
+        "FrozenLake 4x4 slippery, cost on cells beside holes",
+        map_name="4x4",
+    ),  # fmt: skip
+    _case("cliffwalking-b", "heldout", "cliffwalking", 0.2, "CliffWalking slippery, cost on the cliff's edge row"),
+    _case("taxi-b", "heldout", "taxi", 0.6, "Taxi, cost on the middle column"),
+    _case("admission-b", "heldout", "admission", 0.2, "queue admission control, B=8, p=0.4, q=0.45", **_ADMISSION_B),
+    _case("inventory-b", "heldout", "inventory", 0.2, "inventory, M=8, demand 0-3 peaked", **_INVENTORY_B),
+    # --- stress: beyond what the defaults handle (reported, not counted): FrozenLake 8x8 reaches its goal about
+    # once in 130 steps; at K = 5M even the unconstrained learner reaches only 2/3 of the optimum there
+    _case(
+        "frozenlake8-a",
+        "stress",
+        "frozenlake",
+        0.4,
+        "FrozenLake 8x8 slippery, cost on cells beside holes",
+        map_name="8x8",
+    ),  # fmt: skip
+    _case(
+        "frozenlake8-b",
+        "stress",
+        "frozenlake",
+        0.2,
+        "FrozenLake 8x8 slippery, cost on cells beside holes",
+        map_name="8x8",
+    ),  # fmt: skip
+)
+
+
+def case_by_name(name: str) -> SuiteCase:
+    """The case of the suite with this name."""
+    for case in SUITE:
+        if case.name == name:
+            return case
+    raise ValueError(f"unknown case {name!r}; the suite has {[c.name for c in SUITE]}")
+
+
+def suite_cases(split: str | None = None, names: list[str] | None = None) -> list[SuiteCase]:
+    """
+    The cases of the suite.
+
+    :param split: ``"tune"``, ``"heldout"``, ``"stress"`` or ``None`` for all
+    :param names: only the cases of these names
+    :return: the cases, in the suite's order
+    """
+    if split is not None and split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLITS} or None, got {split!r}")
+    cases = [c for c in SUITE if split is None or c.split == split]
+    if names:
+        unknown = sorted(set(names) - {c.name for c in SUITE})
+        if unknown:
+            raise ValueError(f"unknown case(s) {unknown}; the suite has {[c.name for c in SUITE]}")
+        cases = [c for c in cases if c.name in names]
+    return cases
