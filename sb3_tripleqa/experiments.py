@@ -523,7 +523,7 @@ def results_markdown(records: list[dict[str, Any]]) -> str:
             f"{row['avg_reward']:.4f} ± {row['avg_reward_std']:.4f} | {row['avg_cost']:.4f} ± {row['avg_cost_std']:.4f} | "
             f"{row['worst_cost']:.4f} | {row['tail_avg_reward']:.4f} | {row['tail_avg_cost']:.4f} | "
             f"{_figure(row['deployed_reward'])} / {_figure(row['deployed_worst_cost'])} | {_figure(row['mode_worst_cost'])} | "
-            f"{row['cost_limit']:.2f} | {opt if opt is None else f'{opt:.4f}'} | {share} | {row['thesis']} | {row['paper']} |"
+            f"{row['cost_limit']:.2f} | {_figure(opt)} | {share} | {row['thesis']} | {row['paper']} |"
         )
     return "\n".join(lines) + "\n"
 

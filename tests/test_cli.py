@@ -97,6 +97,11 @@ def test_reproduce_writes_json_markdown_and_curves(tmp_path, capsys):
     assert "0.1372" in (out_dir / "results.md").read_text()
     assert (out_dir / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "wrote" in capsys.readouterr().out
+    # a setting without an exact optimum (N = 3 with the no-overlap rule) shows n/a, not Python's None
+    from sb3_tripleqa.experiments import results_markdown
+
+    row = results_markdown([{**r, "lp_optimum": None} for r in records]).splitlines()[-1]
+    assert "None" not in row and row.count("n/a") >= 2
 
 
 def test_the_console_script_and_the_module_run_the_cli():
