@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -70,6 +72,91 @@ def agent_sizes(
     return n_states, n_actions
 
 
+#: Default ``memory_budget`` of the tabular policies and the multi-agent wrappers: 2 GiB.
+DEFAULT_MEMORY_BUDGET = 2 * 1024**3
+
+
+def tripleqa_table_bytes(
+    n_states: int | Sequence[int] | np.ndarray,
+    n_actions: int | Sequence[int] | np.ndarray,
+    n_constraints: int = 1,
+    n_agents: int = 1,
+) -> int:
+    """
+    Bytes of the tables of a tabular Triple-QA learner (the buffers of
+    :class:`sb3_tripleqa.policies.TabularPolicy`, all 8-byte float64/int64 entries)::
+
+        8 * ( N*S*A*(4 + 2m)       Q, Q̂, visit counts n, action frequencies, and C, Ĉ per constraint
+            + N*S*(1 + m)          V̂, and Ŵ per constraint
+            + 2m + counters + (rows + N)*(1 + m) + hyperparameters )    Z, C̄ and the small bookkeeping
+
+    Per-agent tables (:class:`sb3_tripleqa.policies.MultiAgentTabularPolicy`) are padded to the largest agent:
+    give each agent's sizes as sequences, and ``S``, ``A`` are their maxima and ``N`` their length. One agent
+    with a large space makes every agent's table that large.
+
+    :param n_states: S, states per table; or each agent's number of states
+    :param n_actions: A, actions per table; or each agent's number of actions
+    :param n_constraints: m, number of cost constraints
+    :param n_agents: N, number of tables (1 for ``TabularPolicy``, one per agent for ``MultiAgentTabularPolicy``);
+        with per-agent sizes, 1 or their length
+    :return: the number of bytes (a Python int: no overflow)
+    """
+    if np.ndim(n_states) or np.ndim(n_actions):
+        states = [int(x) for x in np.asarray(n_states).reshape(-1).tolist()]
+        actions = [int(x) for x in np.asarray(n_actions).reshape(-1).tolist()]
+        if len(states) != len(actions) or not states or int(n_agents) not in (1, len(states)):
+            raise ValueError(
+                f"per-agent sizes need one number of states and of actions per agent, got {len(states)} and "
+                f"{len(actions)} for n_agents={n_agents}"
+            )
+        return tripleqa_table_bytes(max(states), max(actions), n_constraints, len(states))
+    s, a, m, n = int(n_states), int(n_actions), int(n_constraints), int(n_agents)
+    entries = n * s * a * (4 + 2 * m) + n * s * (1 + m)
+    entries += 2 * m + core.CNT_SIZE + (core.STATS_AGENT0 + n) * (1 + m) + core.HP_SIZE
+    return 8 * entries
+
+
+def check_memory_budget(memory_budget: float) -> float:
+    """
+    A memory budget in bytes, checked: a finite positive number (NaN would switch a size guard off).
+
+    :param memory_budget: the budget
+    :return: the budget as a float
+    :raises ValueError: if it is not a finite positive number
+    """
+    try:
+        value = float(memory_budget)
+    except (TypeError, ValueError):
+        value = math.nan
+    if not math.isfinite(value) or value <= 0:
+        raise ValueError(f"memory_budget must be a finite positive number of bytes, got {memory_budget!r}")
+    return value
+
+
+def _format_bytes(n: int) -> str:
+    value = float(n)
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if value < 1024 or unit == "PiB":
+            return f"{value:.3g} {unit}" if unit != "B" else f"{n} B"
+        value /= 1024
+    raise AssertionError("unreachable")
+
+
+class TablesTooLargeError(ValueError):
+    """
+    The tables of a tabular Triple-QA learner would exceed the memory budget.
+
+    :param message: what is too large and what to do instead
+    :param table_bytes: bytes the tables would need
+    :param memory_budget: the budget in bytes
+    """
+
+    def __init__(self, message: str, table_bytes: int, memory_budget: float) -> None:
+        super().__init__(message)
+        self.table_bytes = table_bytes
+        self.memory_budget = memory_budget
+
+
 def unset_hyperparameters() -> np.ndarray:
     """The hyperparameter vector of a policy whose schedule is not fixed yet: zeros, and η = 1."""
     hp = np.zeros(core.HP_SIZE)
@@ -135,6 +222,11 @@ class TabularPolicy(BasePolicy):
     :param observation_space: Observation space (``Discrete``)
     :param action_space: Action space (``Discrete``)
     :param n_constraints: Number of cost constraints m (one utility table and one virtual queue each)
+    :param memory_budget: the largest size of the tables accepted, in bytes (default 2 GiB): larger tables are
+        refused with :class:`TablesTooLargeError` before anything is allocated (:func:`tripleqa_table_bytes`).
+        ``TripleQA`` passes the ``memory_budget`` of a wrapper that declares one (``JointSpaceWrapper``,
+        ``PerAgentWrapper``); otherwise give it in ``policy_kwargs``. ``None``: no bound (what ``TripleQA.load``
+        uses for a file saved before the bound existed, whose tables were allocated once already)
     :param kwargs: Passed to :class:`stable_baselines3.common.policies.BasePolicy`
     """
 
@@ -145,6 +237,7 @@ class TabularPolicy(BasePolicy):
         observation_space: spaces.Space,
         action_space: spaces.Space,
         n_constraints: int = 1,
+        memory_budget: float | None = DEFAULT_MEMORY_BUDGET,
         **kwargs: Any,
     ):
         super().__init__(observation_space, action_space, **kwargs)
@@ -152,6 +245,24 @@ class TabularPolicy(BasePolicy):
             raise ValueError(f"n_constraints must be at least 1, got {n_constraints}")
         self.n_constraints = n_constraints
         self.n_states, self.n_actions = agent_sizes(observation_space, action_space, self.multi_agent)
+        self.memory_budget = None if memory_budget is None else check_memory_budget(memory_budget)
+        #: Bytes of the learner's tables (:func:`tripleqa_table_bytes`).
+        self.table_bytes = tripleqa_table_bytes(
+            self.n_states if self.multi_agent else int(self.n_states[0]),
+            self.n_actions if self.multi_agent else int(self.n_actions[0]),
+            n_constraints,
+        )
+        if self.memory_budget is not None and self.table_bytes > self.memory_budget:
+            raise TablesTooLargeError(
+                f"{type(self).__name__}: tables for {int(self.n_states.max()):,} states × {int(self.n_actions.max()):,} "
+                f"actions{f' × {len(self.n_states)} agents' if self.multi_agent else ''} and {n_constraints} "
+                f"constraint(s) need {self.table_bytes:,} bytes ({_format_bytes(self.table_bytes)}), more than "
+                f"memory_budget={int(self.memory_budget):,} bytes ({_format_bytes(int(self.memory_budget))}). "
+                "Give the learner a smaller state or action space, or, if the memory is there, "
+                'raise the budget: TripleQA(..., policy_kwargs={"memory_budget": bytes}).',
+                self.table_bytes,
+                self.memory_budget,
+            )
         n_agents = len(self.n_states)
         s_max, a_max, m = int(self.n_states.max()), int(self.n_actions.max()), n_constraints
         f64 = th.float64

@@ -39,6 +39,7 @@ from sb3_tripleqa.compiled import (
     world_runner,
 )
 from sb3_tripleqa.policies import (
+    DEFAULT_MEMORY_BUDGET,
     TABLE_NAMES,
     MultiAgentTabularPolicy,
     TabularPolicy,
@@ -219,6 +220,15 @@ class _ExplainEnvApiErrors:
 
 
 _EXPLAIN_ENV_API_ERRORS = _ExplainEnvApiErrors()
+
+
+def _declared_memory_budget(env: VecEnv) -> float | None:
+    """The ``memory_budget`` a wrapper of the environment declares (``JointSpaceWrapper``, ``PerAgentWrapper``)."""
+    try:
+        budget = env.get_attr("memory_budget")[0]
+    except (AttributeError, IndexError):
+        return None
+    return float(budget) if isinstance(budget, (int, float, np.integer, np.floating)) else None
 
 
 def _impossible_file(source: str, what: str) -> ValueError:
@@ -532,7 +542,14 @@ class TripleQA(BaseAlgorithm):
         # alone, so that a loaded model continues its stream.
         BaseAlgorithm.set_random_seed(self, self.seed)
         self.policy_kwargs.setdefault("n_constraints", self.n_constraints)
-        self.policy = self.policy_class(self.observation_space, self.action_space, **self.policy_kwargs)
+        kwargs = dict(self.policy_kwargs)
+        if "memory_budget" not in kwargs:  # saved with the tables, so that a load applies the same bound
+            declared = None if self.env is None else _declared_memory_budget(self.env)  # a wrapper's covers its tables
+            if declared is not None or source is None:
+                kwargs["memory_budget"] = self.policy_kwargs["memory_budget"] = declared or DEFAULT_MEMORY_BUDGET
+            else:  # a file saved before the bound existed: its tables were allocated once already
+                kwargs["memory_budget"] = None
+        self.policy = self.policy_class(self.observation_space, self.action_space, **kwargs)
         self.policy = self.policy.to(self.device)
         if self.policy.n_constraints != self.n_constraints:
             raise ValueError(

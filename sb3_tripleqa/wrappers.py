@@ -25,10 +25,16 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from sb3_tripleqa import core
 from sb3_tripleqa.compiled import VIEW_AGENTS, VIEW_JOINT, CompiledWorld, grid_world
 from sb3_tripleqa.envs.multi_grid import MultiGridWorldEnv
 from sb3_tripleqa.envs.world import decode_joint_index, encode_joint_index
+from sb3_tripleqa.policies import (
+    DEFAULT_MEMORY_BUDGET,
+    TablesTooLargeError,
+    _format_bytes,
+    check_memory_budget,
+    tripleqa_table_bytes,
+)
 from sb3_tripleqa.tripleqa import AGENT_COSTS_KEY, AGENT_REWARDS_KEY
 
 __all__ = [
@@ -47,9 +53,6 @@ __all__ = [
 
 #: ``info`` key of the wrapped ParallelEnv's per-agent infos (a dict keyed by agent name).
 AGENT_INFOS_KEY = "agent_infos"
-
-#: Default ``memory_budget`` of :class:`JointSpaceWrapper`: 2 GiB.
-DEFAULT_MEMORY_BUDGET = 2 * 1024**3
 
 
 def _cost_value(cost: Any, what: str) -> float | np.ndarray:
@@ -222,87 +225,6 @@ class CostFunctionWrapper(gym.Wrapper):
 
 
 # ------------------------------------------------------------------------------------ joint indices
-def tripleqa_table_bytes(
-    n_states: int | Sequence[int] | np.ndarray,
-    n_actions: int | Sequence[int] | np.ndarray,
-    n_constraints: int = 1,
-    n_agents: int = 1,
-) -> int:
-    """
-    Bytes of the tables of a tabular Triple-QA learner (the buffers of
-    :class:`sb3_tripleqa.policies.TabularPolicy`, all 8-byte float64/int64 entries)::
-
-        8 * ( N*S*A*(4 + 2m)       Q, Q̂, visit counts n, action frequencies, and C, Ĉ per constraint
-            + N*S*(1 + m)          V̂, and Ŵ per constraint
-            + 2m + counters + (rows + N)*(1 + m) + hyperparameters )    Z, C̄ and the small bookkeeping
-
-    Per-agent tables (:class:`sb3_tripleqa.policies.MultiAgentTabularPolicy`) are padded to the largest agent:
-    give each agent's sizes as sequences, and ``S``, ``A`` are their maxima and ``N`` their length. One agent
-    with a large space makes every agent's table that large.
-
-    :param n_states: S, states per table; or each agent's number of states
-    :param n_actions: A, actions per table; or each agent's number of actions
-    :param n_constraints: m, number of cost constraints
-    :param n_agents: N, number of tables (1 for ``TabularPolicy``, one per agent for ``MultiAgentTabularPolicy``);
-        with per-agent sizes, 1 or their length
-    :return: the number of bytes (a Python int: no overflow)
-    """
-    if np.ndim(n_states) or np.ndim(n_actions):
-        states = [int(x) for x in np.asarray(n_states).reshape(-1).tolist()]
-        actions = [int(x) for x in np.asarray(n_actions).reshape(-1).tolist()]
-        if len(states) != len(actions) or not states or int(n_agents) not in (1, len(states)):
-            raise ValueError(
-                f"per-agent sizes need one number of states and of actions per agent, got {len(states)} and "
-                f"{len(actions)} for n_agents={n_agents}"
-            )
-        return tripleqa_table_bytes(max(states), max(actions), n_constraints, len(states))
-    s, a, m, n = int(n_states), int(n_actions), int(n_constraints), int(n_agents)
-    entries = n * s * a * (4 + 2 * m) + n * s * (1 + m)
-    entries += 2 * m + core.CNT_SIZE + (core.STATS_AGENT0 + n) * (1 + m) + core.HP_SIZE
-    return 8 * entries
-
-
-def check_memory_budget(memory_budget: float) -> float:
-    """
-    A memory budget in bytes, checked: a finite positive number (NaN would switch a size guard off).
-
-    :param memory_budget: the budget
-    :return: the budget as a float
-    :raises ValueError: if it is not a finite positive number
-    """
-    try:
-        value = float(memory_budget)
-    except (TypeError, ValueError):
-        value = math.nan
-    if not math.isfinite(value) or value <= 0:
-        raise ValueError(f"memory_budget must be a finite positive number of bytes, got {memory_budget!r}")
-    return value
-
-
-def _format_bytes(n: int) -> str:
-    value = float(n)
-    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
-        if value < 1024 or unit == "PiB":
-            return f"{value:.3g} {unit}" if unit != "B" else f"{n} B"
-        value /= 1024
-    raise AssertionError("unreachable")
-
-
-class TablesTooLargeError(ValueError):
-    """
-    The tables of a tabular Triple-QA learner would exceed the memory budget.
-
-    :param message: what is too large and what to do instead
-    :param table_bytes: bytes the tables would need
-    :param memory_budget: the budget in bytes
-    """
-
-    def __init__(self, message: str, table_bytes: int, memory_budget: float) -> None:
-        super().__init__(message)
-        self.table_bytes = table_bytes
-        self.memory_budget = memory_budget
-
-
 class JointSpaceTooLargeError(TablesTooLargeError):
     """
     The tables of one Triple-QA learner over a joint state and action space would exceed the memory budget.

@@ -233,6 +233,7 @@ def test_a_file_of_the_previous_version_loads_and_continues(tmp_path):
     assert (old.queue_signal, old.schedule) == ("estimate", "paper")
     assert old.policy.hyperparameters[core.HP_QUEUE_SIGNAL] == core.QUEUE_ESTIMATE
     assert old.policy.hyperparameters[core.HP_PAYBACK] == 0.0
+    assert old.policy.memory_budget is None  # saved before the bound: its tables were allocated once already
     # the visit counts of "sync" are the actions taken since the start: they stand in for the action counts
     np.testing.assert_array_equal(old.policy.action_counts.numpy(), old.policy.visit_counts.numpy())
     old.save(tmp_path / "again.zip")

@@ -1058,3 +1058,42 @@ def test_the_learners_uniforms_are_not_the_environments():
     model = grid_model()
     env_draws = set(model.env.envs[0].unwrapped.np_random.random(1000).tolist())
     assert not env_draws & set(model._rng.random(1000).tolist())
+
+
+# ---------------------------------------------------------------------------- tables over the memory budget (D13)
+class _SizedEnv(_FloatObsEnv):
+    """An env of ``n_states`` states that declares a ``memory_budget`` when given one, as the wrappers do."""
+
+    def __init__(self, n_states, memory_budget=None):
+        super().__init__(obs=0, reset_obs=0)
+        self.observation_space = gym.spaces.Discrete(n_states)
+        if memory_budget is not None:
+            self.memory_budget = memory_budget
+
+
+def test_tables_over_the_memory_budget_are_refused_before_anything_is_allocated():
+    from sb3_tripleqa.policies import TablesTooLargeError, tripleqa_table_bytes
+
+    with pytest.raises(TablesTooLargeError, match=r"104 GiB.*policy_kwargs=\{\"memory_budget\""):
+        TripleQA("TabularPolicy", _SizedEnv(10**9))  # 104 GiB: refused, not allocated
+    need = tripleqa_table_bytes(1000, 2)
+    with pytest.raises(TablesTooLargeError, match=f"need {need:,} bytes .* memory_budget={need - 1:,} bytes"):
+        TripleQA("TabularPolicy", _SizedEnv(1000), policy_kwargs={"memory_budget": need - 1})
+    model = TripleQA("TabularPolicy", _SizedEnv(1000), policy_kwargs={"memory_budget": need})
+    assert model.policy.table_bytes == need
+    assert need == sum(t.numel() * t.element_size() for t in model.policy.state_dict().values())
+    with pytest.raises(ValueError, match="memory_budget must be a finite positive"):
+        TripleQA("TabularPolicy", _SizedEnv(10), policy_kwargs={"memory_budget": float("nan")})
+
+
+def test_a_budget_the_env_declares_reaches_the_policy_and_its_save_file(tmp_path):
+    from sb3_tripleqa.policies import TablesTooLargeError, tripleqa_table_bytes
+
+    need = tripleqa_table_bytes(1000, 2)
+    with pytest.raises(TablesTooLargeError):
+        TripleQA("TabularPolicy", _SizedEnv(1000, memory_budget=need - 1))
+    model = TripleQA("TabularPolicy", _SizedEnv(1000, memory_budget=need), seed=0)
+    assert model.policy.memory_budget == need
+    model.save(tmp_path / "m.zip")
+    for safe in (False, True):
+        assert TripleQA.load(tmp_path / "m.zip", safe=safe).policy.memory_budget == need  # no env needed
