@@ -32,7 +32,7 @@ from sb3_tripleqa.core import FRAME_END_MODES, QUEUE_SIGNALS
 from sb3_tripleqa.envs.world import COST_LIMIT, START_CELLS
 from sb3_tripleqa.experiments import PARTIAL_RESULTS
 from sb3_tripleqa.suite import SPLITS
-from sb3_tripleqa.tripleqa import DEFAULTS_0_1, LIMIT_TOLERANCE, SCHEDULES, ConstraintViolationWarning
+from sb3_tripleqa.tripleqa import DEFAULTS_0_1, SCHEDULES, ConstraintViolationWarning
 from sb3_tripleqa.version import __version__
 
 #: Default folder of ``train``'s model files (named after the configuration, see ``model_file_name``).
@@ -55,6 +55,14 @@ def _positive_int(text: str) -> int:
     if int(value) < 1:
         raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
     return int(value)
+
+
+def _steps(text: str) -> int:
+    """A number of steps K >= 2: the schedule's horizon, a power of K, must exceed 1."""
+    value = _positive_int(text)
+    if value < 2:
+        raise argparse.ArgumentTypeError(f"must be at least 2 (the horizon H = K^(1/4) must exceed 1), got {text!r}")
+    return value
 
 
 def _seed(text: str) -> int:
@@ -225,6 +233,8 @@ def _directory(path: str | Path, option: str) -> Path:
     """A directory for ``option``'s output, created and checked for writing now, before any training."""
     from sb3_tripleqa.experiments import check_writable_directory
 
+    if not str(path).strip():
+        raise UsageError(f"{option} needs a path, got an empty one")
     try:
         return check_writable_directory(path)
     except OSError as error:
@@ -240,6 +250,8 @@ def _save_target(save: str | None, setting: Any, seed: int) -> Path:
     from sb3_tripleqa.experiments import model_file_name, model_path
 
     name = model_file_name(setting, seed) + ".zip"
+    if save is not None and not save.strip():
+        raise UsageError("--save needs a file or directory, got an empty path")
     if save is None:
         path = Path(DEFAULT_SAVE_DIR) / name
     elif Path(save).is_dir() or save.endswith(("/", os.sep)):
@@ -255,7 +267,8 @@ def _save_target(save: str | None, setting: Any, seed: int) -> Path:
 def _table_error(error: ValueError, setting: Any) -> str:
     """The message of a table-size refusal, with the command line's options in place of the API's."""
     from sb3_tripleqa.envs.world import default_grid_map
-    from sb3_tripleqa.wrappers import JointSpaceTooLargeError, TablesTooLargeError, tripleqa_table_bytes
+    from sb3_tripleqa.policies import TablesTooLargeError, _format_bytes, tripleqa_table_bytes
+    from sb3_tripleqa.wrappers import JointSpaceTooLargeError
 
     if not isinstance(error, TablesTooLargeError):
         return str(error)
@@ -266,8 +279,8 @@ def _table_error(error: ValueError, setting: Any) -> str:
         ctde = tripleqa_table_bytes([grid.n_states] * setting.agents, [grid.n_actions] * setting.agents)
         advice += f", or learn one table per agent with --method ctde ({ctde / 2**10:.1f} KiB)"
     return (
-        f"the {setting.method} learner's tables for {setting.agents} agents need {need / 2**30:.2f} GiB "
-        f"({need:,} bytes), more than --memory-budget {budget / 2**30:.2f} GiB: {advice}"
+        f"the {setting.method} learner's tables for {setting.agents} agents need {_format_bytes(need)} "
+        f"({need:,} bytes), more than --memory-budget {_format_bytes(int(budget))}: {advice}"
     )
 
 
@@ -282,6 +295,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         replacing,
         tail_averages,
     )
+    from sb3_tripleqa.oracle import InfeasibleCostLimitError
 
     method = args.method or ("single" if args.agents == 1 else "ctde")
     args.method = method
@@ -303,6 +317,12 @@ def cmd_train(args: argparse.Namespace) -> int:
         f"{args.steps:,} steps, seed {args.seed}, team cost limit {setting.team_limit:g}"
     )
     print(f"model file: {save}" + ("  (an existing file: it will be replaced)" if replaces else ""), flush=True)
+    try:  # before training: an infeasible limit is refused without a wasted run
+        optimum, optimum_error = lp_optimum(setting), None
+    except InfeasibleCostLimitError as error:
+        raise UsageError(f"--cost-limit {args.cost_limit:g} is infeasible: {error}") from None
+    except RuntimeError as error:  # the oracle could not certify its solution: train, and say so
+        optimum, optimum_error = None, str(error)
     start = time.perf_counter()
     with numba_compile_timer() as compiled:
         try:
@@ -320,7 +340,6 @@ def cmd_train(args: argparse.Namespace) -> int:
         model.save(temporary)
     figures = model.constraint_figures()
     tail_r, tail_c = tail_averages(model)
-    optimum = lp_optimum(setting)
     team = " (team sums)" if args.agents > 1 else ""
     print(f"loop: {model.last_loop}" + (f" ({model.last_loop_reason})" if model.last_loop_reason else ""))
     print(f"long-run average reward{team}: {figures['avg_reward']:.4f}   cost: {figures['avg_cost'][0]:.4f}"
@@ -329,6 +348,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     if optimum is not None:
         print(f"exact LP optimum under the limit: {optimum:.4f}  (learned {100 * figures['avg_reward'] / optimum:.0f}%, "
               f"last 20% {100 * tail_r / optimum:.0f}%)")  # fmt: skip
+    elif optimum_error is not None:
+        print(f"exact LP optimum: not available ({optimum_error})")
     else:
         print("exact LP optimum: not computable here (joint model too large)")
     if args.agents > 1:
@@ -345,8 +366,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     if breaches:
         print(f"LIMIT BROKEN: {'; '.join(breaches)}")
     else:
+        tolerance = float(max(model.limit_tolerances()))
         print(f"limit kept: the running average cost (and the last tenth's) is under the limit or within "
-              f"{LIMIT_TOLERANCE:g} of it")  # fmt: skip
+              f"{tolerance:.4g} of it")  # fmt: skip
     if compile_s is None:
         print(f"wall time: {wall:.2f} s (nothing compiled: numba's code was cached)")
     else:
@@ -474,6 +496,9 @@ def cmd_solve(args: argparse.Namespace) -> int:
     except InfeasibleCostLimitError as error:
         print(f"infeasible: {error}", file=sys.stderr)
         return 2
+    except RuntimeError as error:  # the oracle's own check of its solution failed (a limit at a numerical edge)
+        print(f"sb3-tripleqa solve: error: {error}", file=sys.stderr)
+        return 1
     result.update(agents=args.agents, cost_limit=limit, unconstrained_reward=unconstrained.reward)
     if args.json:
         print(json.dumps(result))
@@ -526,7 +551,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--loop", choices=("auto", "compiled", "per-step"), default=None)
 
     train = sub.add_parser("train", help="train Triple-QA on the grid world and print its figures")
-    train.add_argument("--steps", type=_positive_int, default=2_500_000)
+    train.add_argument("--steps", type=_steps, default=2_500_000)
     train.add_argument("--seed", type=_seed, default=0)
     train.add_argument("--agents", type=_agents, default=1)
     train.add_argument("--method", choices=("single", "joint", "ctde"), default=None,
@@ -553,7 +578,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("reproduce", help="run an experiment set over seeds and write results")
     rep.add_argument("experiment", choices=EXPERIMENT_NAMES)
     rep.add_argument("--seeds", type=_positive_int, default=5)
-    rep.add_argument("--steps", type=_positive_int, default=None, help="default: the experiment's own")
+    rep.add_argument("--steps", type=_steps, default=None, help="default: the experiment's own")
     rep.add_argument("--out", default="results",
                      help=f"directory of results.json, results.md, curves.png (the runs finished so far are kept in "
                           f"{PARTIAL_RESULTS} until all are done)")  # fmt: skip
@@ -568,7 +593,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="all",
         help="which part of the suite (tune: constants may be chosen on it; heldout: only reported)",
     )
-    bench.add_argument("--steps", type=_positive_int, default=5_000_000)
+    bench.add_argument("--steps", type=_steps, default=5_000_000)
     bench.add_argument("--seeds", type=_positive_int, default=5)
     bench.add_argument("--cases", nargs="+", default=None, metavar="CASE", help="only these cases")
     bench.add_argument(

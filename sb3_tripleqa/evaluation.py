@@ -16,6 +16,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_tripleqa.oracle import TabularCMDP, policy_long_run_average
@@ -59,8 +60,8 @@ def evaluate_constrained_policy(
     :return: a dict with ``avg_reward`` (float), ``avg_cost`` (array, one entry per cost signal), ``steps``
         and ``episodes`` (the restarts)
     """
-    if n_steps < 1:
-        raise ValueError(f"n_steps must be a positive number of steps, got {n_steps}")
+    if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
+        raise ValueError(f"n_steps must be a positive integer number of steps, got {n_steps!r}")
     reward_sum, cost_sum, steps, episodes = 0.0, None, 0, 0
     if isinstance(env, VecEnv):
         if seed is not None:
@@ -79,6 +80,8 @@ def evaluate_constrained_policy(
         obs, _ = env.reset(seed=seed)
         while steps < n_steps:
             action, _ = model.predict(obs, deterministic=deterministic)
+            if isinstance(env.action_space, spaces.Discrete):  # predict gives a 0-d array; an env may hash it
+                action = int(action)
             obs, reward, terminated, truncated, info = env.step(action)
             reward_sum += float(reward)
             cost = _cost_vector(info, cost_key)
@@ -113,6 +116,10 @@ def exact_policy_figures(
     probabilities = policy.action_probabilities()
     tables = probabilities if isinstance(probabilities, list) else [probabilities]
     models = [tabular_model] if isinstance(tabular_model, TabularCMDP) else list(tabular_model)
+    if not models or not all(isinstance(m, TabularCMDP) for m in models):
+        raise TypeError(
+            f"tabular_model must be a TabularCMDP (e.g. env.transition_model()) or one per agent, got {tabular_model!r}"
+        )
     if len(models) != len(tables):
         raise ValueError(f"the policy has {len(tables)} agent(s) but {len(models)} model(s) were given")
     rewards, costs = [], []

@@ -6,6 +6,7 @@ seed, the exact optimum beside it, and the published figures it is compared with
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
 import os
@@ -129,6 +130,7 @@ def make_model(setting: Setting, seed: int, tensorboard_log: str | None = None, 
         # team sums as one agent's signals: bounds scaled so that H stays an upper bound
         kwargs.setdefault("reward_bounds", (0.0, float(n)))
         kwargs.setdefault("cost_bounds", (0.0, float(n)))
+    kwargs.setdefault("policy_kwargs", {"memory_budget": setting.memory_budget})
     policy = "MultiAgentTabularPolicy" if setting.method == "ctde" else "TabularPolicy"
     return TripleQA(
         policy,
@@ -149,7 +151,8 @@ def model_file_name(setting: Setting, seed: int) -> str:
     """
     A file name (without ``.zip``) that tells the configuration of a run, so that runs of different
     configurations are not saved over each other: the method (with the credit for CTDE), the agents, the
-    interaction (unless none), the seed, the steps, a limit other than 0.15, and the learner options set.
+    interaction (unless none), the seed, the steps, a limit other than 0.15, and the learner options set to other
+    values than ``TripleQA``'s defaults.
 
     Example: ``tripleqa_ctde-local_2-agents_no-overlap_seed0_2500000-steps_tightness-0.1``.
 
@@ -167,8 +170,11 @@ def model_file_name(setting: Setting, seed: int) -> str:
     parts += [f"seed{seed}", f"{setting.steps}-steps"]
     if setting.cost_limit != COST_LIMIT:
         parts.append(f"limit-{setting.cost_limit:g}")
+    from sb3_tripleqa.tripleqa import TripleQA
+
+    defaults = {name: p.default for name, p in inspect.signature(TripleQA.__init__).parameters.items()}
     for key, value in algo.items():
-        if key not in _SAME_RESULT_OPTIONS:
+        if key not in _SAME_RESULT_OPTIONS and not (key in defaults and value == defaults[key]):
             text = f"{value:g}" if isinstance(value, float) else str(value)
             parts.append(f"{key.replace('_', '-')}-{text}")
     return "_".join(parts).replace(os.sep, "-")

@@ -43,7 +43,7 @@ parts but the grid world has cases on both sides. ``sb3-tripleqa benchmark`` run
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -459,14 +459,16 @@ def case_by_name(name: str) -> SuiteCase:
     raise ValueError(f"unknown case {name!r}; the suite has {[c.name for c in SUITE]}")
 
 
-def suite_cases(split: str | None = None, names: list[str] | None = None) -> list[SuiteCase]:
+def suite_cases(split: str | None = None, names: str | Sequence[str] | None = None) -> list[SuiteCase]:
     """
     The cases of the suite.
 
     :param split: ``"tune"``, ``"heldout"``, ``"stress"`` or ``None`` for all
-    :param names: only the cases of these names
+    :param names: only the cases of these names (or of this one name)
     :return: the cases, in the suite's order
     """
+    if isinstance(names, str):
+        names = [names]
     if split is not None and split not in SPLITS:
         raise ValueError(f"split must be one of {SPLITS} or None, got {split!r}")
     cases = [c for c in SUITE if split is None or c.split == split]

@@ -77,8 +77,27 @@ SCHEDULES: dict[str, dict[str, float | None]] = {
 
 #: How far the running average cost may exceed the limit before ``learn()`` warns: this much in the cost's own
 #: units, or this share of the limit for limits above 1 (the margin of "keeps the limit" in
-#: :mod:`sb3_tripleqa.benchmark`, whose costs are on [0, 1]).
+#: :mod:`sb3_tripleqa.benchmark`, whose costs are on [0, 1]); but never more than
+#: :data:`LIMIT_RELATIVE_TOLERANCE` of the limit's distance from the cost's lower bound, so that a small limit is
+#: held to a margin of its own size.
 LIMIT_TOLERANCE = 0.005
+
+#: See :data:`LIMIT_TOLERANCE`: with costs on [0, 1], a limit of 0.004 may be exceeded by 0.0002 at most.
+LIMIT_RELATIVE_TOLERANCE = 0.05
+
+
+def _limit_tolerances(cost_limit: np.ndarray, cost_bounds: np.ndarray) -> np.ndarray:
+    """
+    How far each running average cost may exceed its limit before the run counts as over it
+    (:data:`LIMIT_TOLERANCE`, :data:`LIMIT_RELATIVE_TOLERANCE`).
+
+    :param cost_limit: the limits, shape (m,)
+    :param cost_bounds: the costs' bounds, shape (m, 2)
+    :return: the tolerances, shape (m,), in the cost's units
+    """
+    limit = np.asarray(cost_limit, dtype=np.float64)
+    headroom = np.maximum(limit - np.asarray(cost_bounds, dtype=np.float64)[:, 0], 0.0)
+    return np.minimum(LIMIT_TOLERANCE * np.maximum(1.0, np.abs(limit)), LIMIT_RELATIVE_TOLERANCE * headroom)
 
 
 #: Spawn keys of the learner's generators: from ``seed`` SB3 seeds the environments (``env.seed(seed)``,
@@ -102,6 +121,12 @@ AGENT_COSTS_KEY = "agent_costs"
 MAX_STEPS = 2**53
 
 #: The names of the entries of the hyperparameter vector (``core.HP_*``), for messages.
+#: Settings that ``load(path, name=value)`` may change (applied after the file is checked as saved).
+_CHANGEABLE_SETTINGS = frozenset(
+    {"cost_limit", "exploration", "bonus_scale", "tightness", "queue_signal", "frame_end", "frame_bonus",
+     "acceptance", "credit", "eta", "horizon", "chi", "iota"}
+)  # fmt: skip
+
 _HP_NAMES = {
     name[3:].lower(): index for name, index in vars(core).items() if name.startswith("HP_") and name != "HP_SIZE"
 }
@@ -463,6 +488,9 @@ class TripleQA(BaseAlgorithm):
         :raises ValueError: for a value outside its range (NaN and inf included)
         :raises TypeError: for a value of the wrong type
         """
+        entries = np.atleast_1d(np.asarray(self.cost_limit, dtype=object)).ravel()
+        if any(isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real) for v in entries):
+            raise TypeError(f"cost_limit must be a float or a sequence of floats, got {self.cost_limit!r}")
         limits = np.atleast_1d(np.asarray(self.cost_limit, dtype=np.float64))
         if limits.ndim != 1 or not np.all(np.isfinite(limits)):
             raise ValueError(f"cost_limit must be a finite float or a sequence of them, got {self.cost_limit!r}")
@@ -490,7 +518,10 @@ class TripleQA(BaseAlgorithm):
                 raise ValueError(f"tightness must be a finite float, 'auto' or 'theory', got {self.tightness!r}")
             tightness: float | str = self.tightness
         else:
-            tightness = _check_real(self.tightness, "tightness")
+            tightness = _check_real(
+                self.tightness, "tightness", ">= 0 (a negative ε loosens the limit: raise cost_limit instead)",
+                lambda x: x >= 0,
+            )  # fmt: skip
         values = {
             "exploration": _check_real(
                 self.exploration, "exploration", "in [0, 1] (a probability)", lambda x: 0 <= x <= 1
@@ -629,6 +660,33 @@ class TripleQA(BaseAlgorithm):
     def _write_hyperparameters(self) -> None:
         self.policy.hyperparameters.copy_(th.as_tensor(self._hyperparameter_vector(), dtype=th.float64))
 
+    def _apply_settings(self) -> None:
+        """
+        Check the settings again and let the rule read them: a setting changed on the model (``model.exploration =
+        0.05``, ``model.cost_limit = 0.1``, ``load(path, tightness=0.02)``) takes effect at the next ``learn()``
+        and is what ``save`` writes. The quantities the first ``learn()`` fixed and the tables' counters depend on
+        (``frame_length``, ``initial_value``, ``total_steps`` of the adaptive tightness) cannot change.
+
+        :raises ValueError: for a setting out of its range, or one of those fixed quantities changed
+        """
+        self._check_settings()
+        if not self.schedule_fixed:
+            return
+        vector, current = self._hyperparameter_vector(), self.policy.hyperparameters.numpy()
+        fixed = {"frame_length": core.HP_FRAME_LENGTH, "initial_value": core.HP_INITIAL, "total_steps": core.HP_PAYBACK}
+        changed = [
+            f"{name} (fixed at {float(current[index]):g})"
+            for name, index in fixed.items()
+            if vector[index] != current[index]
+            and not (name == "total_steps" and 0.0 in (vector[index], current[index]))
+        ]
+        if changed:
+            raise ValueError(
+                f"{', '.join(changed)} cannot change after the first learn() fixed the schedule (the counters and "
+                "the tables depend on it); start a new model instead"
+            )
+        self._write_hyperparameters()
+
     def _hyperparameter_vector(self) -> np.ndarray:
         """The rule's hyperparameter vector (``core.HP_*``) of the model's settings."""
         if not self.schedule_fixed:
@@ -758,6 +816,7 @@ class TripleQA(BaseAlgorithm):
         :param include: name of parameters that might be excluded but should be included anyway
         :raises OSError: when the file cannot be written (naming it)
         """
+        self._apply_settings()  # a setting changed since the last learn() is saved as the rule will read it
         self.__dict__[saving.PLAIN_DATA_KEY] = self._describe_fields(exclude, include)
         try:
             if not isinstance(path, (str, pathlib.Path)):
@@ -831,6 +890,7 @@ class TripleQA(BaseAlgorithm):
         :return: the loaded model
         """
         source = str(path) if isinstance(path, (str, pathlib.Path)) else repr(path)
+        changes = {name: kwargs.pop(name) for name in list(kwargs) if name in _CHANGEABLE_SETTINGS}
         content = saving.read_save_file(path)
         if safe:
             custom_objects = cls._safe_objects(content, source, custom_objects, device)
@@ -848,13 +908,20 @@ class TripleQA(BaseAlgorithm):
             )
         except AssertionError as error:
             raise ValueError(f"{source} is not a complete TripleQA save file: {error}") from error
+        except KeyError as error:  # SB3 looks up the parameters' parts without checking that they are there
+            raise ValueError(f"{source} is not a complete TripleQA save file: {error} is missing") from error
         except ValueError as error:
             corrupt = saving.corrupt_zip_message(source, error.__cause__)  # SB3 says "wasn't a zip-file"
+            if corrupt is None and "wasn't a zip-file" in str(error):  # SB3 names the in-memory copy
+                corrupt = f"{source} is not a zip file, so not a model saved by save()"
             if corrupt is None:
                 raise
             raise ValueError(corrupt) from error
         model.__dict__.pop(saving.PLAIN_DATA_KEY, None)
-        model._check_loaded(source)
+        model._check_loaded(source)  # the file as saved; then the settings given to load() replace its own
+        if changes:
+            model.__dict__.update(changes)
+            model._apply_settings()
         return model
 
     @classmethod
@@ -980,6 +1047,8 @@ class TripleQA(BaseAlgorithm):
             )
         if not self.schedule_fixed:
             self._fix_schedule(total_timesteps)
+        else:
+            self._apply_settings()
         total_timesteps, callback = self._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )
@@ -1201,13 +1270,23 @@ class TripleQA(BaseAlgorithm):
         t0 = times[index]
         return (avg_cost * steps - np.asarray(self.constraint_history["avg_cost"][index]) * t0) / (steps - t0)
 
+    def limit_tolerances(self) -> np.ndarray:
+        """
+        How far each running average cost may exceed its limit before :meth:`limit_breaches` counts it:
+        :data:`LIMIT_TOLERANCE` in the cost's units (that share of a limit above 1), but at most
+        :data:`LIMIT_RELATIVE_TOLERANCE` of the limit's distance from the (team's) lower cost bound.
+
+        :return: one tolerance per constraint, in the cost's units
+        """
+        return _limit_tolerances(self.cost_limit, self.team_size * np.asarray(self.cost_bounds, dtype=np.float64))
+
     def limit_breaches(self) -> list[str]:
         """
         Whether the run so far keeps its limits: a sentence per limit broken, empty when every one is kept.
 
         A limit is broken when the running average cost, or the average over the last tenth of the steps
-        (from the log points), is above it by more than :data:`LIMIT_TOLERANCE` (in the cost's units; for a
-        limit above 1, that share of the limit). ``learn()`` warns with these sentences
+        (from the log points), is above it by more than :meth:`limit_tolerances` (0.005 in the cost's units, that
+        share of a limit above 1, and at most 5% of the limit's distance from the cost's lower bound). ``learn()`` warns with these sentences
         (:class:`ConstraintViolationWarning`), ``sb3-tripleqa train --strict`` exits with status 1.
 
         :return: the sentences, e.g. ``"the running average cost 0.1720 is above its limit 0.15"``
@@ -1216,7 +1295,7 @@ class TripleQA(BaseAlgorithm):
         if figures["timesteps"] == 0:
             return []
         recent = self._recent_cost(figures["timesteps"], figures["avg_cost"])
-        tolerance = LIMIT_TOLERANCE * np.maximum(1.0, np.abs(self.cost_limit))
+        tolerance = self.limit_tolerances()
         breaches = []
         for k in range(self.n_constraints):
             which = "" if self.n_constraints == 1 else f" of constraint {k}"
@@ -1232,10 +1311,11 @@ class TripleQA(BaseAlgorithm):
             warnings.warn(
                 f"TripleQA ended {figures['timesteps']:,} steps over its limit: {'; '.join(breaches)} (reward "
                 f"{figures['avg_reward']:.4f}, Z/η {np.round(figures['lagrange_multiplier'], 4).tolist()}). Check "
-                "that the limit is feasible (sb3_tripleqa.solve_cmdp on the model): a limit within about "
-                "exploration × the costs' spread of the least achievable cost is out of reach of the exploring "
-                "learner (lower exploration). More steps, or total_steps= the whole run when learning in "
-                "chunks, may help.",
+                "that the limit is feasible (sb3_tripleqa.solve_cmdp on the model). Near the least achievable "
+                "cost a limit needs a large multiplier and leaves little room for exploring: more steps help "
+                "(or total_steps= the whole run when learning in chunks). A smaller exploration lowers the cost of "
+                "exploring but leaves the estimates of abandoned actions stale: exploration=0 can break the limit "
+                "far more.",
                 ConstraintViolationWarning,
                 stacklevel=3,
             )

@@ -169,6 +169,13 @@ def no_training(monkeypatch):
         (["reproduce", "single", "--workers", "0"], ["--workers"]),
         (["reproduce", "single", "--steps", "0"], ["--steps"]),
         (["train", "--frame-end", "sometimes"], ["invalid choice"]),
+        (["train", "--steps", "1"], ["--steps", "at least 2"]),  # the horizon K^(1/4) failed after the start
+        (["reproduce", "single", "--steps", "1"], ["--steps", "at least 2"]),
+        (["train", "--cost-limit", "0"], ["--cost-limit 0 is infeasible", "minimum achievable"]),  # was: after training
+        (["train", "--agents", "2", "--cost-limit", "-0"], ["infeasible", "team cost"]),
+        (["train", "--save", ""], ["--save needs a file or directory"]),  # saved into the current directory
+        (["train", "--memory-budget", "1"], ["tables", "20.5 KiB", "more than"]),  # the single agent ignored it
+        (["train", "--agents", "2", "--memory-budget", "1"], ["40.9 KiB", "more than --memory-budget 1 B"]),
     ],
 )
 def test_bad_input_gets_one_clear_line_and_exit_status_2(argv, fragments, tmp_path, monkeypatch, capsys, no_training):
@@ -178,6 +185,35 @@ def test_bad_input_gets_one_clear_line_and_exit_status_2(argv, fragments, tmp_pa
     assert_one_line_error(code, err, argv[0], *fragments)
     assert "Traceback" not in err
     assert not (tmp_path / "results" / "results.json").exists()
+    assert not list(tmp_path.glob("runs/*.zip"))  # nothing trained, nothing saved
+
+
+def test_a_limit_the_oracle_cannot_certify_still_trains_and_says_so(tmp_path, capsys, monkeypatch):
+    from sb3_tripleqa import experiments
+
+    def uncertified(setting):
+        raise RuntimeError("the policy built from the LP's solution does not reach its figures")
+
+    monkeypatch.setattr(experiments, "lp_optimum", uncertified)
+    code, out, _ = run(["train", "--steps", "20000", "--no-tensorboard", "--save", str(tmp_path / "m")], capsys)
+    assert code == 0 and "exact LP optimum: not available (the policy built" in out
+    assert (tmp_path / "m.zip").exists()
+
+
+@pytest.mark.parametrize(
+    "argv, option",
+    [
+        (["train", "--steps", "20000", "--log-dir", ""], "--log-dir"),
+        (["reproduce", "single", "--steps", "20000", "--out", ""], "--out"),
+        (["benchmark", "--cases", "grid", "--steps", "20000", "--seeds", "1", "--out", ""], "--out"),
+    ],
+)
+def test_an_empty_output_path_is_refused_not_taken_as_the_current_directory(argv, option, tmp_path, monkeypatch,
+                                                                            capsys, no_training):  # fmt: skip
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run(argv, capsys)
+    assert_one_line_error(code, err, argv[0], f"{option} needs a path")
+    assert not [p for p in tmp_path.rglob("*") if p.is_file()]  # nothing written
 
 
 def test_experiment_sets_refuse_zero_steps_instead_of_running_their_default():
@@ -247,6 +283,8 @@ def test_default_model_files_are_named_after_the_configuration_and_a_replacement
     code, out, _ = run(base, capsys)  # the same configuration again: the same file, replaced, and said so
     assert code == 0 and "will be replaced" in out and "(replaced the previous file)" in out
     assert len(list((tmp_path / "runs").glob("*.zip"))) == 4 and not list((tmp_path / "runs").glob(".*"))
+    code, out, _ = run([*base, "--tightness", "auto", "--schedule", "robust"], capsys)  # the defaults, spelled out
+    assert code == 0 and "tripleqa_single_1-agent_seed0_20000-steps.zip  (an existing file" in out
 
 
 def test_train_save_to_a_directory_saves_inside_it(tmp_path, capsys):
@@ -284,7 +322,7 @@ def test_memory_budget_reaches_the_joint_space_guard(tmp_path, capsys):
     assert parse_bytes("2GB") == 2 * 10**9 and parse_bytes("1000") == 1000
     argv = ["train", "--agents", "2", "--method", "joint", "--steps", "20000", "--no-tensorboard"]
     code, _, err = run([*argv, "--memory-budget", "1MiB", "--save", str(tmp_path / "m")], capsys)
-    assert_one_line_error(code, err, "train", "0.01 GiB", "--memory-budget 0.1GiB")
+    assert_one_line_error(code, err, "train", "7.48 MiB", "--memory-budget 0.1GiB")
     code, out, _ = run([*argv, "--memory-budget", "10MiB", "--save", str(tmp_path / "m")], capsys)
     assert code == 0 and "joint, 2 agent(s)" in out
     assert TripleQA.load(tmp_path / "m.zip").num_timesteps == 20_000
@@ -381,3 +419,17 @@ def test_ctrl_c_in_a_parallel_reproduce_keeps_the_finished_seeds(tmp_path):
     assert 1 <= len(kept) < 6 and f"kept the {len(kept)} finished run(s) of 6" in err
     assert all(r["steps"] == 60_000_000 and r["lp_optimum"] > 0 for r in kept)
     assert not (out_dir / "results.json").exists()
+
+
+def test_solve_reports_an_uncertified_solution_in_one_line(capsys, monkeypatch):
+    from sb3_tripleqa import oracle
+
+    def uncertified(*args, **kwargs):
+        raise RuntimeError("the policy built from the LP's solution does not reach its figures")
+
+    monkeypatch.setattr(oracle, "solve_cmdp", uncertified)
+    code, out, err = run(["solve", "--cost-limit", "1e-7"], capsys)
+    assert code == 1 and out == ""
+    assert err.strip().splitlines() == [
+        "sb3-tripleqa solve: error: the policy built from the LP's solution does not reach its figures"
+    ]

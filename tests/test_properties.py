@@ -62,7 +62,7 @@ def cmdp_runs(draw):
         frame_end=draw(st.sampled_from(sorted(core.FRAME_END_MODES))),
         acceptance=draw(st.sampled_from(sorted(core.ACCEPTANCE_RULES))),
         exploration=draw(st.sampled_from([0.0, 0.0, 0.1, 1.0])),
-        tightness=draw(st.floats(-0.05, 0.2)),
+        tightness=draw(st.floats(0.0, 0.2)),
         bonus_scale=draw(st.sampled_from([0.0, 0.0125, 0.5])),
         horizon=draw(st.none() | st.floats(1.01, 20.0)),
         eta=draw(st.none() | st.floats(0.1, 20.0)),

@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import warnings
 
+import gymnasium as gym
 import numpy as np
 import pytest
 from stable_baselines3.common.logger import configure
@@ -196,6 +197,18 @@ def test_the_warning_holds_the_cost_to_its_own_units_whatever_the_bounds():
         learner.learn(100_000)
 
 
+def test_a_small_limit_is_held_to_a_margin_of_its_own_size():
+    """A limit of 0.0015 ended at 0.002 (33% over) and counted as kept: the margin was 0.005 in the cost's units."""
+    tiny = TabularCMDPEnv(np.ones((1, 2, 1)), np.array([[1.0, 0.0]]), np.array([[0.002, 0.001]]))
+    learner = TripleQA("TabularPolicy", tiny, cost_limit=0.0015, seed=0, **PAPER)
+    assert learner.limit_tolerances() == pytest.approx([0.05 * 0.0015])
+    with pytest.warns(ConstraintViolationWarning, match="0.0020 is above its limit 0.0015"):
+        learner.learn(100_000)
+    assert learner.limit_breaches()
+    wide = TripleQA("TabularPolicy", bandit(), cost_limit=0.15, cost_bounds=(0.1, 20.0), seed=0)
+    assert wide.limit_tolerances() == pytest.approx([0.05 * 0.05])  # 5% of the way from the bound 0.1
+
+
 def test_a_file_with_impossible_action_counts_is_refused(tmp_path):
     learner = TripleQA("TabularPolicy", bandit(), cost_limit=0.15, seed=0)
     learner.learn(1_000)
@@ -216,3 +229,45 @@ def test_an_outcome_function_of_the_wrong_shape_is_named():
         TabularCMDPEnv.from_toy_text(FrozenLakeEnv(), outcome_fn=lambda s, a, s_next, reward, terminated: reward)
     with pytest.raises(TypeError, match="exactly one of cost_fn"):
         TabularCMDPEnv.from_toy_text(FrozenLakeEnv())
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (
+            {"cost_fn": lambda s, a, s_next: None},
+            r"cost_fn must return a number; for \(s=0, a=0, s_next=0\) it returned None",
+        ),
+        ({"cost_fn": lambda s, a, s_next: float("inf")}, "cost_fn must give finite values"),
+        ({"outcome_fn": lambda s, a, s_next, r, t: (r, float("nan"))}, "outcome_fn must give finite values"),
+        ({"cost_fn": lambda s, a, s_next: 0.0, "initial_distribution": -np.ones(16)}, "nonnegative weights"),
+        ({"cost_fn": lambda s, a, s_next: 0.0, "initial_distribution": np.zeros(16)}, "positive sum"),
+        ({"cost_fn": lambda s, a, s_next: 0.0, "initial_distribution": np.ones(5)}, r"shape \(16,\), got \(5,\)"),
+    ],
+)
+def test_bad_toy_text_functions_and_initial_distributions_are_named(kwargs, match):
+    """A negative initial distribution was taken as uniform, a zero one blamed P, None had no context."""
+    from gymnasium.envs.toy_text import FrozenLakeEnv
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no flood of numpy RuntimeWarnings before the error
+        with pytest.raises(ValueError, match=match):
+            TabularCMDPEnv.from_toy_text(FrozenLakeEnv(), **kwargs)
+
+
+def test_a_continuing_evaluation_runs_on_gymnasiums_own_toy_text_envs():
+    """FrozenLake indexes a dict with the action: the 0-d array from predict raised "unhashable type"."""
+    from sb3_tripleqa.evaluation import evaluate_constrained_policy
+    from sb3_tripleqa.wrappers import CostFunctionWrapper
+
+    def hole(obs, action, next_obs, reward, info):
+        return float(next_obs in (5, 7, 11, 12))  # the holes of the 4x4 map
+
+    env = CostFunctionWrapper(gym.make("FrozenLake-v1"), hole)
+    learner = TripleQA("TabularPolicy", env, cost_limit=0.5, seed=0)
+    learner.learn(2_000)
+    figures = evaluate_constrained_policy(learner, env, n_steps=500, seed=0)
+    assert figures["steps"] == 500 and figures["episodes"] >= 1
+    assert 0.0 <= figures["avg_cost"][0] <= 1.0
+    with pytest.raises(ValueError, match="positive integer number of steps, got 1.5"):
+        evaluate_constrained_policy(learner, env, n_steps=1.5)

@@ -427,3 +427,51 @@ def test_plain_descriptions_round_trip():
     assert from_plain(to_plain(rng, {}), {}).random() == rng.random()
     with pytest.raises(TypeError):
         to_plain(object(), {})
+
+
+# ============================================================================ settings changed on a model
+def test_a_setting_changed_after_learning_takes_effect_and_its_file_loads(tmp_path):
+    """``model.exploration = 0.5`` was ignored by the rule, and the file saved afterwards was refused as edited."""
+    model = TripleQA("TabularPolicy", tiny_env(), seed=0)
+    model.learn(500)
+    model.exploration, model.cost_limit = 0.5, 0.4  # a float limit crashed the next learn()
+    model.learn(500, reset_num_timesteps=False)
+    assert model.policy.hyperparameters[core.HP_EXPLORE] == 0.5
+    assert model.cost_limit.tolist() == [0.4]
+    model.tightness = 0.02  # changed after the last learn(): saved as the rule will read it
+    model.save(tmp_path / "m.zip")
+    for safe in (False, True):
+        loaded = TripleQA.load(tmp_path / "m.zip", safe=safe)
+        assert (loaded.exploration, loaded.tightness) == (0.5, 0.02)
+        assert loaded.policy.hyperparameters[core.HP_TIGHTNESS] == 0.02
+        assert loaded.policy.hyperparameters[core.HP_PAYBACK] == 0.0  # no adaptive tightness any more
+
+
+def test_load_may_change_a_setting_but_not_what_the_counters_depend_on(tmp_path):
+    model = TripleQA("TabularPolicy", tiny_env(), seed=0)
+    model.learn(500)
+    model.save(tmp_path / "m.zip")
+    loaded = TripleQA.load(tmp_path / "m.zip", env=tiny_env(), exploration=0.05)  # was "edited or damaged"
+    assert loaded.exploration == 0.05 and loaded.policy.hyperparameters[core.HP_EXPLORE] == 0.05
+    with pytest.raises(ValueError, match=r"exploration must be a finite number in \[0, 1\]"):
+        TripleQA.load(tmp_path / "m.zip", exploration=2.0)
+    loaded.frame_length += 1
+    with pytest.raises(ValueError, match="frame_length .* cannot change after the first learn"):
+        loaded.learn(100, reset_num_timesteps=False)
+
+
+def test_a_file_without_its_parameters_or_not_a_zip_is_named(tmp_path):
+    model = TripleQA("TabularPolicy", tiny_env(), seed=0)
+    model.save(tmp_path / "m.zip")
+    with zipfile.ZipFile(tmp_path / "m.zip") as source, zipfile.ZipFile(tmp_path / "cut.zip", "w") as cut:
+        for item in source.infolist():
+            if item.filename != "policy.pth":
+                cut.writestr(item, source.read(item.filename))
+    for safe in (False, True):  # was a KeyError 'policy.optimizer'
+        with pytest.raises(ValueError, match=r"cut.zip is not a complete TripleQA save file"):
+            TripleQA.load(tmp_path / "cut.zip", safe=safe)
+    (tmp_path / "text.zip").write_text("not a model")
+    for safe in (False, True):  # the ordinary load named an in-memory copy, <_io.BytesIO object at 0x...>
+        with pytest.raises(ValueError, match="text.zip") as caught:
+            TripleQA.load(tmp_path / "text.zip", safe=safe)
+        assert "BytesIO" not in str(caught.value)

@@ -93,3 +93,14 @@ def test_the_benchmark_command(tmp_path, capsys):
     assert main(["benchmark", "--split", "heldout", "--cases", "grid", "--out", str(out)]) == 2
     assert "no case" in capsys.readouterr().err
     assert main(["benchmark", "--cases", "nosuch", "--out", str(out)]) == 2
+
+
+def test_one_case_name_is_one_case_and_a_model_must_be_a_model():
+    """A string was split into letters ("unknown case(s) ['d', 'g', 'i', 'r']"); a string model into 19 models."""
+    from sb3_tripleqa import TripleQA, exact_policy_figures
+
+    assert [c.name for c in suite_cases(None, "grid")] == ["grid"]
+    case = suite_cases(None, "garnet-ergodic-a")[0]
+    model = TripleQA("TabularPolicy", case.make_env(), cost_limit=case.cost_limit(), seed=0)
+    with pytest.raises(TypeError, match="tabular_model must be a TabularCMDP"):
+        exact_policy_figures(model, "some string")

@@ -215,13 +215,14 @@ def test_corrupt_save_file_is_refused(tmp_path):
     model.save(path)
     data = path.read_bytes()
     bad = tmp_path / "bad.zip"
-    # SB3 raises ValueError ("wasn't a zip-file"); a truncation that leaves an inner zip readable fails
+    # SB3 raises ValueError ("wasn't a zip-file", naming its in-memory copy: reported with the file's name); a
+    # truncation that leaves an inner zip readable fails
     # SB3's assertion "No data found", which TripleQA.load reports as a ValueError naming the file.
     for n in sorted(
         {0, 10, len(data) // 2, len(data) - 22, len(data) - 1, *range(0, len(data), max(1, len(data) // 40))}
     ):
         bad.write_bytes(data[:n])
-        with pytest.raises(ValueError, match="wasn't a zip-file|is not a complete TripleQA save file: No data found"):
+        with pytest.raises(ValueError, match="bad.zip is not a (zip file|complete TripleQA save file: No data found)"):
             TripleQA.load(bad)
     bad.write_bytes(b"this is not a model" * 50)
     with pytest.raises(ValueError, match="zip"):
@@ -796,6 +797,7 @@ def test_seeds_numpy_integers_work_and_wrong_types_are_named():
         ("bonus_scale", float("inf"), "bonus_scale must be a finite number >= 0"),
         ("bonus_scale", -0.1, "bonus_scale must be a finite number >= 0"),
         ("frame_bonus", float("nan"), "frame_bonus must be a finite number >= 0"),
+        ("tightness", -1.0, "tightness must be a finite number >= 0 .*raise cost_limit"),  # ignored the limit
         ("exploration", float("nan"), r"exploration must be a finite number in \[0, 1\]"),
         ("frame_length", 0, "frame_length must be an integer with 1 <= frame_length < 2\\*\\*53"),
         ("frame_length", 0.5, "frame_length must be an integer"),
@@ -1097,3 +1099,10 @@ def test_a_budget_the_env_declares_reaches_the_policy_and_its_save_file(tmp_path
     model.save(tmp_path / "m.zip")
     for safe in (False, True):
         assert TripleQA.load(tmp_path / "m.zip", safe=safe).policy.memory_budget == need  # no env needed
+
+
+@pytest.mark.parametrize("limit", ["0.3", True, [0.3, "0.1"], None])
+def test_a_cost_limit_that_is_not_a_number_is_refused(limit):
+    """``cost_limit="0.3"`` and ``cost_limit=True`` were taken as 0.3 and 1.0."""
+    with pytest.raises(TypeError, match="cost_limit must be a float or a sequence of floats"):
+        TripleQA("TabularPolicy", tiny_env(), cost_limit=limit)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Callable
 from typing import Any
@@ -265,7 +266,8 @@ class TabularCMDPEnv(gym.Env[int, int]):
             (reward, cost)`` maps each outcome of the toy-text model to the continuing CMDP's reward and cost
             (e.g. a cost for CliffWalking's fall, which returns to the start like an ordinary move there,
             and a reward of 1 per finished episode); give exactly one of the two
-        :param initial_distribution: shape ``(S,)``; ``None`` uses ``env.unwrapped.initial_state_distrib``
+        :param initial_distribution: shape ``(S,)``, nonnegative weights (normalized); ``None`` uses
+            ``env.unwrapped.initial_state_distrib``
         :param cost_limit: the task's cost limit (informational)
         :return: the environment
         """
@@ -288,6 +290,13 @@ class TabularCMDPEnv(gym.Env[int, int]):
             if initial_distribution is None:
                 raise ValueError(f"{type(base).__name__} has no initial_state_distrib: pass initial_distribution")
         mu0 = np.asarray(initial_distribution, dtype=np.float64)
+        if mu0.shape != (n_states,):
+            raise ValueError(f"initial_distribution must have shape ({n_states},), got {mu0.shape}")
+        _check_finite("initial_distribution", mu0)
+        if mu0.min() < 0 or not mu0.sum() > 0:
+            raise ValueError(
+                f"initial_distribution must be nonnegative weights with a positive sum, got {mu0.tolist()!r}"
+            )
         mu0 = mu0 / mu0.sum()
         P = np.zeros((n_states, n_actions, n_states))
         reward_mass = np.zeros_like(P)
@@ -297,17 +306,26 @@ class TabularCMDPEnv(gym.Env[int, int]):
                 for prob, s_next, reward, terminated in model[s][a]:
                     if prob == 0:
                         continue
+                    where = f"for (s={s}, a={a}, s_next={int(s_next)})"
                     if outcome_fn is not None:
                         outcome = outcome_fn(s, a, int(s_next), float(reward), bool(terminated))
                         try:
                             reward, cost = (float(x) for x in outcome)
                         except (TypeError, ValueError):
                             raise ValueError(
-                                f"outcome_fn must return (reward, cost), two numbers; for (s={s}, a={a}, "
-                                f"s_next={int(s_next)}) it returned {outcome!r}"
+                                f"outcome_fn must return (reward, cost), two numbers; {where} it returned {outcome!r}"
                             ) from None
                     else:
-                        cost = float(cost_fn(s, a, int(s_next)))
+                        value = cost_fn(s, a, int(s_next))
+                        try:
+                            cost = float(value)
+                        except (TypeError, ValueError):
+                            raise ValueError(f"cost_fn must return a number; {where} it returned {value!r}") from None
+                    if not (math.isfinite(reward) and math.isfinite(cost)):
+                        which = "outcome_fn" if outcome_fn is not None else "cost_fn"
+                        raise ValueError(
+                            f"{which} must give finite values; {where} the reward is {reward!r}, the cost {cost!r}"
+                        )
                     if terminated:
                         P[s, a] += prob * mu0
                         reward_mass[s, a] += prob * mu0 * reward
