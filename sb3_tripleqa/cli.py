@@ -279,7 +279,7 @@ def _table_error(error: ValueError, setting: Any) -> str:
         ctde = tripleqa_table_bytes([grid.n_states] * setting.agents, [grid.n_actions] * setting.agents)
         advice += f", or learn one table per agent with --method ctde ({ctde / 2**10:.1f} KiB)"
     return (
-        f"the {setting.method} learner's tables for {setting.agents} agents need {_format_bytes(need)} "
+        f"the {setting.method} learner's tables for {setting.agents} agent{'s' if setting.agents > 1 else ''} need {_format_bytes(need)} "
         f"({need:,} bytes), more than --memory-budget {_format_bytes(int(budget))}: {advice}"
     )
 
@@ -311,24 +311,24 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise UsageError(_table_error(error, setting)) from None
     save = _save_target(args.save, setting, args.seed)
     log_dir = None if args.no_tensorboard else str(_directory(args.log_dir, "--log-dir"))
-    replaces = save.exists()
-    print(
-        f"Triple-QA on the grid world: {method}, {args.agents} agent(s), interaction {args.interaction}, "
-        f"{args.steps:,} steps, seed {args.seed}, team cost limit {setting.team_limit:g}"
-    )
-    print(f"model file: {save}" + ("  (an existing file: it will be replaced)" if replaces else ""), flush=True)
     try:  # before training: an infeasible limit is refused without a wasted run
         optimum, optimum_error = lp_optimum(setting), None
     except InfeasibleCostLimitError as error:
         raise UsageError(f"--cost-limit {args.cost_limit:g} is infeasible: {error}") from None
     except RuntimeError as error:  # the oracle could not certify its solution: train, and say so
         optimum, optimum_error = None, str(error)
+    try:
+        model = make_model(setting, args.seed, tensorboard_log=log_dir, verbose=args.verbose, env=env)
+    except ValueError as error:
+        raise UsageError(_table_error(error, setting)) from None
+    replaces = save.exists()
+    print(
+        f"Triple-QA on the grid world: {method}, {args.agents} agent(s), interaction {args.interaction}, "
+        f"{args.steps:,} steps, seed {args.seed}, team cost limit {setting.team_limit:g}"
+    )
+    print(f"model file: {save}" + ("  (an existing file: it will be replaced)" if replaces else ""), flush=True)
     start = time.perf_counter()
     with numba_compile_timer() as compiled:
-        try:
-            model = make_model(setting, args.seed, tensorboard_log=log_dir, verbose=args.verbose, env=env)
-        except ValueError as error:
-            raise UsageError(str(error)) from None
         log_interval = max(1, args.steps // 100)
         with warnings.catch_warnings():  # the limit's verdict is printed below
             warnings.simplefilter("ignore", ConstraintViolationWarning)
@@ -494,7 +494,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
             result = {"reward": solution.reward, "cost": float(solution.cost),
                       "lagrange_multiplier": float(solution.dual)}  # fmt: skip
     except InfeasibleCostLimitError as error:
-        print(f"infeasible: {error}", file=sys.stderr)
+        print(f"sb3-tripleqa solve: error: infeasible: {error}", file=sys.stderr)
         return 2
     except RuntimeError as error:  # the oracle's own check of its solution failed (a limit at a numerical edge)
         print(f"sb3-tripleqa solve: error: {error}", file=sys.stderr)

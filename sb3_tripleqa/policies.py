@@ -125,7 +125,7 @@ def check_memory_budget(memory_budget: float) -> float:
     :raises ValueError: if it is not a finite positive number
     """
     try:
-        value = float(memory_budget)
+        value = math.nan if isinstance(memory_budget, (bool, np.bool_)) else float(memory_budget)
     except (TypeError, ValueError):
         value = math.nan
     if not math.isfinite(value) or value <= 0:

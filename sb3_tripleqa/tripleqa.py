@@ -121,10 +121,12 @@ AGENT_COSTS_KEY = "agent_costs"
 MAX_STEPS = 2**53
 
 #: The names of the entries of the hyperparameter vector (``core.HP_*``), for messages.
-#: Settings that ``load(path, name=value)`` may change (applied after the file is checked as saved).
+#: Settings that ``load(path, name=value)`` applies after the file is checked as saved (``_apply_settings``
+#: refuses the last four on a model whose first ``learn()`` fixed them).
 _CHANGEABLE_SETTINGS = frozenset(
     {"cost_limit", "exploration", "bonus_scale", "tightness", "queue_signal", "frame_end", "frame_bonus",
-     "acceptance", "credit", "eta", "horizon", "chi", "iota"}
+     "acceptance", "credit", "eta", "horizon", "chi", "iota", "frame_length", "initial_value", "total_steps",
+     "schedule"}
 )  # fmt: skip
 
 _HP_NAMES = {
@@ -187,8 +189,8 @@ def _check_real(value: Any, name: str, rule: str = "", valid: Any = None) -> flo
 
 def _pairs(bounds: Sequence[float] | Sequence[Sequence[float]], count: int, name: str) -> np.ndarray:
     arr = np.asarray(bounds, dtype=np.float64)
-    if arr.shape == (2,):
-        arr = np.tile(arr, (count, 1))
+    if arr.shape in ((2,), (1, 2)):  # one pair for every constraint (also as a model's checked (1, 2) array)
+        arr = np.tile(arr.reshape(2), (count, 1))
     if arr.shape != (count, 2):
         raise ValueError(f"{name} must be one (low, high) pair or one per constraint ({count}), got {bounds!r}")
     if not np.all(np.isfinite(arr)) or np.any(arr[:, 1] <= arr[:, 0]):
@@ -459,6 +461,7 @@ class TripleQA(BaseAlgorithm):
         self.loop = loop
         #: Whether the schedule (H, η, χ, ι, frame length) has been fixed by a first ``learn()``.
         self.schedule_fixed = False
+        self._schedule_used: str | None = None  # the schedule the first learn() derived from
         self._check_settings()
         #: The loop the last ``learn()`` ran on (``"compiled"`` or ``"per-step"``) and why.
         self.last_loop: str | None = None
@@ -514,8 +517,13 @@ class TripleQA(BaseAlgorithm):
         if self.loop not in ("auto", "compiled", "per-step"):
             raise ValueError(f"loop must be 'auto', 'compiled' or 'per-step', got {self.loop!r}")
         if isinstance(self.tightness, str):
-            if self.tightness not in ("auto", "theory") or (self.tightness == "theory" and self.schedule_fixed):
+            if self.tightness not in ("auto", "theory"):
                 raise ValueError(f"tightness must be a finite float, 'auto' or 'theory', got {self.tightness!r}")
+            if self.tightness == "theory" and self.schedule_fixed:
+                raise ValueError(
+                    "tightness='theory' is derived from K by the first learn(), which has run: give a number "
+                    "(or 'auto' on a model whose first learn() used it)"
+                )
             tightness: float | str = self.tightness
         else:
             tightness = _check_real(
@@ -654,6 +662,7 @@ class TripleQA(BaseAlgorithm):
         if self.initial_value is None and powers["initial_value"] is not None:
             self.initial_value = float(k ** powers["initial_value"])
         self.schedule_fixed = True
+        self._schedule_used = self.schedule
         self._write_hyperparameters()
         self.policy.reset_tables(self.horizon if self.initial_value is None else float(self.initial_value))
 
@@ -680,6 +689,11 @@ class TripleQA(BaseAlgorithm):
             if vector[index] != current[index]
             and not (name == "total_steps" and 0.0 in (vector[index], current[index]))
         ]
+        if self._schedule_used is None:  # a file saved before the field existed
+            self._schedule_used = self.schedule
+        used = self._schedule_used
+        if self.schedule != used:  # its values are the explicit horizon, eta, chi, iota and frame_length now
+            changed.append(f"schedule (fixed at {used!r})")
         if changed:
             raise ValueError(
                 f"{', '.join(changed)} cannot change after the first learn() fixed the schedule (the counters and "
@@ -919,6 +933,8 @@ class TripleQA(BaseAlgorithm):
             raise ValueError(corrupt) from error
         model.__dict__.pop(saving.PLAIN_DATA_KEY, None)
         model._check_loaded(source)  # the file as saved; then the settings given to load() replace its own
+        if model.schedule_fixed and model._schedule_used is None:  # a file saved before the field existed
+            model._schedule_used = model.schedule
         if changes:
             model.__dict__.update(changes)
             model._apply_settings()
@@ -1045,10 +1061,9 @@ class TripleQA(BaseAlgorithm):
                 f"total_timesteps {total_timesteps} after {self.num_timesteps} steps would reach "
                 f"{self.num_timesteps + total_timesteps}: a run counts at most 2**53 - 1 steps."
             )
+        self._apply_settings()  # a setting changed on the model is checked before anything runs
         if not self.schedule_fixed:
             self._fix_schedule(total_timesteps)
-        else:
-            self._apply_settings()
         total_timesteps, callback = self._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )

@@ -162,6 +162,7 @@ def no_training(monkeypatch):
         (["train", "--exploration", "3"], ["exploration"]),
         (["solve", "--agents", "0"], ["--agents", "positive integer"]),
         (["solve", "--cost-limit", "-1"], ["--cost-limit"]),
+        (["solve", "--cost-limit", "0"], ["infeasible", "minimum achievable cost"]),
         (["reproduce", "single", "--seeds", "0"], ["--seeds", "positive integer"]),
         (["reproduce", "single", "--seeds", "-1"], ["--seeds"]),
         (["reproduce", "single", "--only", "nosuch"], ["'nosuch'", "its settings are single"]),
@@ -181,8 +182,9 @@ def no_training(monkeypatch):
 def test_bad_input_gets_one_clear_line_and_exit_status_2(argv, fragments, tmp_path, monkeypatch, capsys, no_training):
     monkeypatch.chdir(tmp_path)
     extra = ["--out", str(tmp_path / "results")] if argv[0] == "reproduce" else ["--no-tensorboard"]
-    code, _, err = run([*argv, *extra] if argv[0] != "solve" else argv, capsys)
+    code, out, err = run([*argv, *extra] if argv[0] != "solve" else argv, capsys)
     assert_one_line_error(code, err, argv[0], *fragments)
+    assert out == ""  # one line in all: no banner before the refusal
     assert "Traceback" not in err
     assert not (tmp_path / "results" / "results.json").exists()
     assert not list(tmp_path.glob("runs/*.zip"))  # nothing trained, nothing saved

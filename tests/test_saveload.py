@@ -475,3 +475,49 @@ def test_a_file_without_its_parameters_or_not_a_zip_is_named(tmp_path):
         with pytest.raises(ValueError, match="text.zip") as caught:
             TripleQA.load(tmp_path / "text.zip", safe=safe)
         assert "BytesIO" not in str(caught.value)
+
+
+def test_settings_changed_before_the_first_learn_are_checked_before_it_runs():
+    """The first learn() skipped the check: a float limit crashed at the end, exploration=2 trained and then the
+    model could not be saved, a negative tightness reached the rule."""
+    model = TripleQA("TabularPolicy", tiny_env(), seed=0)
+    model.cost_limit = 0.4
+    model.learn(300)
+    assert model.cost_limit.tolist() == [0.4]
+    for name, value, error in [("exploration", 2.0, ValueError), ("tightness", -0.5, ValueError),
+                               ("queue_signal", "bogus", ValueError), ("cost_limit", "0.3", TypeError)]:  # fmt: skip
+        fresh = TripleQA("TabularPolicy", tiny_env(), seed=0)
+        setattr(fresh, name, value)
+        with pytest.raises(error, match=name):
+            fresh.learn(300)
+        assert fresh.num_timesteps == 0 and int(fresh.policy.counters[core.CNT_STEPS]) == 0
+
+
+def test_what_the_first_learn_fixed_is_refused_clearly_on_the_model_and_in_load(tmp_path):
+    model = TripleQA("TabularPolicy", tiny_env(), seed=0)
+    model.learn(500)
+    model.save(tmp_path / "m.zip")
+    model.schedule = "paper"  # was silently ignored
+    with pytest.raises(ValueError, match="schedule \\(fixed at 'robust'\\) cannot change after the first learn"):
+        model.learn(100, reset_num_timesteps=False)
+    model.schedule = "robust"
+    model.tightness = "theory"
+    with pytest.raises(ValueError, match="tightness='theory' is derived from K by the first learn"):
+        model.learn(100, reset_num_timesteps=False)
+    for name, value in [("frame_length", 10), ("initial_value", 2.0), ("total_steps", 5), ("schedule", "paper")]:
+        with pytest.raises(ValueError, match=f"{name} .*cannot change after the first learn"):  # not "edited"
+            TripleQA.load(tmp_path / "m.zip", **{name: value})
+    unlearned = TripleQA("TabularPolicy", tiny_env(), seed=0)
+    unlearned.save(tmp_path / "fresh.zip")
+    loaded = TripleQA.load(tmp_path / "fresh.zip", env=tiny_env(), frame_length=10, schedule="paper")
+    loaded.learn(100)
+    assert (loaded.frame_length, loaded.schedule) == (10, "paper")
+
+
+def test_a_second_limit_on_a_model_of_one_cost_signal_names_the_signals():
+    model = TripleQA("TabularPolicy", tiny_env(), seed=0)
+    model.learn(300)
+    model.cost_limit = [0.1, 0.2]  # blamed cost_bounds, which is one pair for every constraint
+    with pytest.raises(ValueError) as caught:
+        model.learn(100, reset_num_timesteps=False)
+    assert "cost_bounds" not in str(caught.value)

@@ -318,6 +318,8 @@ class TabularCMDPEnv(gym.Env[int, int]):
                     else:
                         value = cost_fn(s, a, int(s_next))
                         try:
+                            if isinstance(value, (str, bytes, bool, np.bool_)):
+                                raise TypeError
                             cost = float(value)
                         except (TypeError, ValueError):
                             raise ValueError(f"cost_fn must return a number; {where} it returned {value!r}") from None
