@@ -11,6 +11,7 @@ mode (the deterministic policy ``predict(deterministic=True)`` gives), and Z/η 
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -42,13 +43,15 @@ def run_case(name: str, seed: int, steps: int, algo: dict[str, Any] | None = Non
     """
     from sb3_tripleqa import TripleQA
     from sb3_tripleqa.evaluation import exact_policy_figures
+    from sb3_tripleqa.tripleqa import ConstraintViolationWarning
 
     case = case_by_name(name)
     truth = case.ground_truth()
     limits = case.cost_limit()
     start = time.perf_counter()
     model = TripleQA("TabularPolicy", case.make_env(), cost_limit=limits, seed=seed, **(algo or {}))
-    with _no_limit_warning():
+    with warnings.catch_warnings():  # the benchmark reports every case's figures itself
+        warnings.simplefilter("ignore", ConstraintViolationWarning)
         model.learn(steps, log_interval=max(1, steps // 10))
     wall = time.perf_counter() - start
     figures = model.constraint_figures()
@@ -75,22 +78,6 @@ def run_case(name: str, seed: int, steps: int, algo: dict[str, Any] | None = Non
         "wall_s": wall,
         "options": dict(algo or {}),
     }
-
-
-class _no_limit_warning:
-    """Silence the learner's broken-limit warning: the benchmark reports every case's figures itself."""
-
-    def __enter__(self) -> None:
-        import warnings
-
-        self._catch = warnings.catch_warnings()
-        self._catch.__enter__()
-        from sb3_tripleqa.tripleqa import ConstraintViolationWarning
-
-        warnings.simplefilter("ignore", ConstraintViolationWarning)
-
-    def __exit__(self, *exc: Any) -> None:
-        self._catch.__exit__(*exc)
 
 
 def _run_job(job: tuple[str, int, int, dict[str, Any]]) -> dict[str, Any]:

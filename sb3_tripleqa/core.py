@@ -308,8 +308,8 @@ def update_virtual_queue(virtual_queue, frame_acc, rho, hp, steps: int = 0) -> N
     :param steps: the transitions learned so far (for the adaptive tightness past K)
     """
     frame_length = hp[HP_FRAME_LENGTH]
-    horizon = hp[HP_PAYBACK]
-    payback = frame_length / horizon if 0.0 < horizon and steps <= horizon else 0.0
+    payback_steps = hp[HP_PAYBACK]
+    payback = frame_length / payback_steps if 0.0 < payback_steps and steps <= payback_steps else 0.0
     for k in range(virtual_queue.shape[0]):
         tightness = hp[HP_TIGHTNESS] + payback * virtual_queue[k]
         virtual_queue[k] = max(0.0, virtual_queue[k] + rho[k] + tightness - frame_acc[k] / frame_length)

@@ -296,7 +296,7 @@ def deployed_figures(model: Any, setting: Setting) -> dict[str, Any]:
 
 
 def _curve(history: dict[str, list], log_interval: int) -> dict[str, list]:
-    """The running averages at the log points (the history also holds every frame end)."""
+    """The running averages at the log points (the history also holds the end of each ``learn()``)."""
     keep = [i for i, t in enumerate(history.get("timesteps", [])) if t % log_interval == 0]
     return {
         "timesteps": [history["timesteps"][i] for i in keep],
