@@ -36,15 +36,13 @@ from sb3_tripleqa.envs.world import world_step
 
 
 @jit
-def _bare_world_loop(n_steps, rng, state, n_actions, slip, move, reward, cost, goal, starts, homes, no_overlap,
-                     actions, actual, uniforms, rewards_out, costs_out):  # fmt: skip
+def _bare_world_loop(n_steps, rng, world, state, n_actions, actions, rewards_out, costs_out):
     total = 0.0
     for _ in range(n_steps):
         for j in range(state.shape[0]):
             actions[j] = min(int(rng.random() * n_actions), n_actions - 1)
-            uniforms[j] = rng.random()
-        world_step(state, actions, uniforms, slip, move, reward, cost, goal, starts, homes, no_overlap,
-                   actual, rewards_out, costs_out)  # fmt: skip
+            world.uniforms[j] = rng.random()
+        world_step(world, state, actions, rewards_out, costs_out)
         total += rewards_out[0]
     return total
 
@@ -57,9 +55,8 @@ def bare_compiled_rate(make_env, n_steps: int) -> float:
     world, reason = find_compiled_world(model.env)
     assert world is not None, reason
     n = len(world.state)
-    args = (world.rng, world.state, world.n_actions, world.slip_prob, world.move, world.arrival_reward,
-            world.arrival_cost, world.goal_state, world.start_states, world.homes, world.no_overlap,
-            np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n), np.zeros(n), np.zeros(n))  # fmt: skip
+    args = (world.rng, world.arrays, world.state, int(world.n_actions[0]), np.zeros(n, np.int64), np.zeros(n),
+            np.zeros(n))  # fmt: skip
     _bare_world_loop(10, *args)
     start = time.perf_counter()
     _bare_world_loop(n_steps, *args)

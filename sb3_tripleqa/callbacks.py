@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -106,3 +108,112 @@ class ConstraintLoggerCallback(BaseCallback):
         if self.dump:
             self.logger.dump(step=self.num_timesteps)
         return True
+
+
+# ------------------------------------------------------------------ scheduling on the compiled loop
+# The compiled loop returns to Python at frame ends, log points and callback periods. A callback can
+# run on it when it only acts every `period` calls: SB3's CheckpointCallback (save_freq) and
+# EvalCallback (eval_freq), the progress bar, sb3-tripleqa's own ConstraintLoggerCallback, and any
+# callback with a `compiled_period` attribute. Between two of its calls, n_calls advances as if it
+# had been called at every step, so that `callback.n_calls == model.num_timesteps` holds as on the
+# per-step loop. When it is called, its locals hold the step locals of the last step, as the per-step
+# loop gives them (`new_obs`, `rewards`, `dones`, `infos`, `actions`, shaped as the VecEnv's);
+# the other steps' are not kept. Nothing is set on the callbacks but what SB3's protocol sets.
+
+_NEVER = 2**62
+
+
+def _leaves(callback: Any) -> list:
+    from stable_baselines3.common.callbacks import CallbackList
+
+    if isinstance(callback, CallbackList):
+        return [leaf for child in callback.callbacks for leaf in _leaves(child)]
+    return [callback]
+
+
+def _period(leaf: Any) -> int | None:
+    """The call period of a leaf callback, ``None`` for one that never needs a call, or -1: unsupported."""
+    from stable_baselines3.common.callbacks import (
+        CheckpointCallback,
+        ConvertCallback,
+        EvalCallback,
+        ProgressBarCallback,
+    )
+
+    if isinstance(leaf, ProgressBarCallback):
+        return None
+    if isinstance(leaf, ConvertCallback) and leaf.callback is None:
+        return None
+    period = getattr(leaf, "compiled_period", None)
+    if period is not None:
+        return int(period)
+    if isinstance(leaf, CheckpointCallback):
+        return int(leaf.save_freq)
+    if isinstance(leaf, EvalCallback):
+        return int(leaf.eval_freq)
+    return -1
+
+
+def compiled_callback_reason(callback: Any) -> str:
+    """``""`` when every callback can run on the compiled loop, else why not."""
+    for leaf in _leaves(callback):
+        period = _period(leaf)
+        if period is not None and period < 1:
+            return f"the callback {type(leaf).__name__} needs to be called at every step"
+    return ""
+
+
+def steps_to_next_call(callback: Any) -> int:
+    """Steps until the next callback that must be called (its ``n_calls`` reaches its period)."""
+    steps = _NEVER
+    for leaf in _leaves(callback):
+        period = _period(leaf)
+        if period:
+            steps = min(steps, period - leaf.n_calls % period)
+    return steps
+
+
+def advance_callbacks(
+    callback: Any, done: int, num_timesteps: int, step_locals: Callable[[], dict[str, Any]] | None = None
+) -> bool:
+    """
+    Account for ``done`` steps of the compiled loop: advance ``n_calls``, call what is due.
+
+    :param callback: the callback (a ``CallbackList`` of leaves, or one)
+    :param done: the steps run
+    :param num_timesteps: the model's ``num_timesteps`` after them
+    :param step_locals: the last step's locals (e.g. :meth:`sb3_tripleqa.compiled.WorldRunner.step_locals`), given to each
+        callback called (``update_locals``) before it is called
+    :return: whether every callback called asked to continue
+    """
+    return _advance(callback, done, num_timesteps, functools.cache(step_locals or dict))
+
+
+def _advance(callback: Any, done: int, num_timesteps: int, step_locals: Callable[[], dict[str, Any]]) -> bool:
+    from stable_baselines3.common.callbacks import CallbackList, ProgressBarCallback
+
+    if isinstance(callback, CallbackList):
+        callback.n_calls += done
+        callback.num_timesteps = num_timesteps
+        children = list(callback.callbacks)
+        go_on = True
+        for index, child in enumerate(children):
+            try:
+                go_on = _advance(child, done, num_timesteps, step_locals) and go_on
+            except BaseException:
+                for later in children[index + 1 :]:  # an interrupt in one callback: the others still count
+                    for leaf in _leaves(later):
+                        leaf.n_calls += done
+                        leaf.num_timesteps = num_timesteps
+                raise
+        return go_on
+    period = _period(callback)
+    if isinstance(callback, ProgressBarCallback):
+        callback.pbar.update(done)
+    if period and (callback.n_calls + done) % period == 0:
+        callback.n_calls += done - 1
+        callback.update_locals(step_locals())
+        return bool(callback.on_step())  # increments n_calls, sets num_timesteps
+    callback.n_calls += done
+    callback.num_timesteps = num_timesteps
+    return True

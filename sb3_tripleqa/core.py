@@ -8,24 +8,14 @@ Constrained Markov Decision Processes", AAAI 2022: Algorithm 1 and the supplemen
 Every driver (the per-step SB3 ``learn()`` loop and the compiled loop) calls the functions below;
 nothing else in the package updates the tables.
 
-The tables are padded arrays with a leading agent axis, so that one rule serves the single agent
-(``n_agents = 1``) and the per-agent (CTDE) learner alike:
+Three records cross the file boundary, each field named once, with the paper's symbol beside it:
 
-=================  ======================  ==================================================
-array              shape                   paper symbol
-=================  ======================  ==================================================
-``q``              (N, S, A)               Q, the optimistic reward Q-function
-``q_hat``          (N, S, A)               Q̂, the accepted (greedy) reward Q-function
-``v_hat``          (N, S)                  V̂
-``g``              (N, m, S, A)            C, the utility Q-function of each constraint
-``g_hat``          (N, m, S, A)            Ĉ
-``w_hat``          (N, m, S)               Ŵ
-``counts``         (N, S, A) int64         n(s, a), visits in the current frame
-``action_counts``  (N, S, A) int64         the actions taken in each state since the first learn() (the
-                                           deployable policy: their frequencies)
-``virtual_queue``  (m,)                    Z, one queue per constraint
-``frame_acc``      (m,)                    C̄, the frame's accumulated utility (see :data:`QUEUE_SIGNALS`)
-=================  ======================  ==================================================
+* :class:`Tables`, the learner's state (Q, Q̂, V̂, C, Ĉ, Ŵ, the counts, Z, C̄, counters and statistics): padded
+  arrays with a leading agent axis, so that one rule serves the single agent (``N = 1``) and the per-agent
+  (CTDE) learner alike; the policy holds them as buffers of the same names;
+* :class:`Rule`, the schedule and the options of one ``learn()`` (H, γ, χ, ι, κ, η, K^β, ε, ..., ρ and the
+  signals' bounds), typed: the options are the small integers of the registries below;
+* :class:`Step`, one step of E environments: states, uniforms, actions, signals, next states.
 
 The paper states the constraint as a utility lower bound ``J_g >= rho`` with ``g`` in [0, 1]. Users
 state a cost limit; the drivers pass the normalized utility ``g = 1 - (c - c_low) / (c_high - c_low)``
@@ -39,6 +29,7 @@ exploration and the tie-break), so that every driver consumes the same stream of
 from __future__ import annotations
 
 import math
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -76,25 +67,6 @@ CREDIT_LOCAL = 0
 CREDIT_TEAM = 1
 CREDIT_MODES = {"local": CREDIT_LOCAL, "team": CREDIT_TEAM}
 
-# Layout of the hyperparameter vector ``hp`` (float64).
-HP_HORIZON = 0  # H, also the initial value of every table
-HP_GAMMA = 1  # γ = 1 - 1/H
-HP_CHI = 2  # χ, learning-rate offset
-HP_IOTA = 3  # ι, log factor of the bonus
-HP_BONUS_SCALE = 4  # κ, scale of the bonus b_τ
-HP_ETA = 5  # η, Z/η estimates the Lagrange multiplier
-HP_FRAME_LENGTH = 6  # K^β
-HP_TIGHTNESS = 7  # ε of the virtual-queue update
-HP_EXPLORE = 8  # probability of a uniformly random action
-HP_FRAME_BONUS = 9  # Algorithm 2: multiple of H/η added at a frame end
-HP_ACCEPT = 10  # acceptance rule (ACCEPT_*)
-HP_FRAME_MODE = 11  # frame-end treatment (FRAME_*)
-HP_CREDIT = 12  # credit setting (CREDIT_*)
-HP_INITIAL = 13  # initial (and frame-reset) value of every table; H unless given
-HP_QUEUE_SIGNAL = 14  # what C̄ accumulates (QUEUE_*)
-HP_PAYBACK = 15  # adaptive tightness: K, the steps over which the queue's charge is paid back (0: none)
-HP_SIZE = 16
-
 # Layout of the integer counters.
 CNT_STEPS = 0  # transitions processed since the first learn()
 CNT_FRAME_STEP = 1  # transitions into the current frame
@@ -117,6 +89,131 @@ ERR_STATE = -3
 #: rewards as float32, whose rounding can put a reward on a bound (0.1 of ``reward_bounds=(0, 0.1)``) just
 #: outside it; the value is then clipped into the bounds (:func:`normalize`).
 BOUND_SLACK = float(np.finfo(np.float32).eps)
+
+
+class Tables(NamedTuple):
+    """
+    The learner's state: numpy views of the policy's buffers (:class:`sb3_tripleqa.policies.TabularPolicy`, same
+    names), padded to the largest agent, with a leading agent axis N and m constraints.
+    """
+
+    q_reward: np.ndarray  # Q, the optimistic reward Q-function, (N, S, A)
+    q_reward_hat: np.ndarray  # Q̂, the accepted reward Q-function (the greedy choice reads it), (N, S, A)
+    v_reward_hat: np.ndarray  # V̂, (N, S)
+    q_utility: np.ndarray  # C, the utility Q-function of each constraint, (N, m, S, A)
+    q_utility_hat: np.ndarray  # Ĉ, the accepted utility Q-function, (N, m, S, A)
+    v_utility_hat: np.ndarray  # Ŵ, (N, m, S)
+    visit_counts: np.ndarray  # n(s, a), visits in the current frame (int64), (N, S, A)
+    action_counts: np.ndarray  # actions taken since the first learn(), never reset (int64), (N, S, A)
+    virtual_queue: np.ndarray  # Z, one queue per constraint, (m,)
+    frame_utility_sum: np.ndarray  # C̄, the frame's accumulated utility (see QUEUE_SIGNALS), (m,)
+    counters: np.ndarray  # CNT_* (int64), (CNT_SIZE,)
+    stats: np.ndarray  # STATS_* rows: reward, then each cost, in the user's units, (STATS_AGENT0 + N, 1 + m)
+    n_states: np.ndarray  # S_i, states of each agent (int64), (N,)
+    n_actions: np.ndarray  # A_i, actions of each agent (int64), (N,)
+
+
+class Rule(NamedTuple):
+    """
+    The schedule and the options of the rule, fixed for one ``learn()`` (:meth:`sb3_tripleqa.TripleQA.rule` builds
+    it from the algorithm's settings; :func:`make_rule` gives each field its type).
+    """
+
+    horizon: float  # H, the optimistic bound of every value
+    gamma: float  # γ = 1 - 1/H
+    chi: float  # χ, learning-rate offset: α_τ = (χ+1)/(χ+τ)
+    iota: float  # ι, log factor of the bonus
+    bonus_scale: float  # κ, scale of the bonus b_τ = κ √((χ+1) ι / (χ+τ))
+    eta: float  # η, Z/η estimates the Lagrange multiplier
+    frame_length: int  # K^β, steps between two virtual-queue updates
+    tightness: float  # ε of the virtual-queue update
+    payback_steps: int  # adaptive tightness: K, the steps over which the queue's charge is paid back (0: none)
+    exploration: float  # probability of a uniformly random action
+    frame_bonus: float  # Algorithm 2: multiple of H/η added at a frame end
+    initial_value: float  # initial (and frame-reset) value of every table
+    acceptance: int  # ACCEPT_*
+    frame_end: int  # FRAME_*
+    credit: int  # CREDIT_*
+    queue_signal: int  # QUEUE_*
+    rho: np.ndarray  # ρ, the utility threshold of each constraint, (m,)
+    reward_bounds: np.ndarray  # (low, high) of an agent's reward, mapped to [0, 1], (2,)
+    cost_bounds: np.ndarray  # (low, high) of an agent's cost per constraint, (m, 2)
+
+
+def make_rule(
+    *,
+    horizon: float,
+    chi: float,
+    iota: float,
+    eta: float,
+    frame_length: int,
+    rho: Any,
+    reward_bounds: Any = (0.0, 1.0),
+    cost_bounds: Any = ((0.0, 1.0),),
+    bonus_scale: float = 0.0,
+    tightness: float = 0.0,
+    payback_steps: int = 0,
+    exploration: float = 0.0,
+    frame_bonus: float = 0.0,
+    initial_value: float | None = None,
+    acceptance: str = "combined",
+    frame_end: str = "reset",
+    credit: str = "local",
+    queue_signal: str = "estimate",
+) -> Rule:
+    """
+    A :class:`Rule`, each field of its type (so that the compiled code is specialized once), the options by their
+    names in :data:`ACCEPTANCE_RULES`, :data:`FRAME_END_MODES`, :data:`CREDIT_MODES` and :data:`QUEUE_SIGNALS`.
+
+    :param initial_value: ``None``: H
+    :return: the rule; γ is ``1 - 1/H``
+    """
+    return Rule(
+        horizon=float(horizon),
+        gamma=1.0 - 1.0 / float(horizon),
+        chi=float(chi),
+        iota=float(iota),
+        bonus_scale=float(bonus_scale),
+        eta=float(eta),
+        frame_length=int(frame_length),
+        tightness=float(tightness),
+        payback_steps=int(payback_steps),
+        exploration=float(exploration),
+        frame_bonus=float(frame_bonus),
+        initial_value=float(horizon if initial_value is None else initial_value),
+        acceptance=ACCEPTANCE_RULES[acceptance],
+        frame_end=FRAME_END_MODES[frame_end],
+        credit=CREDIT_MODES[credit],
+        queue_signal=QUEUE_SIGNALS[queue_signal],
+        rho=np.ascontiguousarray(rho, dtype=np.float64).reshape(-1),
+        reward_bounds=np.ascontiguousarray(reward_bounds, dtype=np.float64).reshape(2),
+        cost_bounds=np.ascontiguousarray(cost_bounds, dtype=np.float64).reshape(-1, 2),
+    )
+
+
+class Step(NamedTuple):
+    """One step of E environments with N agents each: what the drivers pass in, and scratch space."""
+
+    states: np.ndarray  # s_k of each environment and agent (int64), (E, N)
+    uniforms: np.ndarray  # one uniform in [0, 1) per agent (see select_action; negative: deterministic), (E, N)
+    actions: np.ndarray  # a_k, written by select_actions (int64), (E, N)
+    rewards: np.ndarray  # each agent's raw reward, (E, N)
+    costs: np.ndarray  # each agent's raw costs, (E, N, m)
+    next_states: np.ndarray  # s_{k+1} (int64), (E, N)
+    work: np.ndarray  # scratch space of 2m floats (no allocation on the hot path)
+
+
+def make_step(n_envs: int, n_agents: int, m: int) -> Step:
+    """A zeroed :class:`Step` for E environments, N agents and m constraints."""
+    return Step(
+        states=np.zeros((n_envs, n_agents), dtype=np.int64),
+        uniforms=np.zeros((n_envs, n_agents)),
+        actions=np.zeros((n_envs, n_agents), dtype=np.int64),
+        rewards=np.zeros((n_envs, n_agents)),
+        costs=np.zeros((n_envs, n_agents, m)),
+        next_states=np.zeros((n_envs, n_agents), dtype=np.int64),
+        work=np.zeros(2 * m),
+    )
 
 
 @jit
@@ -213,29 +310,22 @@ def select_action(
 
 @jit
 def update_transition(
-    q,
-    q_hat,
-    v_hat,
-    g,
-    g_hat,
-    w_hat,
-    counts,
-    frame_acc,
+    t: Tables,
+    rule: Rule,
     agent: int,
     state: int,
     action: int,
     reward: float,
     utility,
     next_state: int,
-    virtual_queue,
-    n_actions: int,
-    hp,
     acc_weight: float,
     m: int = -1,
 ) -> None:
     """
     One Triple-QA update for one agent's transition (Algorithm 1, lines 9-20).
 
+    :param t: the tables
+    :param rule: the rule
     :param reward: the normalized reward r_k in [0, 1]
     :param utility: the normalized utilities g_k = 1 - cost, shape (m,)
     :param acc_weight: weight of this agent's utility in the frame accumulator C̄ (1 for a single agent,
@@ -244,14 +334,17 @@ def update_transition(
     """
     if m < 0:
         m = utility.shape[0]
-    inv_eta = 1.0 / hp[HP_ETA]
-    gamma = hp[HP_GAMMA]
-    chi = hp[HP_CHI]
-    observed = int(hp[HP_QUEUE_SIGNAL]) == QUEUE_OBSERVED
-    counts[agent, state, action] += 1
-    tau = counts[agent, state, action]
+    q, q_hat, v_hat = t.q_reward, t.q_reward_hat, t.v_reward_hat
+    g, g_hat, w_hat = t.q_utility, t.q_utility_hat, t.v_utility_hat
+    virtual_queue, frame_acc = t.virtual_queue, t.frame_utility_sum
+    inv_eta = 1.0 / rule.eta
+    gamma = rule.gamma
+    chi = rule.chi
+    observed = rule.queue_signal == QUEUE_OBSERVED
+    t.visit_counts[agent, state, action] += 1
+    tau = t.visit_counts[agent, state, action]
     alpha = (chi + 1.0) / (chi + tau)  # α_τ = (χ+1)/(χ+τ)
-    bonus = hp[HP_BONUS_SCALE] * math.sqrt(alpha * hp[HP_IOTA])  # b_τ = κ √((χ+1) ι / (χ+τ))
+    bonus = rule.bonus_scale * math.sqrt(alpha * rule.iota)  # b_τ = κ √((χ+1) ι / (χ+τ))
 
     q_new = (1.0 - alpha) * q[agent, state, action] + alpha * (reward + gamma * v_hat[agent, next_state] + bonus)
     q[agent, state, action] = q_new
@@ -272,7 +365,7 @@ def update_transition(
         rhs += virtual_queue[k] * inv_eta * g_old
         accept_both = accept_both and g_new <= g_old
 
-    if int(hp[HP_ACCEPT]) == ACCEPT_BOTH:
+    if rule.acceptance == ACCEPT_BOTH:
         accept = accept_both
     else:
         accept = lhs <= rhs
@@ -282,18 +375,18 @@ def update_transition(
             g_hat[agent, k, state, action] = g[agent, k, state, action]
 
     # V̂ and Ŵ follow the combined-greedy action, not max_a Q̂ (for a CMDP V* != max Q*).
-    best = greedy_action(q_hat, g_hat, agent, state, virtual_queue, inv_eta, n_actions, -1.0, m)
+    best = greedy_action(q_hat, g_hat, agent, state, virtual_queue, inv_eta, t.n_actions[agent], -1.0, m)
     v_hat[agent, state] = q_hat[agent, state, best]
     for k in range(m):
         w_hat[agent, k, state] = g_hat[agent, k, state, best]
 
 
 @jit
-def update_virtual_queue(virtual_queue, frame_acc, rho, hp, steps: int = 0) -> None:
+def update_virtual_queue(virtual_queue, frame_acc, rule: Rule, steps: int = 0) -> None:
     """
     ``Z ← max(0, Z + ρ + ε − C̄ / K^β)`` (Eq. 14; the pseudocode drops the max) and ``C̄ ← 0``, with the
-    tightness ``ε = hp[HP_TIGHTNESS] + Z · K^β / K`` while ``steps <= K = hp[HP_PAYBACK]`` (> 0), and
-    ``hp[HP_TIGHTNESS]`` alone after.
+    tightness ``ε = rule.tightness + Z · K^β / K`` while ``steps <= K = rule.payback_steps`` (> 0), and
+    ``rule.tightness`` alone after.
 
     The adaptive part (not in the paper): to price the cost at the Lagrange multiplier λ* the queue must hold
     Z ≈ η λ*, and a queue that reads the observed utilities holds exactly the cumulative excess of the cost
@@ -305,33 +398,37 @@ def update_virtual_queue(virtual_queue, frame_acc, rho, hp, steps: int = 0) -> N
     payback stops: a growth of Z by itself, frame after frame, would otherwise drive the cost ever further
     under the limit (or, where the limit cannot be reached, Z to infinity).
 
+    :param virtual_queue: Z, shape (m,), updated
+    :param frame_acc: C̄, shape (m,), read and set to 0
+    :param rule: the rule (ρ, ε, K^β, K)
     :param steps: the transitions learned so far (for the adaptive tightness past K)
     """
-    frame_length = hp[HP_FRAME_LENGTH]
-    payback_steps = hp[HP_PAYBACK]
-    payback = frame_length / payback_steps if 0.0 < payback_steps and steps <= payback_steps else 0.0
+    frame_length = rule.frame_length
+    payback_steps = rule.payback_steps
+    payback = frame_length / payback_steps if 0 < payback_steps and steps <= payback_steps else 0.0
     for k in range(virtual_queue.shape[0]):
-        tightness = hp[HP_TIGHTNESS] + payback * virtual_queue[k]
-        virtual_queue[k] = max(0.0, virtual_queue[k] + rho[k] + tightness - frame_acc[k] / frame_length)
+        tightness = rule.tightness + payback * virtual_queue[k]
+        virtual_queue[k] = max(0.0, virtual_queue[k] + rule.rho[k] + tightness - frame_acc[k] / frame_length)
         frame_acc[k] = 0.0
 
 
 @jit
-def end_frame(
-    q, q_hat, v_hat, g, g_hat, w_hat, counts, virtual_queue, frame_acc, rho, hp, n_states, n_actions, steps: int = 0
-):
+def end_frame(t: Tables, rule: Rule, steps: int = 0) -> None:
     """
     The end of a frame: the virtual-queue update, then the frame-end treatment of the tables
-    (``hp[HP_FRAME_MODE]``: Algorithm 1's full reset, Algorithm 2's bonus, or none). Z is kept.
+    (``rule.frame_end``, :data:`FRAME_END_MODES`). Z is kept.
 
     :param steps: the transitions learned so far (see :func:`update_virtual_queue`)
     """
-    update_virtual_queue(virtual_queue, frame_acc, rho, hp, steps)
-    mode = int(hp[HP_FRAME_MODE])
-    horizon = hp[HP_HORIZON]
-    initial = hp[HP_INITIAL]
+    update_virtual_queue(t.virtual_queue, t.frame_utility_sum, rule, steps)
+    q, q_hat, v_hat = t.q_reward, t.q_reward_hat, t.v_reward_hat
+    g, g_hat, w_hat = t.q_utility, t.q_utility_hat, t.v_utility_hat
+    n_states, n_actions = t.n_states, t.n_actions
+    mode = rule.frame_end
+    horizon = rule.horizon
+    initial = rule.initial_value
     if mode == FRAME_RESET:
-        counts[:] = 0
+        t.visit_counts[:] = 0
         q[:] = initial
         q_hat[:] = initial
         v_hat[:] = initial
@@ -339,7 +436,7 @@ def end_frame(
         g_hat[:] = initial
         w_hat[:] = initial
     elif mode == FRAME_SYNC:
-        inv_eta = 1.0 / hp[HP_ETA]
+        inv_eta = 1.0 / rule.eta
         m = g.shape[1]
         for i in range(q.shape[0]):
             for s in range(n_states[i]):
@@ -347,13 +444,13 @@ def end_frame(
                     q_hat[i, s, a] = q[i, s, a]
                     for k in range(m):
                         g_hat[i, k, s, a] = g[i, k, s, a]
-                best = greedy_action(q_hat, g_hat, i, s, virtual_queue, inv_eta, n_actions[i], -1.0)
+                best = greedy_action(q_hat, g_hat, i, s, t.virtual_queue, inv_eta, n_actions[i], -1.0)
                 v_hat[i, s] = q_hat[i, s, best]
                 for k in range(m):
                     w_hat[i, k, s] = g_hat[i, k, s, best]
     elif mode == FRAME_BONUS:
-        counts[:] = 0
-        extra = hp[HP_FRAME_BONUS] * horizon / hp[HP_ETA]
+        t.visit_counts[:] = 0
+        extra = rule.frame_bonus * horizon / rule.eta
         m = g.shape[1]
         for i in range(q.shape[0]):
             for s in range(n_states[i]):
@@ -393,53 +490,38 @@ def check_states(states, n_states, n_envs: int = -1, n_agents: int = -1) -> int:
 
 
 @jit
-def select_actions(
-    q_hat,
-    g_hat,
-    n_states,
-    n_actions,
-    virtual_queue,
-    hp,
-    states,
-    uniforms,
-    actions_out,
-    n_envs: int = -1,
-    n_agents: int = -1,
-    m: int = -1,
-) -> int:
+def select_actions(t: Tables, rule: Rule, step: Step, n_envs: int = -1, n_agents: int = -1, m: int = -1) -> int:
     """
-    Behaviour actions for a batch of environments and agents.
+    Behaviour actions for a batch of environments and agents: ``step.actions`` from ``step.states`` and
+    ``step.uniforms`` (see :func:`select_action`).
 
-    :param states: (E, N) int64
-    :param uniforms: (E, N) uniforms in [0, 1), one per agent (see :func:`select_action`; negative:
-        the deterministic action)
-    :param actions_out: (E, N) int64, written
     :param n_envs: E, ``n_agents``: N and ``m``: the number of constraints; -1: read them from the
         shapes (a compiled driver passes constants, which lets the compiler unroll the loops)
     :return: 0, or ``ERR_STATE`` (and nothing written) when a state is outside its table
     """
+    states = step.states
     if n_envs < 0:
         n_envs = states.shape[0]
     if n_agents < 0:
         n_agents = states.shape[1]
     if m < 0:
-        m = virtual_queue.shape[0]
-    if check_states(states, n_states, n_envs, n_agents) < 0:
+        m = t.virtual_queue.shape[0]
+    if check_states(states, t.n_states, n_envs, n_agents) < 0:
         return ERR_STATE
-    inv_eta = 1.0 / hp[HP_ETA]
-    explore = hp[HP_EXPLORE]
+    inv_eta = 1.0 / rule.eta
+    explore = rule.exploration
     for e in range(n_envs):
         for i in range(n_agents):
-            actions_out[e, i] = select_action(
-                q_hat,
-                g_hat,
+            step.actions[e, i] = select_action(
+                t.q_reward_hat,
+                t.q_utility_hat,
                 i,
                 states[e, i],
-                virtual_queue,
+                t.virtual_queue,
                 inv_eta,
-                n_actions[i],
+                t.n_actions[i],
                 explore,
-                uniforms[e, i],
+                step.uniforms[e, i],
                 m,
             )
     return 0
@@ -472,52 +554,16 @@ def check_signals(agent_rewards, agent_costs, reward_bounds, cost_bounds) -> int
 
 @jit
 def process_transitions(
-    q,
-    q_hat,
-    v_hat,
-    g,
-    g_hat,
-    w_hat,
-    counts,
-    action_counts,
-    virtual_queue,
-    frame_acc,
-    counters,
-    stats,
-    rho,
-    hp,
-    n_states,
-    n_actions,
-    reward_bounds,
-    cost_bounds,
-    work,
-    states,
-    actions,
-    agent_rewards,
-    agent_costs,
-    next_states,
-    validate: bool = True,
-    n_envs: int = -1,
-    n_agents: int = -1,
-    m: int = -1,
+    t: Tables, rule: Rule, step: Step, validate: bool = True, n_envs: int = -1, n_agents: int = -1, m: int = -1
 ) -> int:
     """
-    Learn from one step of E environments with N agents each, in environment order; a frame may end
-    between two environments' transitions.
+    Learn from one step of E environments with N agents each (``step``'s states, actions, rewards, costs and
+    next states), in environment order; a frame may end between two environments' transitions.
 
-    Bounds are per agent: ``reward_bounds`` (2,) and ``cost_bounds`` (m, 2). Team figures (stats) are
+    Bounds are per agent: ``rule.reward_bounds`` (2,) and ``rule.cost_bounds`` (m, 2). Team figures (stats) are
     sums over agents; the learning signals are the agent's own (``CREDIT_LOCAL``) or the team mean
     (``CREDIT_TEAM``), normalized to [0, 1], so H stays an upper bound of every value.
 
-    :param action_counts: (N, S, A) int64, the actions taken in each state since the first ``learn()`` (never
-        reset; their frequencies are the deployable policy,
-        :meth:`sb3_tripleqa.policies.TabularPolicy.action_probabilities`)
-    :param work: float64 scratch space of at least 2m entries (no allocation on the hot path)
-    :param states: (E, N) int64
-    :param actions: (E, N) int64
-    :param agent_rewards: (E, N) raw rewards
-    :param agent_costs: (E, N, m) raw costs
-    :param next_states: (E, N) int64
     :param validate: check the signals and states first (the compiled loop skips this for a world whose
         arrays it has checked once: every signal of such a world is valid)
     :param n_envs: E, ``n_agents``: N and ``m``: the number of constraints; -1: read them from the
@@ -526,6 +572,10 @@ def process_transitions(
         not finite or outside its bounds, ``ERR_STATE`` when a state is outside its table; then nothing
         is changed.
     """
+    agent_rewards, agent_costs = step.rewards, step.costs
+    states, actions, next_states = step.states, step.actions, step.next_states
+    reward_bounds, cost_bounds = rule.reward_bounds, rule.cost_bounds
+    counters, stats = t.counters, t.stats
     if n_envs < 0:
         n_envs = agent_costs.shape[0]
     if n_agents < 0:
@@ -537,15 +587,15 @@ def process_transitions(
         if status < 0:
             return status
         if (
-            check_states(states, n_states, n_envs, n_agents) < 0
-            or check_states(next_states, n_states, n_envs, n_agents) < 0
+            check_states(states, t.n_states, n_envs, n_agents) < 0
+            or check_states(next_states, t.n_states, n_envs, n_agents) < 0
         ):
             return ERR_STATE
-    team_credit = int(hp[HP_CREDIT]) == CREDIT_TEAM
+    team_credit = rule.credit == CREDIT_TEAM
     acc_weight = 1.0 / n_agents
-    frame_length = int(hp[HP_FRAME_LENGTH])
-    utility = work[:m]
-    team_cost = work[m : 2 * m]
+    frame_length = rule.frame_length
+    utility = step.work[:m]
+    team_cost = step.work[m : 2 * m]
     frames_ended = 0
     for e in range(n_envs):
         team_reward = 0.0
@@ -572,48 +622,13 @@ def process_transitions(
             for k in range(m):
                 c = team_cost[k] / n_agents if team_credit else agent_costs[e, i, k]
                 utility[k] = 1.0 - normalize(c, cost_bounds[k, 0], cost_bounds[k, 1])
-            update_transition(
-                q,
-                q_hat,
-                v_hat,
-                g,
-                g_hat,
-                w_hat,
-                counts,
-                frame_acc,
-                i,
-                states[e, i],
-                actions[e, i],
-                r,
-                utility,
-                next_states[e, i],
-                virtual_queue,
-                n_actions[i],
-                hp,
-                acc_weight,
-                m,
-            )
-            action_counts[i, states[e, i], actions[e, i]] += 1
+            update_transition(t, rule, i, states[e, i], actions[e, i], r, utility, next_states[e, i], acc_weight, m)
+            t.action_counts[i, states[e, i], actions[e, i]] += 1
 
         counters[CNT_STEPS] += 1
         counters[CNT_FRAME_STEP] += 1
         if counters[CNT_FRAME_STEP] >= frame_length:
-            end_frame(
-                q,
-                q_hat,
-                v_hat,
-                g,
-                g_hat,
-                w_hat,
-                counts,
-                virtual_queue,
-                frame_acc,
-                rho,
-                hp,
-                n_states,
-                n_actions,
-                counters[CNT_STEPS],
-            )
+            end_frame(t, rule, counters[CNT_STEPS])
             counters[CNT_FRAME_STEP] = 0
             counters[CNT_FRAME_INDEX] += 1
             for col in range(1 + m):

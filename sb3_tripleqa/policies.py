@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -13,23 +11,25 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.utils import is_vectorized_observation
 
 from sb3_tripleqa import core
-
-#: Names of the learner's buffers, in the order :meth:`TabularPolicy.arrays` returns them.
-TABLE_NAMES = (
-    "q_reward",
-    "q_reward_hat",
-    "v_reward_hat",
-    "q_utility",
-    "q_utility_hat",
-    "v_utility_hat",
-    "visit_counts",
-    "action_counts",
-    "virtual_queue",
-    "frame_utility_sum",
-    "counters",
-    "stats",
-    "hyperparameters",
+from sb3_tripleqa.contract import (  # re-exported: the tables' size is what the wrappers and the policy agree on
+    DEFAULT_MEMORY_BUDGET,
+    TablesTooLargeError,
+    _format_bytes,
+    check_memory_budget,
+    tripleqa_table_bytes,
 )
+
+#: Names of the learner's buffers, in the order :meth:`TabularPolicy.arrays` returns them: the fields of
+#: :class:`sb3_tripleqa.core.Tables` (without the sizes), then η.
+TABLE_NAMES = (*(name for name in core.Tables._fields if name not in ("n_states", "n_actions")), "eta")
+
+#: The layout of the float-coded hyperparameter vector of files saved by releases 0.1 and 0.2 (the buffer
+#: ``hyperparameters``; 0.1's lacks the last two slots), by the names of :class:`sb3_tripleqa.core.Rule`'s fields.
+#: Only read, when such a file is loaded (``TabularPolicy.legacy_hyperparameters``).
+LEGACY_HYPERPARAMETERS = (
+    "horizon", "gamma", "chi", "iota", "bonus_scale", "eta", "frame_length", "tightness", "exploration",
+    "frame_bonus", "acceptance", "frame_end", "credit", "initial_value", "queue_signal", "payback_steps",
+)  # fmt: skip
 
 
 def agent_sizes(
@@ -70,98 +70,6 @@ def agent_sizes(
         n_states = np.array([observation_space.n], dtype=np.int64)
         n_actions = np.array([action_space.n], dtype=np.int64)
     return n_states, n_actions
-
-
-#: Default ``memory_budget`` of the tabular policies and the multi-agent wrappers: 2 GiB.
-DEFAULT_MEMORY_BUDGET = 2 * 1024**3
-
-
-def tripleqa_table_bytes(
-    n_states: int | Sequence[int] | np.ndarray,
-    n_actions: int | Sequence[int] | np.ndarray,
-    n_constraints: int = 1,
-    n_agents: int = 1,
-) -> int:
-    """
-    Bytes of the tables of a tabular Triple-QA learner (the buffers of
-    :class:`sb3_tripleqa.policies.TabularPolicy`, all 8-byte float64/int64 entries)::
-
-        8 * ( N*S*A*(4 + 2m)       Q, Q̂, visit counts n, action frequencies, and C, Ĉ per constraint
-            + N*S*(1 + m)          V̂, and Ŵ per constraint
-            + 2m + counters + (rows + N)*(1 + m) + hyperparameters )    Z, C̄ and the small bookkeeping
-
-    Per-agent tables (:class:`sb3_tripleqa.policies.MultiAgentTabularPolicy`) are padded to the largest agent:
-    give each agent's sizes as sequences, and ``S``, ``A`` are their maxima and ``N`` their length. One agent
-    with a large space makes every agent's table that large.
-
-    :param n_states: S, states per table; or each agent's number of states
-    :param n_actions: A, actions per table; or each agent's number of actions
-    :param n_constraints: m, number of cost constraints
-    :param n_agents: N, number of tables (1 for ``TabularPolicy``, one per agent for ``MultiAgentTabularPolicy``);
-        with per-agent sizes, 1 or their length
-    :return: the number of bytes (a Python int: no overflow)
-    """
-    if np.ndim(n_states) or np.ndim(n_actions):
-        states = [int(x) for x in np.asarray(n_states).reshape(-1).tolist()]
-        actions = [int(x) for x in np.asarray(n_actions).reshape(-1).tolist()]
-        if len(states) != len(actions) or not states or int(n_agents) not in (1, len(states)):
-            raise ValueError(
-                f"per-agent sizes need one number of states and of actions per agent, got {len(states)} and "
-                f"{len(actions)} for n_agents={n_agents}"
-            )
-        return tripleqa_table_bytes(max(states), max(actions), n_constraints, len(states))
-    s, a, m, n = int(n_states), int(n_actions), int(n_constraints), int(n_agents)
-    entries = n * s * a * (4 + 2 * m) + n * s * (1 + m)
-    entries += 2 * m + core.CNT_SIZE + (core.STATS_AGENT0 + n) * (1 + m) + core.HP_SIZE
-    return 8 * entries
-
-
-def check_memory_budget(memory_budget: float) -> float:
-    """
-    A memory budget in bytes, checked: a finite positive number (NaN would switch a size guard off).
-
-    :param memory_budget: the budget
-    :return: the budget as a float
-    :raises ValueError: if it is not a finite positive number
-    """
-    try:
-        value = math.nan if isinstance(memory_budget, (bool, np.bool_)) else float(memory_budget)
-    except (TypeError, ValueError):
-        value = math.nan
-    if not math.isfinite(value) or value <= 0:
-        raise ValueError(f"memory_budget must be a finite positive number of bytes, got {memory_budget!r}")
-    return value
-
-
-def _format_bytes(n: int) -> str:
-    value = float(n)
-    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
-        if value < 1024 or unit == "PiB":
-            return f"{value:.3g} {unit}" if unit != "B" else f"{n} B"
-        value /= 1024
-    raise AssertionError("unreachable")
-
-
-class TablesTooLargeError(ValueError):
-    """
-    The tables of a tabular Triple-QA learner would exceed the memory budget.
-
-    :param message: what is too large and what to do instead
-    :param table_bytes: bytes the tables would need
-    :param memory_budget: the budget in bytes
-    """
-
-    def __init__(self, message: str, table_bytes: int, memory_budget: float) -> None:
-        super().__init__(message)
-        self.table_bytes = table_bytes
-        self.memory_budget = memory_budget
-
-
-def unset_hyperparameters() -> np.ndarray:
-    """The hyperparameter vector of a policy whose schedule is not fixed yet: zeros, and η = 1."""
-    hp = np.zeros(core.HP_SIZE)
-    hp[core.HP_ETA] = 1.0
-    return hp
 
 
 def integral_observation(observation: Any, observation_space: spaces.Space) -> np.ndarray:
@@ -278,21 +186,30 @@ class TabularPolicy(BasePolicy):
         self.register_buffer("frame_utility_sum", th.zeros(m, dtype=f64))
         self.register_buffer("counters", th.zeros(core.CNT_SIZE, dtype=th.int64))
         self.register_buffer("stats", th.zeros((core.STATS_AGENT0 + n_agents, 1 + m), dtype=f64))
-        self.register_buffer("hyperparameters", th.as_tensor(unset_hyperparameters()))
+        #: η, the scale of the virtual queue (Z/η estimates the multiplier), as the last ``learn()`` set it.
+        self.register_buffer("eta", th.ones((), dtype=f64))
+        #: A file of release 0.1 or 0.2 loaded: its float-coded hyperparameters, by name (else ``None``).
+        self.legacy_hyperparameters: dict[str, float] | None = None
         #: Generator of the stochastic ``predict`` (exploration and tie-break); seeded by the algorithm.
         self.rng = np.random.default_rng()
 
     def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str, *args: Any, **kwargs: Any) -> None:
         """
-        Read the tables of files saved by release 0.1 as well: their hyperparameter vector is shorter (the slots
-        added since are zeros: the paper's queue signal, no adaptive tightness) and they have no action counts
-        (the visit counts stand in: with the frame ends that keep them, ``"sync"`` and ``"none"``, they are the
-        actions taken since the start).
+        Read the tables of files saved by releases 0.1 and 0.2 as well. Their options and schedule were a float
+        vector (``hyperparameters``, :data:`LEGACY_HYPERPARAMETERS`): its η becomes the buffer ``eta``, and the
+        whole vector is kept, by name, in :attr:`legacy_hyperparameters` for the algorithm's checks. Files of 0.1
+        have no action counts (the visit counts stand in: with the frame ends that keep them, ``"sync"`` and
+        ``"none"``, they are the actions taken since the start).
         """
-        hp_key, taken_key = prefix + "hyperparameters", prefix + "action_counts"
-        hp = state_dict.get(hp_key)
-        if isinstance(hp, th.Tensor) and hp.ndim == 1 and hp.numel() < core.HP_SIZE:
-            state_dict[hp_key] = th.cat([hp, th.zeros(core.HP_SIZE - hp.numel(), dtype=hp.dtype)])
+        hp_key, taken_key, eta_key = prefix + "hyperparameters", prefix + "action_counts", prefix + "eta"
+        hp = state_dict.pop(hp_key, None)
+        if isinstance(hp, th.Tensor) and hp.ndim == 1 and eta_key not in state_dict:
+            values = hp.to(th.float64).tolist()
+            values += [0.0] * (len(LEGACY_HYPERPARAMETERS) - len(values))  # 0.1's: the paper's queue, no payback
+            self.legacy_hyperparameters = dict(zip(LEGACY_HYPERPARAMETERS, values, strict=False))
+            state_dict[eta_key] = th.tensor(self.legacy_hyperparameters["eta"], dtype=th.float64)
+        elif hp is not None:
+            state_dict[hp_key] = hp  # not a vector: reported by torch as an unexpected key
         if taken_key not in state_dict and prefix + "visit_counts" in state_dict:
             state_dict[taken_key] = state_dict[prefix + "visit_counts"].clone()
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
@@ -322,6 +239,12 @@ class TabularPolicy(BasePolicy):
             views.append(tensor.numpy())
         return tuple(views)
 
+    def tables(self) -> core.Tables:
+        """The learner's state as the rule reads it: a :class:`sb3_tripleqa.core.Tables` of views of the buffers."""
+        views = dict(zip(TABLE_NAMES, self.arrays(), strict=True))
+        del views["eta"]
+        return core.Tables(**views, n_states=self.n_states, n_actions=self.n_actions)
+
     def reset_tables(self, initial_value: float) -> None:
         """Set every value table to the optimistic initial value (H by default) and every count to 0."""
         for name in TABLE_NAMES[:6]:
@@ -331,7 +254,7 @@ class TabularPolicy(BasePolicy):
     @property
     def lagrange_multiplier(self) -> np.ndarray:
         """Z / η, the estimate of the Lagrange multiplier of each constraint (per unit of utility)."""
-        return self.virtual_queue.numpy() / self.hyperparameters[core.HP_ETA].item()
+        return self.virtual_queue.numpy() / self.eta.item()
 
     def _states_from_observation(self, observation: np.ndarray) -> tuple[np.ndarray, bool]:
         vectorized = is_vectorized_observation(np.asarray(observation), self.observation_space)
@@ -369,7 +292,7 @@ class TabularPolicy(BasePolicy):
         rows[seen] = freq[seen] / totals[seen, None]
         if not np.all(seen):  # the combined-greedy actions at the current Z, ties shared as the learner breaks them
             unseen = states[~seen]
-            z, inv_eta = self.virtual_queue.numpy(), 1.0 / self.hyperparameters[core.HP_ETA].item()
+            z, inv_eta = self.virtual_queue.numpy(), 1.0 / self.eta.item()
             scores = self.q_reward_hat.numpy()[agent, unseen, :n_actions].copy()
             for k in range(len(z)):
                 scores += z[k] * inv_eta * self.q_utility_hat.numpy()[agent, k, unseen, :n_actions]

@@ -30,14 +30,9 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from stable_baselines3.common.vec_env.patch_gym import _patch_env
 
 from sb3_tripleqa import core, saving
-from sb3_tripleqa.compiled import (
-    CompiledWorld,
-    advance_callbacks,
-    compiled_callback_reason,
-    find_compiled_world,
-    steps_to_next_call,
-    world_runner,
-)
+from sb3_tripleqa.callbacks import advance_callbacks, compiled_callback_reason, steps_to_next_call
+from sb3_tripleqa.compiled import WorldRunner, find_compiled_world
+from sb3_tripleqa.contract import AGENT_COSTS_KEY, AGENT_REWARDS_KEY, CompiledWorld
 from sb3_tripleqa.policies import (
     DEFAULT_MEMORY_BUDGET,
     TABLE_NAMES,
@@ -45,7 +40,6 @@ from sb3_tripleqa.policies import (
     TabularPolicy,
     integral_observation,
     observation_states,
-    unset_hyperparameters,
 )
 
 SelfTripleQA = TypeVar("SelfTripleQA", bound="TripleQA")
@@ -112,15 +106,10 @@ class ConstraintViolationWarning(UserWarning):
     """``learn()`` ended with the running average cost, or the cost of the last tenth of the run, above the limit."""
 
 
-#: ``info`` keys of per-agent signals (set by :class:`sb3_tripleqa.wrappers.PerAgentWrapper`).
-AGENT_REWARDS_KEY = "agent_rewards"
-AGENT_COSTS_KEY = "agent_costs"
-
 #: Step counts (``total_timesteps``, ``total_steps``, ``frame_length``) stay below 2**53, the range in which
 #: float64 (the frame length in the hyperparameter vector, the sums of the figures) counts every step exactly.
 MAX_STEPS = 2**53
 
-#: The names of the entries of the hyperparameter vector (``core.HP_*``), for messages.
 #: Settings that ``load(path, name=value)`` applies after the file is checked as saved (``_apply_settings``
 #: refuses the last four on a model whose first ``learn()`` fixed them).
 _CHANGEABLE_SETTINGS = frozenset(
@@ -129,9 +118,15 @@ _CHANGEABLE_SETTINGS = frozenset(
      "schedule"}
 )  # fmt: skip
 
-_HP_NAMES = {
-    name[3:].lower(): index for name, index in vars(core).items() if name.startswith("HP_") and name != "HP_SIZE"
-}
+#: The settings that are fields of :class:`sb3_tripleqa.core.Rule` under their own names (the rule also reads ρ, and
+#: the tightness and its payback from ``tightness``).
+_RULE_SETTINGS = ("horizon", "chi", "iota", "eta", "frame_length", "bonus_scale", "exploration", "frame_bonus",
+                  "initial_value", "acceptance", "frame_end", "credit", "queue_signal", "reward_bounds", "cost_bounds")  # fmt: skip
+
+#: What the first ``learn()`` fixes for good (the counters and the tables depend on it): the rule's fields and the
+#: setting that names them in messages.
+_FIXED_BY_FIRST_LEARN = {"frame_length": "frame_length", "initial_value": "initial_value",
+                         "payback_steps": "total_steps"}  # fmt: skip
 
 
 def _bound_text(bound: int) -> str:
@@ -321,7 +316,9 @@ class TripleQA(BaseAlgorithm):
     :param policy: The policy model (``"TabularPolicy"`` or ``"MultiAgentTabularPolicy"``)
     :param env: The environment (Discrete spaces; MultiDiscrete with one entry per agent for the
         per-agent policy), or its registered id
-    :param cost_limit: Limit τ of the long-run average cost per step, one per constraint; with several
+    :param cost_limit: Limit τ of the long-run average cost per step, one per constraint; ``None``: the
+        environment's own ``cost_limit`` (the grid worlds', a ``TabularCMDPEnv``'s, the team limit a multi-agent
+        wrapper states), and an error when it states none; with several
         agents (``MultiAgentTabularPolicy``) the team's limit on the sum of the agents' costs
     :param total_steps: K of the schedule; ``None``: ``total_timesteps`` of the first ``learn()``. Give the whole
         run's steps when learning in chunks (``learn(k, reset_num_timesteps=False)`` repeated) or after a short
@@ -389,7 +386,7 @@ class TripleQA(BaseAlgorithm):
         self,
         policy: str | type[TabularPolicy],
         env: GymEnv | str | None,
-        cost_limit: float | Sequence[float] = 0.15,
+        cost_limit: float | Sequence[float] | None = None,
         total_steps: int | None = None,
         horizon: float | None = None,
         eta: float | None = None,
@@ -439,6 +436,8 @@ class TripleQA(BaseAlgorithm):
             supported_action_spaces=None,  # the policy checks the spaces, with a message that names the wrappers
         )
         self.cost_limit = cost_limit
+        #: In ``load()`` (no model set up yet), a limit the env does not state is the file's: not an error here.
+        self._file_gives_cost_limit = cost_limit is None and not _init_setup_model
         self.reward_bounds = reward_bounds
         self.cost_bounds = cost_bounds
         self.total_steps = total_steps
@@ -461,8 +460,12 @@ class TripleQA(BaseAlgorithm):
         self.loop = loop
         #: Whether the schedule (H, η, χ, ι, frame length) has been fixed by a first ``learn()``.
         self.schedule_fixed = False
-        self._schedule_used: str | None = None  # the schedule the first learn() derived from
+        #: What the first ``learn()`` fixed (:data:`_FIXED_BY_FIRST_LEARN`, and the schedule's name), to refuse a change.
+        self._fixed_schedule: dict[str, Any] | None = None
+        #: The rule of the current ``learn()`` (:meth:`rule`).
+        self._rule: core.Rule | None = None
         self._check_settings()
+        self.__dict__.pop("_file_gives_cost_limit", None)
         #: The loop the last ``learn()`` ran on (``"compiled"`` or ``"per-step"``) and why.
         self.last_loop: str | None = None
         self.last_loop_reason = ""
@@ -491,6 +494,8 @@ class TripleQA(BaseAlgorithm):
         :raises ValueError: for a value outside its range (NaN and inf included)
         :raises TypeError: for a value of the wrong type
         """
+        if self.cost_limit is None:
+            self.cost_limit = self._env_cost_limit()
         entries = np.atleast_1d(np.asarray(self.cost_limit, dtype=object)).ravel()
         if any(isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real) for v in entries):
             raise TypeError(f"cost_limit must be a float or a sequence of floats, got {self.cost_limit!r}")
@@ -559,6 +564,30 @@ class TripleQA(BaseAlgorithm):
         for name, value in values.items():
             setattr(self, name, value)
 
+    def _env_cost_limit(self) -> Any:
+        """
+        The ``cost_limit`` the environment states (an attribute of the env or of a wrapper around it).
+
+        :raises ValueError: when there is no environment, or it states no limit
+        """
+        env = getattr(self, "env", None)
+        limits = []
+        if env is not None:
+            try:
+                limits = env.get_attr("cost_limit")
+            except AttributeError:
+                limits = []
+        stated = [limit for limit in limits if limit is not None]
+        if (not stated or len(stated) != len(limits)) and self.__dict__.pop("_file_gives_cost_limit", False):
+            return self.team_size * np.asarray(self.cost_bounds, dtype=np.float64).reshape(-1, 2)[:, 0]
+        if not stated or len(stated) != len(limits):
+            where = "no environment was given" if env is None else "the environment states none (no cost_limit)"
+            raise ValueError(f"TripleQA needs a cost limit, and {where}: pass TripleQA(..., cost_limit=limit).")
+        first = np.asarray(stated[0], dtype=object)
+        if any(not np.array_equal(np.asarray(limit, dtype=object), first) for limit in stated[1:]):
+            raise ValueError(f"the environments of the VecEnv state different cost limits {stated}: pass cost_limit=.")
+        return stated[0]
+
     # ------------------------------------------------------------------ setup
     @staticmethod
     def _wrap_env(env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
@@ -596,7 +625,7 @@ class TripleQA(BaseAlgorithm):
             )
         self.policy.rng = self._predict_rng  # saved with the model, so a loaded model continues its stream
         if self.schedule_fixed:
-            self._write_hyperparameters()
+            self.policy.eta.fill_(self.eta)
 
     def set_random_seed(self, seed: int | None = None) -> None:
         """
@@ -662,12 +691,14 @@ class TripleQA(BaseAlgorithm):
         if self.initial_value is None and powers["initial_value"] is not None:
             self.initial_value = float(k ** powers["initial_value"])
         self.schedule_fixed = True
-        self._schedule_used = self.schedule
-        self._write_hyperparameters()
-        self.policy.reset_tables(self.horizon if self.initial_value is None else float(self.initial_value))
-
-    def _write_hyperparameters(self) -> None:
-        self.policy.hyperparameters.copy_(th.as_tensor(self._hyperparameter_vector(), dtype=th.float64))
+        rule = self.rule()
+        self._fixed_schedule = {
+            "schedule": self.schedule,
+            **{name: getattr(rule, name) for name in _FIXED_BY_FIRST_LEARN},
+        }
+        self._rule = rule
+        self.policy.eta.fill_(self.eta)
+        self.policy.reset_tables(rule.initial_value)
 
     def _apply_settings(self) -> None:
         """
@@ -680,59 +711,55 @@ class TripleQA(BaseAlgorithm):
         """
         self._check_settings()
         if not self.schedule_fixed:
+            self._rule = None
             return
-        vector, current = self._hyperparameter_vector(), self.policy.hyperparameters.numpy()
-        fixed = {"frame_length": core.HP_FRAME_LENGTH, "initial_value": core.HP_INITIAL, "total_steps": core.HP_PAYBACK}
+        rule = self.rule()
+        if self._fixed_schedule is None:  # a file saved before the record existed
+            self._fixed_schedule = self._legacy_fixed_schedule(rule)
+        fixed = self._fixed_schedule
         changed = [
-            f"{name} (fixed at {float(current[index]):g})"
-            for name, index in fixed.items()
-            if vector[index] != current[index]
-            and not (name == "total_steps" and 0.0 in (vector[index], current[index]))
-        ]
-        if self._schedule_used is None:  # a file saved before the field existed
-            self._schedule_used = self.schedule
-        used = self._schedule_used
-        if self.schedule != used:  # its values are the explicit horizon, eta, chi, iota and frame_length now
-            changed.append(f"schedule (fixed at {used!r})")
+            f"{setting} (fixed at {fixed[name]:g})"
+            for name, setting in _FIXED_BY_FIRST_LEARN.items()
+            if getattr(rule, name) != fixed[name] and not (name == "payback_steps" and 0 in (getattr(rule, name), fixed[name]))
+        ]  # fmt: skip
+        if (
+            self.schedule != fixed["schedule"]
+        ):  # its values are the explicit horizon, eta, chi, iota and frame_length now
+            changed.append(f"schedule (fixed at {fixed['schedule']!r})")
         if changed:
             raise ValueError(
                 f"{', '.join(changed)} cannot change after the first learn() fixed the schedule (the counters and "
                 "the tables depend on it); start a new model instead"
             )
-        self._write_hyperparameters()
+        self._rule = rule
+        self.policy.eta.fill_(rule.eta)
 
-    def _hyperparameter_vector(self) -> np.ndarray:
-        """The rule's hyperparameter vector (``core.HP_*``) of the model's settings."""
+    def _legacy_fixed_schedule(self, rule: core.Rule) -> dict[str, Any]:
+        """What the first ``learn()`` of a file of release 0.1 or 0.2 fixed: its hyperparameter vector says it."""
+        legacy = self.policy.legacy_hyperparameters or {}
+        fixed: dict[str, Any] = {"schedule": self.__dict__.pop("_schedule_used", None) or self.schedule}
+        for name in _FIXED_BY_FIRST_LEARN:
+            fixed[name] = type(getattr(rule, name))(legacy.get(name, getattr(rule, name)))
+        return fixed
+
+    def rule(self) -> core.Rule:
+        """
+        The rule the next ``learn()`` runs: the schedule and the options of the model's settings, typed
+        (:class:`sb3_tripleqa.core.Rule`). Only once the first ``learn()`` has fixed the schedule.
+
+        :raises RuntimeError: before the first ``learn()``
+        """
         if not self.schedule_fixed:
-            return unset_hyperparameters()
-        hp = np.zeros(core.HP_SIZE)
-        hp[core.HP_HORIZON] = self.horizon
-        hp[core.HP_GAMMA] = 1.0 - 1.0 / self.horizon
-        hp[core.HP_CHI] = self.chi
-        hp[core.HP_IOTA] = self.iota
-        hp[core.HP_BONUS_SCALE] = self.bonus_scale
-        hp[core.HP_ETA] = self.eta
-        hp[core.HP_FRAME_LENGTH] = self.frame_length
+            raise RuntimeError("the rule is fixed by the first learn(): its schedule is derived from its steps")
         auto = self.tightness == "auto"
-        hp[core.HP_TIGHTNESS] = 0.0 if auto else float(self.tightness)
-        hp[core.HP_PAYBACK] = float(self.total_steps) if auto else 0.0
-        hp[core.HP_QUEUE_SIGNAL] = core.QUEUE_SIGNALS[self.queue_signal]
-        hp[core.HP_EXPLORE] = self.exploration
-        hp[core.HP_FRAME_BONUS] = self.frame_bonus
-        hp[core.HP_ACCEPT] = core.ACCEPTANCE_RULES[self.acceptance]
-        hp[core.HP_FRAME_MODE] = core.FRAME_END_MODES[self.frame_end]
-        hp[core.HP_CREDIT] = core.CREDIT_MODES[self.credit]
-        hp[core.HP_INITIAL] = self.horizon if self.initial_value is None else float(self.initial_value)
-        return hp
+        return core.make_rule(
+            **{name: getattr(self, name) for name in _RULE_SETTINGS},
+            rho=self.rho,
+            tightness=0.0 if auto else float(self.tightness),
+            payback_steps=self.total_steps if auto else 0,
+        )
 
     # ------------------------------------------------------------------ learning
-    def _process_args(self) -> tuple:
-        """The arguments of :func:`core.process_transitions` that do not change during a run."""
-        (q, q_hat, v_hat, g, g_hat, w_hat, counts, taken, z, acc, counters, stats, hp) = self.policy.arrays()
-        return (q, q_hat, v_hat, g, g_hat, w_hat, counts, taken, z, acc, counters, stats, self.rho, hp,
-                self.policy.n_states, self.policy.n_actions, self.reward_bounds, self.cost_bounds,
-                np.zeros(2 * self.n_constraints))  # fmt: skip
-
     def _read_signals(
         self,
         rewards: np.ndarray,
@@ -841,6 +868,10 @@ class TripleQA(BaseAlgorithm):
         finally:
             del self.__dict__[saving.PLAIN_DATA_KEY]
 
+    def _excluded_save_params(self) -> list[str]:
+        """SB3's, and the rule of the last ``learn()`` (rebuilt from the settings at each ``learn()``)."""
+        return [*super()._excluded_save_params(), "_rule"]
+
     def _describe_fields(self, exclude: Iterable[str] | None, include: Iterable[str] | None) -> dict[str, Any]:
         """
         The plain-data description (:func:`sb3_tripleqa.saving.to_plain`) of every field that SB3's ``save`` will
@@ -933,8 +964,8 @@ class TripleQA(BaseAlgorithm):
             raise ValueError(corrupt) from error
         model.__dict__.pop(saving.PLAIN_DATA_KEY, None)
         model._check_loaded(source)  # the file as saved; then the settings given to load() replace its own
-        if model.schedule_fixed and model._schedule_used is None:  # a file saved before the field existed
-            model._schedule_used = model.schedule
+        if model.schedule_fixed and model._fixed_schedule is None:  # a file saved before the record existed
+            model._fixed_schedule = model._legacy_fixed_schedule(model.rule())
         if changes:
             model.__dict__.update(changes)
             model._apply_settings()
@@ -1022,14 +1053,18 @@ class TripleQA(BaseAlgorithm):
         for name in ("visit_counts", "action_counts"):
             if np.any(tables[name].reshape(len(tables[name]), -1).sum(axis=1) > steps):
                 raise refuse(f"{name} add up to more than the {steps} transitions learned")
-        expected, found = self._hyperparameter_vector(), tables["hyperparameters"]
-        differ = [
-            f"{name} {float(found[index])!r} (settings: {float(expected[index])!r})"
-            for name, index in _HP_NAMES.items()
-            if not expected[index] == found[index]
-        ]
-        if differ:
-            raise refuse(f"the hyperparameter buffer contradicts the model's settings: {', '.join(differ)}")
+        if self.schedule_fixed and float(tables["eta"]) != float(self.eta):
+            raise refuse(f"the policy's eta {float(tables['eta'])!r} contradicts the model's setting eta {self.eta!r}")
+        legacy = self.policy.legacy_hyperparameters
+        if self.schedule_fixed and legacy is not None:  # a file of release 0.1 or 0.2: its vector against its settings
+            expected = self.rule()._asdict()
+            differ = [
+                f"{name} {value!r} (settings: {float(expected[name])!r})"
+                for name, value in legacy.items()
+                if not float(expected[name]) == value
+            ]
+            if differ:
+                raise refuse(f"the hyperparameter buffer contradicts the model's settings: {', '.join(differ)}")
 
     def learn(
         self: SelfTripleQA,
@@ -1125,8 +1160,8 @@ class TripleQA(BaseAlgorithm):
     def _run_compiled(
         self, world: CompiledWorld, total_timesteps: int, callback: BaseCallback, log_interval: int
     ) -> None:
-        run = world_runner(self._process_args(), world, self.action_space.shape)
-        progress = np.zeros(3, dtype=np.int64)
+        run = WorldRunner(self.policy.tables(), self._rule, world, self.action_space.shape)
+        progress = run.progress
         next_log = (self.num_timesteps // log_interval + 1) * log_interval
         base = self.num_timesteps
 
@@ -1142,7 +1177,7 @@ class TripleQA(BaseAlgorithm):
                 progress[:] = 0
                 go_on = True
                 try:
-                    run(self._rng, target - base, False, progress)
+                    run(self._rng, target - base)
                 finally:
                     # also after an interrupt, and to its end if an interrupt lands in it
                     try:
@@ -1153,9 +1188,7 @@ class TripleQA(BaseAlgorithm):
                     if int(progress[0]) > 0:
                         go_on = advance_callbacks(callback, int(progress[0]), self.num_timesteps, run.step_locals)
                 if progress[2] < 0:
-                    raise self._signal_error(
-                        int(progress[2]), world.scratch_rewards, world.scratch_costs, self._last_obs
-                    )
+                    raise self._signal_error(int(progress[2]), run.step.rewards, run.step.costs, self._last_obs)
                 if not go_on:
                     break
                 self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
@@ -1168,16 +1201,9 @@ class TripleQA(BaseAlgorithm):
     def _run_per_step(self, total_timesteps: int, callback: BaseCallback, log_interval: int) -> None:
         env: VecEnv = self.env  # type: ignore[assignment]
         n_envs, n_agents, m = env.num_envs, self.n_agents, self.n_constraints
-        args = self._process_args()
-        policy = self.policy
-        q_hat, g_hat = policy.q_reward_hat.numpy(), policy.q_utility_hat.numpy()
-        z, hp, counters = policy.virtual_queue.numpy(), policy.hyperparameters.numpy(), policy.counters.numpy()
-        n_states, n_actions = self.policy.n_states, self.policy.n_actions
-        states = self._states(self._last_obs)
-        table_actions = np.empty((n_envs, n_agents), dtype=np.int64)
-        agent_rewards = np.zeros((n_envs, n_agents))
-        agent_costs = np.zeros((n_envs, n_agents, m))
-        next_states = np.empty((n_envs, n_agents), dtype=np.int64)
+        tables, rule, step = self.policy.tables(), self._rule, core.make_step(n_envs, n_agents, m)
+        counters = tables.counters
+        step.states[:] = self._states(self._last_obs)
         single = n_agents == 1 and isinstance(self.action_space, spaces.Discrete)
         next_log = (self.num_timesteps // log_interval + 1) * log_interval
         callback.on_rollout_start()
@@ -1185,19 +1211,19 @@ class TripleQA(BaseAlgorithm):
         steps_before = timesteps_before = 0
         try:
             while self.num_timesteps < total_timesteps:
-                uniforms = self._rng.random((n_envs, n_agents))
-                if core.select_actions(q_hat, g_hat, n_states, n_actions, z, hp, states, uniforms, table_actions) < 0:
-                    raise self._signal_error(core.ERR_STATE, agent_rewards, agent_costs, states)
-                env_actions = table_actions[:, 0] if single else table_actions
+                self._rng.random(out=step.uniforms)
+                if core.select_actions(tables, rule, step) < 0:
+                    raise self._signal_error(core.ERR_STATE, step.rewards, step.costs, step.states)
+                env_actions = step.actions[:, 0] if single else step.actions
                 steps_before, timesteps_before = int(counters[core.CNT_STEPS]), self.num_timesteps
                 with _EXPLAIN_ENV_API_ERRORS:
                     pending = env.step(env_actions)
                 new_obs, rewards, dones, infos = pending
                 self.num_timesteps = timesteps_before + n_envs
-                self._learn_step(args, states, table_actions, *pending, agent_rewards, agent_costs, next_states)
+                self._learn_step(tables, rule, step, *pending)
                 self._last_obs = new_obs
                 pending = None
-                states = self._states(new_obs)
+                step.states[:] = self._states(new_obs)  # (not next_states: a time limit's reset is the next start)
                 self._episode_num += int(dones.sum())
                 actions = env_actions  # noqa: F841  (the callback local, shaped as SB3's)
                 callback.update_locals(locals())
@@ -1215,8 +1241,7 @@ class TripleQA(BaseAlgorithm):
                     # An interrupt can land after process_transitions learned the step (the counters moved) or
                     # before: learn it then, once, so that the model stays where the env is.
                     if isinstance(error, KeyboardInterrupt) and int(counters[core.CNT_STEPS]) == steps_before:
-                        self._learn_step(args, states, table_actions, *pending, agent_rewards, agent_costs,
-                                         next_states)  # fmt: skip
+                        self._learn_step(tables, rule, step, *pending)
                 finally:
                     self.num_timesteps = timesteps_before + int(counters[core.CNT_STEPS]) - steps_before
             raise
@@ -1224,9 +1249,18 @@ class TripleQA(BaseAlgorithm):
             callback.on_rollout_end()
 
     def _learn_step(
-        self, args, states, actions, new_obs, rewards, dones, infos, agent_rewards, agent_costs, next_states
-    ) -> int:
-        self._read_signals(rewards, infos, agent_rewards, agent_costs)
+        self,
+        tables: core.Tables,
+        rule: core.Rule,
+        step: core.Step,
+        new_obs: Any,
+        rewards: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        """Learn from one step of the VecEnv: its signals and next states into ``step``, then the rule."""
+        self._read_signals(rewards, infos, step.rewards, step.costs)
+        next_states = step.next_states
         next_states[:] = self._states(new_obs)
         if dones.any():
             for e in np.flatnonzero(dones):
@@ -1234,10 +1268,9 @@ class TripleQA(BaseAlgorithm):
                 # continues from the reset state (the usual reduction of an episodic task to a continuing one).
                 if infos[e].get("TimeLimit.truncated", False) and "terminal_observation" in infos[e]:
                     next_states[e] = self._states(infos[e]["terminal_observation"])[0]
-        frames = core.process_transitions(*args, states, actions, agent_rewards, agent_costs, next_states)
+        frames = core.process_transitions(tables, rule, step)
         if frames < 0:
-            raise self._signal_error(frames, agent_rewards, agent_costs, next_states)
-        return frames
+            raise self._signal_error(frames, step.rewards, step.costs, next_states)
 
     def _states(self, obs: Any) -> np.ndarray:
         """VecEnv observations as an (E, N) int64 array of table indices (non-integral ones refused)."""

@@ -17,6 +17,7 @@ Joint indices are mixed radix with agent 0 the least significant digit, the conv
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from typing import Any, SupportsFloat
@@ -25,17 +26,21 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from sb3_tripleqa.compiled import VIEW_AGENTS, VIEW_JOINT, CompiledWorld, grid_world
-from sb3_tripleqa.envs.multi_grid import MultiGridWorldEnv
-from sb3_tripleqa.envs.world import decode_joint_index, encode_joint_index
-from sb3_tripleqa.policies import (
+from sb3_tripleqa.contract import (
+    AGENT_COSTS_KEY,
+    AGENT_INFOS_KEY,
+    AGENT_REWARDS_KEY,
     DEFAULT_MEMORY_BUDGET,
+    VIEW_JOINT,
+    CompiledWorld,
     TablesTooLargeError,
     _format_bytes,
     check_memory_budget,
+    decode_joint_index,
+    encode_joint_index,
+    joint_index,
     tripleqa_table_bytes,
 )
-from sb3_tripleqa.tripleqa import AGENT_COSTS_KEY, AGENT_REWARDS_KEY
 
 __all__ = [
     "AGENT_INFOS_KEY",
@@ -50,9 +55,6 @@ __all__ = [
     "encode_joint_index",
     "tripleqa_table_bytes",
 ]
-
-#: ``info`` key of the wrapped ParallelEnv's per-agent infos (a dict keyed by agent name).
-AGENT_INFOS_KEY = "agent_infos"
 
 
 def _cost_value(cost: Any, what: str) -> float | np.ndarray:
@@ -398,16 +400,15 @@ class _ParallelEnvAdapter(gym.Env):
         if close is not None:
             close()
 
-    def _grid_env(self) -> MultiGridWorldEnv | None:
-        """The wrapped MultiGridWorldEnv when the compiled loop can step it in place of this wrapper."""
-        env = self.par_env
-        # Only the class itself (a subclass may change step), never truncating (the compiled loop does not
-        # count cycles), and reset (its generator exists).
-        if type(env) is not MultiGridWorldEnv or env.max_cycles is not None or env.np_random is None:
-            return None
-        if not env.agents:
-            return None
-        return env
+    @property
+    def cost_limit(self) -> Any:
+        """The wrapped ParallelEnv's ``cost_limit``, the team's limit on the sum of the agents' costs (``None``: none)."""
+        return getattr(self.par_env, "cost_limit", None)
+
+    def _compiled_world(self) -> CompiledWorld | None:
+        """The wrapped ParallelEnv's compiled world (:mod:`sb3_tripleqa.contract`), when it offers one now."""
+        offer = getattr(type(self.par_env), "tripleqa_compiled_world", None)
+        return None if offer is None else self.par_env.tripleqa_compiled_world()
 
 
 class PerAgentWrapper(_ParallelEnvAdapter):
@@ -520,11 +521,11 @@ class PerAgentWrapper(_ParallelEnvAdapter):
         :class:`sb3_tripleqa.envs.MultiGridWorldEnv` (learner agent i is world agent i), ``None`` for any
         other ParallelEnv (TripleQA then runs its per-step loop).
         """
-        env = self._grid_env()
-        if env is None:
+        world = self._compiled_world()
+        if world is None:
             return None
-        positions = env.positions
-        return grid_world(env, view=VIEW_AGENTS, observe=lambda: positions[None, :].copy())
+        observe = world.observe
+        return dataclasses.replace(world, observe=lambda: observe()[None, :])
 
 
 class JointSpaceWrapper(_ParallelEnvAdapter):
@@ -677,35 +678,8 @@ class JointSpaceWrapper(_ParallelEnvAdapter):
         :class:`sb3_tripleqa.envs.MultiGridWorldEnv` seen through the joint encoding, ``None`` for any other
         ParallelEnv (TripleQA then runs its per-step loop).
         """
-        env = self._grid_env()
-        if env is None:
+        world = self._compiled_world()
+        if world is None:
             return None
-        return grid_world(env, view=VIEW_JOINT, observe=lambda: np.array([env.joint_state()]))
-
-
-def make_ctde_grid(n_agents: int = 2, interaction: str = "none", **kwargs: Any) -> PerAgentWrapper:
-    """
-    The multi-robot grid world for CTDE, as registered under ``"sb3_tripleqa/MultiGridWorldCTDE-v0"``:
-    ``PerAgentWrapper(MultiGridWorldEnv(n_agents, interaction, **kwargs))``.
-
-    :param n_agents: number of robots N
-    :param interaction: ``"none"`` or ``"no-overlap"``
-    :param kwargs: further arguments of :class:`sb3_tripleqa.envs.MultiGridWorldEnv`
-    """
-    return PerAgentWrapper(MultiGridWorldEnv(n_agents=n_agents, interaction=interaction, **kwargs))
-
-
-def make_joint_grid(
-    n_agents: int = 2, interaction: str = "none", memory_budget: float = 2 * 2**30, **kwargs: Any
-) -> JointSpaceWrapper:
-    """
-    The multi-robot grid world over its joint state and action, as registered under
-    ``"sb3_tripleqa/MultiGridWorldJoint-v0"``: ``JointSpaceWrapper(MultiGridWorldEnv(...), memory_budget)``.
-
-    :param n_agents: number of robots N
-    :param interaction: ``"none"`` or ``"no-overlap"``
-    :param memory_budget: bytes the learner's joint tables may take
-    :param kwargs: further arguments of :class:`sb3_tripleqa.envs.MultiGridWorldEnv`
-    """
-    par_env = MultiGridWorldEnv(n_agents=n_agents, interaction=interaction, **kwargs)
-    return JointSpaceWrapper(par_env, memory_budget=memory_budget)
+        state, sizes = world.state, world.n_states
+        return dataclasses.replace(world, view=VIEW_JOINT, observe=lambda: np.array([joint_index(state, sizes)]))

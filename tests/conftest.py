@@ -29,14 +29,15 @@ def tiny_cmdp() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def tiny_env() -> TabularCMDPEnv:
-    return TabularCMDPEnv(*tiny_cmdp())
+    """The tiny CMDP as an env that states its limit, 0.15 (what ``TripleQA``'s ``cost_limit=None`` takes)."""
+    return TabularCMDPEnv(*tiny_cmdp(), cost_limit=0.15)
 
 
 def two_cost_env() -> TabularCMDPEnv:
     """The tiny CMDP with two cost signals (``info['cost']`` is an array of 2)."""
     P, R, C = tiny_cmdp()
     C2 = np.stack([C, np.array([[0.0, 0.0], [0.0, 1.0], [0.0, 0.0]])])
-    return TabularCMDPEnv(P, R, C2)
+    return TabularCMDPEnv(P, R, C2, cost_limit=[0.15, 0.15])
 
 
 def binding_cmdp() -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:

@@ -55,7 +55,11 @@ def _runs() -> dict[str, tuple[Callable[[], gym.Env], str, dict[str, Any]]]:
                 "MultiAgentTabularPolicy",
                 dict(cost_limit=0.15 * n, credit=credit),
             )
-    runs["joint-2"] = (lambda: gym.make(MULTI_GRID_JOINT_ID, n_agents=2), "TabularPolicy", dict(cost_limit=0.3, reward_bounds=(0, 2), cost_bounds=(0, 2)))
+    runs["joint-2"] = (
+        lambda: gym.make(MULTI_GRID_JOINT_ID, n_agents=2),
+        "TabularPolicy",
+        dict(cost_limit=0.3, reward_bounds=(0, 2), cost_bounds=(0, 2)),
+    )
     return runs
 
 
@@ -90,8 +94,6 @@ def record() -> dict[str, np.ndarray]:
         for loop in STEPS:
             out.update(run(name, loop))
     return out
-
-
 
 
 #: Files saved by release 0.2's main (commit 6e1ce18): a grid-world model and a CTDE model of two agents, each

@@ -175,8 +175,8 @@ def no_training(monkeypatch):
         (["train", "--cost-limit", "0"], ["--cost-limit 0 is infeasible", "minimum achievable"]),  # was: after training
         (["train", "--agents", "2", "--cost-limit", "-0"], ["infeasible", "team cost"]),
         (["train", "--save", ""], ["--save needs a file or directory"]),  # saved into the current directory
-        (["train", "--memory-budget", "1"], ["tables", "20.5 KiB", "more than"]),  # the single agent ignored it
-        (["train", "--agents", "2", "--memory-budget", "1"], ["40.9 KiB", "more than --memory-budget 1 B"]),
+        (["train", "--memory-budget", "1"], ["tables", "20.4 KiB", "more than"]),  # the single agent ignored it
+        (["train", "--agents", "2", "--memory-budget", "1"], ["40.8 KiB", "more than --memory-budget 1 B"]),
     ],
 )
 def test_bad_input_gets_one_clear_line_and_exit_status_2(argv, fragments, tmp_path, monkeypatch, capsys, no_training):

@@ -252,10 +252,12 @@ def test_a_tabular_table_changed_during_learn_is_checked_again():
 
 
 def test_each_size_has_its_own_compiled_code_and_cache_files():
-    from sb3_tripleqa.compiled import VIEW_AGENTS, WORLD_GRID, compiled_runner
+    from sb3_tripleqa.compiled import compiled_runner
+    from sb3_tripleqa.contract import VIEW_AGENTS
+    from sb3_tripleqa.envs.world import GridArrays
 
-    one, two = compiled_runner(WORLD_GRID, VIEW_AGENTS, 1, 1, 1), compiled_runner(WORLD_GRID, VIEW_AGENTS, 2, 2, 1)
-    assert one is compiled_runner(WORLD_GRID, VIEW_AGENTS, 1, 1, 1)
+    one, two = compiled_runner(GridArrays, VIEW_AGENTS, 1, 1, 1), compiled_runner(GridArrays, VIEW_AGENTS, 2, 2, 1)
+    assert one is compiled_runner(GridArrays, VIEW_AGENTS, 1, 1, 1)
     assert one is not two
     # processes compiling different sizes at once must not write one index file (numba's index has no lock)
     assert one._cache._cache_file._index_name != two._cache._cache_file._index_name

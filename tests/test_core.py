@@ -24,23 +24,24 @@ B_1, B_2 = 0.1 * math.sqrt(16.0 / 4.0), 0.1 * math.sqrt(16.0 / 5.0)
 EXACT = dict(rel=1e-12, abs=1e-12)
 
 
-def hp_vector(frame_length=10, tightness=0.0, explore=0.0, frame_bonus=0.25, accept="combined", frame_end="none"):
-    hp = np.zeros(core.HP_SIZE)
-    hp[core.HP_HORIZON] = H
-    hp[core.HP_GAMMA] = GAMMA
-    hp[core.HP_CHI] = CHI
-    hp[core.HP_IOTA] = IOTA
-    hp[core.HP_BONUS_SCALE] = KAPPA
-    hp[core.HP_ETA] = ETA
-    hp[core.HP_FRAME_LENGTH] = frame_length
-    hp[core.HP_TIGHTNESS] = tightness
-    hp[core.HP_EXPLORE] = explore
-    hp[core.HP_FRAME_BONUS] = frame_bonus
-    hp[core.HP_ACCEPT] = core.ACCEPTANCE_RULES[accept]
-    hp[core.HP_FRAME_MODE] = core.FRAME_END_MODES[frame_end]
-    hp[core.HP_CREDIT] = core.CREDIT_LOCAL
-    hp[core.HP_INITIAL] = H
-    return hp
+def settings(frame_length=10, tightness=0.0, explore=0.0, frame_bonus=0.25, accept="combined", frame_end="none"):
+    """The running example's schedule and options (the keyword arguments of :func:`core.make_rule` but ρ)."""
+    return dict(horizon=H, chi=CHI, iota=IOTA, bonus_scale=KAPPA, eta=ETA, frame_length=frame_length,
+                tightness=tightness, exploration=explore, frame_bonus=frame_bonus, acceptance=accept,
+                frame_end=frame_end, credit="local", initial_value=H)  # fmt: skip
+
+
+def rule(hp, rho=(0.5,), reward_bounds=(0.0, 1.0), cost_bounds=((0.0, 1.0),)):
+    return core.make_rule(**hp, rho=rho, reward_bounds=reward_bounds, cost_bounds=cost_bounds)
+
+
+def test_make_rule_types_every_field_and_derives_gamma():
+    r = rule(settings(frame_length=7, frame_end="sync", accept="both"), rho=(0.2, 0.4), cost_bounds=((0, 1), (0, 2)))
+    assert r.gamma == GAMMA and r.frame_length == 7 and isinstance(r.frame_length, int)
+    assert r.frame_end == core.FRAME_SYNC and r.acceptance == core.ACCEPT_BOTH and r.credit == core.CREDIT_LOCAL
+    assert r.rho.dtype == np.float64 and r.cost_bounds.shape == (2, 2)
+    with pytest.raises(KeyError):
+        rule(settings(frame_end="sometimes"))
 
 
 class Tables:
@@ -66,6 +67,13 @@ class Tables:
     def names(self):
         return ("q", "q_hat", "v_hat", "g", "g_hat", "w_hat", "counts", "taken", "z", "acc", "counters", "stats")
 
+    def record(self) -> core.Tables:
+        """The rule's record of these arrays (views)."""
+        return core.Tables(
+            self.q, self.q_hat, self.v_hat, self.g, self.g_hat, self.w_hat, self.counts, self.taken, self.z, self.acc,
+            self.counters, self.stats, self.n_states, self.n_actions,
+        )  # fmt: skip
+
     def copy(self):
         other = Tables(self.S, self.A, self.m)
         for name in self.names():
@@ -74,29 +82,25 @@ class Tables:
 
     def update(self, state, action, reward, utility, next_state, hp):
         core.update_transition(
-            self.q, self.q_hat, self.v_hat, self.g, self.g_hat, self.w_hat, self.counts, self.acc,
-            0, state, action, reward, np.atleast_1d(np.asarray(utility, dtype=np.float64)), next_state,
-            self.z, self.A, hp, 1.0,
+            self.record(), rule(hp, rho=[0.5] * self.m, cost_bounds=[(0.0, 1.0)] * self.m), 0, state, action, reward,
+            np.atleast_1d(np.asarray(utility, dtype=np.float64)), next_state, 1.0,
         )  # fmt: skip
 
     def process(self, hp, rho, states, actions, rewards, costs, next_states, reward_bounds=(0.0, 1.0),
                 cost_bounds=((0.0, 1.0),)):  # fmt: skip
-        return core.process_transitions(
-            self.q, self.q_hat, self.v_hat, self.g, self.g_hat, self.w_hat, self.counts, self.taken, self.z, self.acc,
-            self.counters, self.stats, np.asarray(rho, dtype=np.float64), hp, self.n_states, self.n_actions,
-            np.asarray(reward_bounds, dtype=np.float64), np.asarray(cost_bounds, dtype=np.float64),
-            np.zeros(2 * self.m),
-            np.asarray(states, dtype=np.int64).reshape(-1, 1), np.asarray(actions, dtype=np.int64).reshape(-1, 1),
-            np.asarray(rewards, dtype=np.float64).reshape(-1, 1),
-            np.asarray(costs, dtype=np.float64).reshape(-1, 1, self.m),
-            np.asarray(next_states, dtype=np.int64).reshape(-1, 1),
-        )  # fmt: skip
+        step = core.Step(
+            states=np.asarray(states, dtype=np.int64).reshape(-1, 1),
+            uniforms=np.zeros((len(states), 1)),
+            actions=np.asarray(actions, dtype=np.int64).reshape(-1, 1),
+            rewards=np.asarray(rewards, dtype=np.float64).reshape(-1, 1),
+            costs=np.asarray(costs, dtype=np.float64).reshape(-1, 1, self.m),
+            next_states=np.asarray(next_states, dtype=np.int64).reshape(-1, 1),
+            work=np.zeros(2 * self.m),
+        )
+        return core.process_transitions(self.record(), rule(hp, rho, reward_bounds, cost_bounds), step)
 
     def end_frame(self, hp, rho):
-        core.end_frame(
-            self.q, self.q_hat, self.v_hat, self.g, self.g_hat, self.w_hat, self.counts, self.z, self.acc,
-            np.asarray(rho, dtype=np.float64), hp, self.n_states, self.n_actions,
-        )  # fmt: skip
+        core.end_frame(self.record(), rule(hp, rho, cost_bounds=[(0.0, 1.0)] * len(rho)))
 
 
 def assert_tables(t: Tables, **expected):
@@ -122,7 +126,7 @@ def test_the_hand_numbers_are_what_the_comments_say():
 @pytest.mark.parametrize("accept", ["combined", "both"])
 def test_first_update(accept):
     t = Tables()
-    t.update(0, 1, 0.5, 0.25, 1, hp_vector(accept=accept))
+    t.update(0, 1, 0.5, 0.25, 1, settings(accept=accept))
     # Q ≤ Q̂ and C ≤ Ĉ: both rules accept
     assert_tables(
         t,
@@ -142,7 +146,7 @@ def test_first_update(accept):
 @pytest.mark.parametrize("accept", ["combined", "both"])
 def test_second_update_combined_accepts_but_both_does_not(accept):
     t = Tables()
-    hp = hp_vector(accept=accept)
+    hp = settings(accept=accept)
     t.update(0, 1, 0.5, 0.25, 1, hp)
     t.update(0, 1, 0.1, 1.0, 0, hp)
     # Q and C always move; Q decreased but C increased. With Z = 0 the combined rule compares Q alone.
@@ -190,7 +194,7 @@ C_Z = 0.1 + GAMMA * 1.6 + B_1  # = 1.1 < Ĉ(1,0) = 1.6: C went down
 def test_acceptance_with_a_positive_queue_and_v_hat_follows_the_combined_greedy_action(accept):
     assert Q_Z + 0.5 * C_Z < 1.5 + 0.5 * 1.6  # the hand arithmetic of the case
     t = preset_with_queue()
-    t.update(1, 0, 0.9, 0.1, 0, hp_vector(accept=accept))
+    t.update(1, 0, 0.9, 0.1, 0, settings(accept=accept))
     accepted = accept == "combined"
     q_hat_10 = Q_Z if accepted else 1.5
     g_hat_10 = C_Z if accepted else 1.6
@@ -216,7 +220,7 @@ def test_v_hat_is_max_q_hat_only_when_the_queue_is_zero():
     # a rejected update of (1, 0) leaves Q̂ alone and sets V̂(1) = 1.8, Ŵ(1) = Ĉ(1, 1) = 0.2.
     t = preset_with_queue()
     t.z[:] = 0.0
-    t.update(1, 0, 0.9, 0.1, 0, hp_vector())  # Q_Z = 1.7 > 1.5: rejected at Z = 0
+    t.update(1, 0, 0.9, 0.1, 0, settings())  # Q_Z = 1.7 > 1.5: rejected at Z = 0
     assert_tables(t, q_hat=[[[H, H], [1.5, 1.8]]], v_hat=[[1.2, 1.8]], w_hat=[[[1.6, 0.2]]])
 
 
@@ -228,7 +232,7 @@ def test_virtual_queue_update_and_its_positive_part():
     z = np.array([0.1, 0.1])
     acc = np.array([1.0, 0.4])
     rho = np.array([0.2, 0.5])
-    core.update_virtual_queue(z, acc, rho, hp_vector(frame_length=2, tightness=0.1))
+    core.update_virtual_queue(z, acc, rule(settings(frame_length=2, tightness=0.1), rho, cost_bounds=((0, 1), (0, 1))))
     expected = [max(0.0, 0.1 + 0.2 + 0.1 - 1.0 / 2), max(0.0, 0.1 + 0.5 + 0.1 - 0.4 / 2)]  # [0 (not -0.1), 0.5]
     np.testing.assert_allclose(z, expected, rtol=1e-12, atol=1e-12)
     assert z[0] == 0.0
@@ -237,10 +241,10 @@ def test_virtual_queue_update_and_its_positive_part():
 
 def test_queue_never_goes_below_zero_over_many_frames():
     z = np.array([0.3])
-    hp = hp_vector(frame_length=1, tightness=-0.5)
+    r = rule(settings(frame_length=1, tightness=-0.5), rho=(0.2,))
     for _ in range(5):
         acc = np.array([1.0])
-        core.update_virtual_queue(z, acc, np.array([0.2]), hp)  # each frame: Z + 0.2 - 0.5 - 1
+        core.update_virtual_queue(z, acc, r)  # each frame: Z + 0.2 - 0.5 - 1
         assert z[0] == 0.0
 
 
@@ -270,7 +274,7 @@ Z_AFTER = max(0.0, 0.4 + 0.5 - 1.5 / 2)  # 0.15
 
 def test_frame_end_reset():
     t = preset_for_frame_end()
-    t.end_frame(hp_vector(frame_length=2, frame_end="reset"), [0.5])
+    t.end_frame(settings(frame_length=2, frame_end="reset"), [0.5])
     assert_tables(
         t,
         q=np.full((1, 2, 2), H), q_hat=np.full((1, 2, 2), H), v_hat=np.full((1, 2), H),
@@ -284,7 +288,7 @@ def test_frame_end_bonus():
     # Algorithm 2: extra = frame_bonus·H/η = 0.5·2/2 = 0.5 added to Q̂ and Q; then every entry with Q̂ > H or
     # Ĉ > H goes back to H (Q̂, Q, Ĉ, C) together with V̂ and Ŵ of its state. Ĉ, C, V̂, Ŵ get no bonus.
     t = preset_for_frame_end()
-    t.end_frame(hp_vector(frame_length=2, frame_end="bonus", frame_bonus=0.5), [0.5])
+    t.end_frame(settings(frame_length=2, frame_end="bonus", frame_bonus=0.5), [0.5])
     extra = 0.5 * H / ETA
     # (0,0): Q̂ + extra = 1.5 ≤ H but Ĉ = 2.5 > H -> reset.  (0,1): Q̂ + extra = 2.1 > H -> reset.
     # (1,0): 1.9, Ĉ = 1.0 -> kept with the bonus.  (1,1): 0.7 -> kept.  State 0 had a reset, state 1 not.
@@ -305,7 +309,7 @@ def test_frame_end_bonus():
 def test_frame_end_none():
     t = preset_for_frame_end()
     before = t.copy()
-    t.end_frame(hp_vector(frame_length=2, frame_end="none"), [0.5])
+    t.end_frame(settings(frame_length=2, frame_end="none"), [0.5])
     for name in ("q", "q_hat", "v_hat", "g", "g_hat", "w_hat", "counts"):
         np.testing.assert_array_equal(getattr(t, name), getattr(before, name), err_msg=name)
     assert_tables(t, z=[Z_AFTER], acc=[0.0])
@@ -319,7 +323,7 @@ def test_process_transitions_normalizes_counts_and_ends_frames():
     # = 0.25: the first transition of the running example. The second, reward 0.2 -> 0.1 and cost 0 -> g = 1,
     # completes a frame of length 2.
     t = Tables()
-    hp = hp_vector(frame_length=2, tightness=0.05, frame_end="none")
+    hp = settings(frame_length=2, tightness=0.05, frame_end="none")
     rho = [0.9]
     bounds = dict(reward_bounds=(0.0, 2.0), cost_bounds=((0.0, 4.0),))
     assert t.process(hp, rho, [0], [1], [1.0], [3.0], [1], **bounds) == 0
@@ -345,7 +349,7 @@ def test_process_transitions_normalizes_counts_and_ends_frames():
 
 def test_process_transitions_reset_mode_at_the_frame_end():
     t = Tables()
-    hp = hp_vector(frame_length=2, frame_end="reset")
+    hp = settings(frame_length=2, frame_end="reset")
     assert t.process(hp, [0.9], [0], [1], [0.5], [0.75], [1]) == 0
     assert t.process(hp, [0.9], [0], [1], [0.1], [0.0], [0]) == 1
     full = dict(
@@ -358,7 +362,7 @@ def test_process_transitions_reset_mode_at_the_frame_end():
 
 def test_a_frame_can_end_between_two_environments():
     t = Tables()
-    hp = hp_vector(frame_length=1, frame_end="none")
+    hp = settings(frame_length=1, frame_end="none")
     assert t.process(hp, [0.9], [0, 1], [1, 0], [0.5, 0.5], [0.0, 0.0], [1, 0]) == 2
     assert_tables(t, counters=[2, 0, 2])
 
@@ -443,17 +447,18 @@ def test_one_uniform_decides_exploration_and_tie_break():
 def test_select_actions_batch_and_bad_state():
     q_hat = np.array([[[0.0, 1.0], [1.0, 0.0]]])
     g_hat = np.zeros((1, 1, 2, 2))
-    hp = hp_vector()
-    states = np.array([[0], [1]], dtype=np.int64)
-    actions = np.full((2, 1), -7, dtype=np.int64)
-    uniforms = np.full((2, 1), 0.5)
-    n_s, n_a = np.array([2]), np.array([2])
-    assert core.select_actions(q_hat, g_hat, n_s, n_a, np.zeros(1), hp, states, uniforms, actions) == 0
-    assert actions.ravel().tolist() == [1, 0]
-    actions[:] = -7
-    bad = np.array([[0], [2]], dtype=np.int64)
-    assert core.select_actions(q_hat, g_hat, n_s, n_a, np.zeros(1), hp, bad, uniforms, actions) == core.ERR_STATE
-    assert actions.ravel().tolist() == [-7, -7]
+    t = Tables()
+    t.q_hat[:], t.g_hat[:] = q_hat, g_hat
+    step = core.make_step(2, 1, 1)
+    step.states[:] = [[0], [1]]
+    step.actions[:] = -7
+    step.uniforms[:] = 0.5
+    assert core.select_actions(t.record(), rule(settings()), step) == 0
+    assert step.actions.ravel().tolist() == [1, 0]
+    step.actions[:] = -7
+    step.states[:] = [[0], [2]]
+    assert core.select_actions(t.record(), rule(settings()), step) == core.ERR_STATE
+    assert step.actions.ravel().tolist() == [-7, -7]
 
 
 # ------------------------------------------------------------------------------------------------ bad signals
@@ -506,7 +511,7 @@ def test_process_transitions_with_a_bad_signal_changes_nothing(rewards, costs, n
     t.stats[:] = 0.25
     before = t.copy()
     # two environments: the first transition is fine, the second is not; nothing of either is learned
-    assert t.process(hp_vector(frame_length=2), [0.5], [1, 0], [0, 1], rewards, costs, next_states) == code
+    assert t.process(settings(frame_length=2), [0.5], [1, 0], [0, 1], rewards, costs, next_states) == code
     for name in t.names():
         np.testing.assert_array_equal(getattr(t, name), getattr(before, name), err_msg=name)
 
@@ -524,27 +529,20 @@ def test_each_size_argument_not_given_is_read_from_the_shapes():
 @pytest.mark.parametrize("sizes", [(), (1,), (-1, 1), (-1, -1, 2), (1, 1, 2)])
 def test_explicit_sizes_give_the_same_updates_as_the_shapes(sizes):
     """A compiled driver passes (E, N, m) as constants; any subset of them must mean the same as none."""
-    hp = hp_vector(frame_length=3, tightness=0.1)
-    rho = np.array([0.2, 0.4])
+    r = rule(settings(frame_length=3, tightness=0.1), rho=(0.2, 0.4), cost_bounds=((0.0, 1.0), (0.0, 1.0)))
     steps = [(0, 1, 0.5, (0.25, 0.5), 1), (1, 0, 0.1, (1.0, 0.0), 0), (0, 1, 0.3, (0.75, 0.25), 0),
              (0, 0, 0.9, (0.0, 1.0), 1)]  # fmt: skip
 
     def run(size_args):
         t = Tables(m=2)
         t.z[:] = (0.5, 1.5)
-        for s, a, r, c, s2 in steps:
-            frames = core.process_transitions(
-                t.q, t.q_hat, t.v_hat, t.g, t.g_hat, t.w_hat, t.counts, t.taken, t.z, t.acc, t.counters, t.stats, rho, hp,
-                t.n_states, t.n_actions, np.array([0.0, 1.0]), np.array([[0.0, 1.0], [0.0, 1.0]]), np.zeros(4),
-                np.array([[s]]), np.array([[a]]), np.array([[r]]), np.array([[c]]), np.array([[s2]]), True,
-                *size_args,
-            )  # fmt: skip
-            assert frames >= 0
-        actions = np.empty((1, 1), dtype=np.int64)
-        status = core.select_actions(t.q_hat, t.g_hat, t.n_states, t.n_actions, t.z, hp, np.array([[0]]),
-                                     np.array([[0.7]]), actions, *size_args)  # fmt: skip
-        assert status == 0
-        return t, int(actions[0, 0])
+        step = core.make_step(1, 1, 2)
+        for s, a, reward, c, s2 in steps:
+            step.states[:], step.actions[:], step.rewards[:], step.costs[:], step.next_states[:] = s, a, reward, c, s2
+            assert core.process_transitions(t.record(), r, step, True, *size_args) >= 0
+        step.states[:], step.uniforms[:] = 0, 0.7
+        assert core.select_actions(t.record(), r, step, *size_args) == 0
+        return t, int(step.actions[0, 0])
 
     reference, action = run(())
     other, other_action = run(sizes)

@@ -136,15 +136,14 @@ def test_grid_world_randomness_contract():
     env.reset(seed=123)
     rng = np.random.default_rng(123)
     positions = env.homes.copy()
-    actual, rewards, costs = np.empty(1, dtype=np.int64), np.empty(1), np.empty(1)
+    rewards, costs = np.empty(1), np.empty(1)
+    world = GM.arrays(env.homes, False)
     action_rng = np.random.default_rng(0)
     for _ in range(3000):
         a = int(action_rng.integers(4))
         obs, reward, _, _, info = env.step(a)
-        world_step(
-            positions, np.array([a]), rng.random(1), GM.slip_prob, GM.move, GM.arrival_reward, GM.arrival_cost,
-            GM.goal_state, GM.start_states, env.homes, False, actual, rewards, costs,
-        )  # fmt: skip
+        world.uniforms[:] = rng.random(1)
+        world_step(world, positions, np.array([a]), rewards, costs)
         assert obs == positions[0] and reward == rewards[0] and info["cost"] == costs[0]
 
 

@@ -92,7 +92,7 @@ def test_both_loops_learn_the_same_and_every_table_stays_valid(run):
             assert np.all(np.isfinite(tables[loop][name])), name
         assert np.all(tables[loop]["virtual_queue"] >= 0.0)
         assert np.all(tables[loop]["visit_counts"] >= 0)
-        np.testing.assert_array_equal(tables[loop]["hyperparameters"], model._hyperparameter_vector())
+        assert tables[loop]["eta"] == model.rule().eta == model.eta
     assert_same_tables(tables["per-step"], tables["compiled"])
     # every file a run produces passes load's checks, and the safe load restores it exactly
     buffer = io.BytesIO()

@@ -167,10 +167,9 @@ def _set_data(name, value):
         (_set("visit_counts", 0, 10_000), None, "visit_counts add up to more than the 300 transitions"),
         (None, _set_data("num_timesteps", 301), "num_timesteps 301 contradicts the 300 transitions learned"),
         (None, _set_data("num_timesteps", "300"), "num_timesteps '300' contradicts"),
-        (_set("hyperparameters", core.HP_FRAME_LENGTH, 0.0), None,
-         r"hyperparameter buffer contradicts the model's settings: frame_length 0\.0 \(settings: 45\.0\)"),
+        (_set("eta", None, 0.5), None, r"the policy's eta 0\.5 contradicts the model's setting eta"),
         (None, _set_data("frame_length", 208), r"contradict frame_length 208"),
-        (None, _set_data("exploration", 0.5), r"the hyperparameter buffer contradicts.*explore 0\.0 \(settings: 0\.5\)"),
+        (None, _set_data("eta", 1.5), r"the policy's eta .* contradicts the model's setting eta 1\.5"),
         (None, _set_data("eta", -1.0), "eta must be a finite number > 0"),
         (None, _set_data("tightness", None), "tightness must be a finite number"),
         (None, _set_data("schedule_fixed", False), "are not 0, but no learn\\(\\) fixed the schedule"),
@@ -178,7 +177,7 @@ def _set_data(name, value):
         (None, _set_data("seed", "0"), "seed must be an integer with 0 <= seed < 2\\*\\*32, got '0'"),
     ],
     ids=["nan-q", "inf-c-hat", "nan-stats", "negative-count", "negative-z", "steps+1", "frame-step", "negative-steps",
-         "counts>steps", "num_timesteps", "num_timesteps-str", "hp-buffer", "frame_length", "hp-exploration", "eta",
+         "counts>steps", "num_timesteps", "num_timesteps-str", "eta-buffer", "frame_length", "eta-setting", "eta",
          "tightness", "unfixed", "unfixed-str", "seed"],
 )  # fmt: skip
 def test_a_file_no_run_can_produce_is_refused_naming_file_and_field(tmp_path, params, data, match):
@@ -231,8 +230,8 @@ def test_a_file_of_the_previous_version_loads_and_continues(tmp_path):
     copy saved again by this release does (its learner stream came from the seed of that release)."""
     old = TripleQA.load(OLD_FILE, env=tiny_env())
     assert (old.queue_signal, old.schedule) == ("estimate", "paper")
-    assert old.policy.hyperparameters[core.HP_QUEUE_SIGNAL] == core.QUEUE_ESTIMATE
-    assert old.policy.hyperparameters[core.HP_PAYBACK] == 0.0
+    assert old.policy.legacy_hyperparameters["queue_signal"] == core.QUEUE_ESTIMATE  # 0.1's vector, read by name
+    assert old.rule().queue_signal == core.QUEUE_ESTIMATE and old.rule().payback_steps == 0
     assert old.policy.memory_budget is None  # saved before the bound: its tables were allocated once already
     # the visit counts of "sync" are the actions taken since the start: they stand in for the action counts
     np.testing.assert_array_equal(old.policy.action_counts.numpy(), old.policy.visit_counts.numpy())
@@ -436,15 +435,15 @@ def test_a_setting_changed_after_learning_takes_effect_and_its_file_loads(tmp_pa
     model.learn(500)
     model.exploration, model.cost_limit = 0.5, 0.4  # a float limit crashed the next learn()
     model.learn(500, reset_num_timesteps=False)
-    assert model.policy.hyperparameters[core.HP_EXPLORE] == 0.5
+    assert model.rule().exploration == 0.5
     assert model.cost_limit.tolist() == [0.4]
     model.tightness = 0.02  # changed after the last learn(): saved as the rule will read it
     model.save(tmp_path / "m.zip")
     for safe in (False, True):
         loaded = TripleQA.load(tmp_path / "m.zip", safe=safe)
         assert (loaded.exploration, loaded.tightness) == (0.5, 0.02)
-        assert loaded.policy.hyperparameters[core.HP_TIGHTNESS] == 0.02
-        assert loaded.policy.hyperparameters[core.HP_PAYBACK] == 0.0  # no adaptive tightness any more
+        assert loaded.rule().tightness == 0.02
+        assert loaded.rule().payback_steps == 0  # no adaptive tightness any more
 
 
 def test_load_may_change_a_setting_but_not_what_the_counters_depend_on(tmp_path):
@@ -452,7 +451,7 @@ def test_load_may_change_a_setting_but_not_what_the_counters_depend_on(tmp_path)
     model.learn(500)
     model.save(tmp_path / "m.zip")
     loaded = TripleQA.load(tmp_path / "m.zip", env=tiny_env(), exploration=0.05)  # was "edited or damaged"
-    assert loaded.exploration == 0.05 and loaded.policy.hyperparameters[core.HP_EXPLORE] == 0.05
+    assert loaded.exploration == 0.05 and loaded.rule().exploration == 0.05
     with pytest.raises(ValueError, match=r"exploration must be a finite number in \[0, 1\]"):
         TripleQA.load(tmp_path / "m.zip", exploration=2.0)
     loaded.frame_length += 1

@@ -101,7 +101,10 @@ def test_save_load_is_exact_and_continues_like_the_original(tmp_path, loop):
     assert_same_tables(snapshot(loaded), saved)
     assert _schedule(loaded) == _schedule(model)
     np.testing.assert_array_equal(loaded.cost_limit, model.cost_limit)
-    np.testing.assert_array_equal(loaded.policy.hyperparameters.numpy(), model.policy.hyperparameters.numpy())
+    assert loaded.rule()._asdict().keys() == model.rule()._asdict().keys()
+    for name, value in model.rule()._asdict().items():
+        np.testing.assert_array_equal(getattr(loaded.rule(), name), value, err_msg=name)
+    assert float(loaded.policy.eta) == float(model.policy.eta) == model.eta
     assert loaded._rng.bit_generator.state == model._rng.bit_generator.state
     assert loaded.num_timesteps == model.num_timesteps == 3_000
     np.testing.assert_array_equal(loaded._last_obs, model._last_obs)
@@ -853,14 +856,14 @@ def test_a_reward_on_a_bound_that_float32_cannot_represent_is_learned_alike_on_b
 
     tables = {}
     for loop in LOOPS:
-        model = TripleQA("TabularPolicy", env(0.1), reward_bounds=(0, 0.1), loop=loop, seed=0)
+        model = TripleQA("TabularPolicy", env(0.1), cost_limit=0.15, reward_bounds=(0, 0.1), loop=loop, seed=0)
         model.learn(200)
         assert model.last_loop == loop and model.num_timesteps == 200
         tables[loop] = snapshot(model)
     assert_same_tables(tables["per-step"], tables["compiled"])
     # float32(0.1) is clipped onto the bound: the learner saw the normalized reward 1 exactly, as for a reward of 1
     # in bounds (0, 1) (the figures in the user's units differ)
-    unit = TripleQA("TabularPolicy", env(1.0), loop="compiled", seed=0)
+    unit = TripleQA("TabularPolicy", env(1.0), cost_limit=0.15, loop="compiled", seed=0)
     unit.learn(200)
     for name in ("q_reward", "q_reward_hat", "q_utility", "visit_counts", "virtual_queue"):
         np.testing.assert_array_equal(tables["compiled"][name], snapshot(unit)[name], err_msg=name)
@@ -902,7 +905,7 @@ class _FloatObsEnv(gym.Env):
 
 def test_a_float_observation_is_refused_not_truncated_by_the_per_step_loop():
     env = _FloatObsEnv(obs=2.0)  # integral floats are states
-    model = TripleQA("TabularPolicy", env, seed=0)
+    model = TripleQA("TabularPolicy", env, cost_limit=0.15, seed=0)
     model.learn(20)
     assert model.last_loop == "per-step" and model.policy.counters[core.CNT_STEPS] == 20
     assert model.policy.visit_counts.numpy()[0, 2].sum() == 19  # every step after the first was in state 2
@@ -1029,7 +1032,7 @@ class _OldGymStepEnv(gym.Env):
 
 @pytest.mark.parametrize("size", [4, 6], ids=["old-gym-4-tuple", "safety-gymnasium-6-tuple"])
 def test_a_step_that_is_not_gymnasiums_names_the_wrappers(size):
-    model = TripleQA("TabularPolicy", _OldGymStepEnv(size), seed=0)
+    model = TripleQA("TabularPolicy", _OldGymStepEnv(size), cost_limit=0.15, seed=0)
     with pytest.raises(ValueError, match="does not return gymnasium's tuples") as error:
         model.learn(10)
     message = str(error.value)
@@ -1038,7 +1041,7 @@ def test_a_step_that_is_not_gymnasiums_names_the_wrappers(size):
 
 
 def test_a_reset_that_is_not_gymnasiums_names_the_wrappers():
-    model = TripleQA("TabularPolicy", _OldGymStepEnv(4, old_reset=True), seed=0)
+    model = TripleQA("TabularPolicy", _OldGymStepEnv(4, old_reset=True), cost_limit=0.15, seed=0)
     with pytest.raises(TypeError, match="reset\\(\\) does not return gymnasium's tuples.*shimmy"):
         model.learn(10)
 
@@ -1050,7 +1053,7 @@ def test_an_unpack_error_of_the_env_itself_is_left_alone():
             return a, b
 
     with pytest.raises(ValueError, match="too many values to unpack") as error:
-        TripleQA("TabularPolicy", Buggy(), seed=0).learn(10)
+        TripleQA("TabularPolicy", Buggy(), cost_limit=0.15, seed=0).learn(10)
     assert "gymnasium's tuples" not in str(error.value)
 
 
@@ -1077,15 +1080,15 @@ def test_tables_over_the_memory_budget_are_refused_before_anything_is_allocated(
     from sb3_tripleqa.policies import TablesTooLargeError, tripleqa_table_bytes
 
     with pytest.raises(TablesTooLargeError, match=r"104 GiB.*policy_kwargs=\{\"memory_budget\""):
-        TripleQA("TabularPolicy", _SizedEnv(10**9))  # 104 GiB: refused, not allocated
+        TripleQA("TabularPolicy", _SizedEnv(10**9), cost_limit=0.15)  # 104 GiB: refused, not allocated
     need = tripleqa_table_bytes(1000, 2)
     with pytest.raises(TablesTooLargeError, match=f"need {need:,} bytes .* memory_budget={need - 1:,} bytes"):
-        TripleQA("TabularPolicy", _SizedEnv(1000), policy_kwargs={"memory_budget": need - 1})
-    model = TripleQA("TabularPolicy", _SizedEnv(1000), policy_kwargs={"memory_budget": need})
+        TripleQA("TabularPolicy", _SizedEnv(1000), cost_limit=0.15, policy_kwargs={"memory_budget": need - 1})
+    model = TripleQA("TabularPolicy", _SizedEnv(1000), cost_limit=0.15, policy_kwargs={"memory_budget": need})
     assert model.policy.table_bytes == need
     assert need == sum(t.numel() * t.element_size() for t in model.policy.state_dict().values())
     with pytest.raises(ValueError, match="memory_budget must be a finite positive"):
-        TripleQA("TabularPolicy", _SizedEnv(10), policy_kwargs={"memory_budget": float("nan")})
+        TripleQA("TabularPolicy", _SizedEnv(10), cost_limit=0.15, policy_kwargs={"memory_budget": float("nan")})
 
 
 def test_a_budget_the_env_declares_reaches_the_policy_and_its_save_file(tmp_path):
@@ -1093,15 +1096,15 @@ def test_a_budget_the_env_declares_reaches_the_policy_and_its_save_file(tmp_path
 
     need = tripleqa_table_bytes(1000, 2)
     with pytest.raises(TablesTooLargeError):
-        TripleQA("TabularPolicy", _SizedEnv(1000, memory_budget=need - 1))
-    model = TripleQA("TabularPolicy", _SizedEnv(1000, memory_budget=need), seed=0)
+        TripleQA("TabularPolicy", _SizedEnv(1000, memory_budget=need - 1), cost_limit=0.15)
+    model = TripleQA("TabularPolicy", _SizedEnv(1000, memory_budget=need), cost_limit=0.15, seed=0)
     assert model.policy.memory_budget == need
     model.save(tmp_path / "m.zip")
     for safe in (False, True):
         assert TripleQA.load(tmp_path / "m.zip", safe=safe).policy.memory_budget == need  # no env needed
 
 
-@pytest.mark.parametrize("limit", ["0.3", True, [0.3, "0.1"], None])
+@pytest.mark.parametrize("limit", ["0.3", True, [0.3, "0.1"], [None]])
 def test_a_cost_limit_that_is_not_a_number_is_refused(limit):
     """``cost_limit="0.3"`` and ``cost_limit=True`` were taken as 0.3 and 1.0."""
     with pytest.raises(TypeError, match="cost_limit must be a float or a sequence of floats"):

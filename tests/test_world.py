@@ -179,11 +179,11 @@ def test_world_step_is_sample_then_apply():
     actions = np.array([UP, LEFT, RIGHT], dtype=np.int64)
     for _ in range(500):
         uniforms = rng.random(3)
-        actual, rewards, costs = np.empty(3, dtype=np.int64), np.empty(3), np.empty(3)
-        world_step(
-            positions, actions, uniforms, GM.slip_prob, GM.move, GM.arrival_reward, GM.arrival_cost,
-            GM.goal_state, GM.start_states, GM.homes(3), True, actual, rewards, costs,
-        )  # fmt: skip
+        rewards, costs = np.empty(3), np.empty(3)
+        world = GM.arrays(GM.homes(3), True)
+        world.uniforms[:] = uniforms
+        world_step(world, positions, actions, rewards, costs)
+        actual = world.actual_actions
         expected_actual = np.empty(3, dtype=np.int64)
         sample_actual_actions(actions, uniforms, GM.slip_prob, expected_actual)
         reference, r, c = _apply(reference, expected_actual, GM.homes(3), True)

@@ -13,7 +13,7 @@ from pettingzoo.test import parallel_api_test
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from sb3_tripleqa import TripleQA, core
-from sb3_tripleqa.compiled import VIEW_AGENTS, VIEW_JOINT
+from sb3_tripleqa.contract import VIEW_AGENTS, VIEW_JOINT
 from sb3_tripleqa.envs import (
     GridWorldEnv,
     MultiGridWorldEnv,
@@ -303,7 +303,7 @@ def test_tripleqa_learns_with_cost_function_and_refuses_without_cost():
     figures = model.constraint_figures()
     assert figures["timesteps"] == 200 and 0.0 <= figures["avg_cost"][0] <= 1.0
     with pytest.raises(KeyError, match="SafetyGymnasiumAdapter"):
-        TripleQA("TabularPolicy", _frozen_lake(), seed=0).learn(10)
+        TripleQA("TabularPolicy", _frozen_lake(), cost_limit=0.15, seed=0).learn(10)
 
 
 class _Interrupting:
@@ -479,7 +479,7 @@ def test_joint_wrapper_refuses_joint_spaces_beyond_memory(capsys):
 
     wrapper = JointSpaceWrapper(MultiGridWorldEnv(n_agents=2), verbose=1)
     assert "10,000 joint states" in capsys.readouterr().out
-    bookkeeping = tripleqa_table_bytes(0, 0)  # Z, C̄, counters, statistics, hyperparameters: 26 entries today
+    bookkeeping = tripleqa_table_bytes(0, 0)  # Z, C̄, counters, statistics, η: 11 entries today
     assert 0 < bookkeeping < 1000
     assert wrapper.table_bytes == tripleqa_table_bytes(10_000, 16) == 8 * (160_000 * 6 + 10_000 * 2) + bookkeeping
     policy = TabularPolicy(wrapper.observation_space, wrapper.action_space)
@@ -727,8 +727,10 @@ def test_grid_wrappers_run_compiled_with_the_per_step_trajectory(wrapper_class, 
     # the compiled loop steps the env's own live state with the env's own generator
     grid = wrapper.par_env
     assert world.state is grid.positions and world.rng is grid.np_random
-    assert isinstance(grid.np_random, np.random.Generator) and world.homes.tolist() == grid.homes.tolist()
-    assert world.n_states == grid.grid_map.n_states and world.no_overlap is grid.no_overlap is False
+    assert isinstance(grid.np_random, np.random.Generator) and world.arrays.homes.tolist() == grid.homes.tolist()
+    assert (
+        world.n_states.tolist() == [grid.grid_map.n_states] * 2 and world.arrays.no_overlap is grid.no_overlap is False
+    )
     assert np.array_equal(world.observe(), models["compiled"]._last_obs)
 
 

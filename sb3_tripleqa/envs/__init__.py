@@ -46,8 +46,8 @@ MULTI_GRID_JOINT_ID = "sb3_tripleqa/MultiGridWorldJoint-v0"
 
 for _id, _entry in (
     (GRID_WORLD_ID, "sb3_tripleqa.envs.grid_world:GridWorldEnv"),
-    (MULTI_GRID_CTDE_ID, "sb3_tripleqa.wrappers:make_ctde_grid"),
-    (MULTI_GRID_JOINT_ID, "sb3_tripleqa.wrappers:make_joint_grid"),
+    (MULTI_GRID_CTDE_ID, "sb3_tripleqa.envs.multi_grid:make_ctde_grid"),
+    (MULTI_GRID_JOINT_ID, "sb3_tripleqa.envs.multi_grid:make_joint_grid"),
 ):
     if _id not in gymnasium.registry:
         gymnasium.register(id=_id, entry_point=_entry, max_episode_steps=None)

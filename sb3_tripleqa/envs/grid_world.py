@@ -8,7 +8,15 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from sb3_tripleqa.envs.world import GridMap, agent_model, default_grid_map, render_ansi
+from sb3_tripleqa.contract import COST_KEY, CompiledWorld
+from sb3_tripleqa.envs.world import (
+    GridMap,
+    agent_model,
+    compiled_grid_world,
+    default_grid_map,
+    render_ansi,
+    world_step,
+)
 from sb3_tripleqa.oracle import TabularCMDP
 
 __all__ = ["GridWorldEnv", "render_rgb_array"]
@@ -156,7 +164,8 @@ class GridWorldEnv(gym.Env[int, int]):
         self.action_space = spaces.Discrete(self.grid_map.n_actions)
         self.cost_limit = self.grid_map.cost_limit
         self._actions = np.zeros(1, dtype=np.int64)
-        self._actual_actions = np.zeros(1, dtype=np.int64)
+        #: The map's arrays for this env's agents, and the step's scratch (:func:`~sb3_tripleqa.envs.world.world_step`).
+        self._world = self.grid_map.arrays(self.homes, self.no_overlap)
         self._rewards = np.zeros(1, dtype=np.float64)
         self._costs = np.zeros(1, dtype=np.float64)
         self.last_action: int | None = None
@@ -185,13 +194,23 @@ class GridWorldEnv(gym.Env[int, int]):
         if not 0 <= a < self.grid_map.n_actions:
             raise ValueError(f"action must be in [0, {self.grid_map.n_actions}), got {action!r}")
         self._actions[0] = a
-        uniforms = self.np_random.random(1)
-        self.grid_map.step(
-            self.positions, self._actions, uniforms, self.homes, self.no_overlap,
-            self._actual_actions, self._rewards, self._costs,
-        )  # fmt: skip
+        self._world.uniforms[:] = self.np_random.random(1)
+        world_step(self._world, self.positions, self._actions, self._rewards, self._costs)
         self.last_action = a
         return int(self.positions[0]), float(self._rewards[0]), False, False, {"cost": float(self._costs[0])}
+
+    def tripleqa_compiled_world(self) -> CompiledWorld | None:
+        """
+        The compiled dynamics of this env for TripleQA's compiled loop (:mod:`sb3_tripleqa.contract`): the map's
+        world with this env's position and generator; ``None`` for a subclass, whose ``step`` may differ.
+        """
+        if type(self) is not GridWorldEnv:
+            return None
+        positions = self.positions
+        return compiled_grid_world(
+            self.grid_map, positions, self.homes, self.no_overlap, self.np_random,
+            observe=lambda: np.array([int(positions[0])]), step_signals=_step_signals,
+        )  # fmt: skip
 
     def render(self) -> str | np.ndarray | None:
         """Picture of the grid: text (``render_mode="ansi"``) or an RGB image (``"rgb_array"``).
@@ -215,3 +234,8 @@ class GridWorldEnv(gym.Env[int, int]):
         :return: :func:`~sb3_tripleqa.envs.world.agent_model` of the map and home
         """
         return agent_model(self.grid_map, self.home_index)
+
+
+def _step_signals(rewards: np.ndarray, costs: np.ndarray) -> tuple[float, dict[str, Any]]:
+    """The reward and ``info`` of :meth:`GridWorldEnv.step` from the world's rewards and costs of a step."""
+    return float(rewards[0]), {COST_KEY: float(costs[0])}

@@ -3,7 +3,8 @@ PettingZoo ``ParallelEnv``."""
 
 from __future__ import annotations
 
-from typing import Any
+import functools
+from typing import TYPE_CHECKING, Any
 
 import gymnasium
 import numpy as np
@@ -11,16 +12,22 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
+from sb3_tripleqa.contract import AGENT_COSTS_KEY, AGENT_INFOS_KEY, AGENT_REWARDS_KEY, COST_KEY, CompiledWorld
 from sb3_tripleqa.envs.grid_world import render_rgb_array
 from sb3_tripleqa.envs.world import (
     GridMap,
     agent_model,
+    compiled_grid_world,
     default_grid_map,
     encode_joint_state,
     joint_model,
     render_ansi,
+    world_step,
 )
 from sb3_tripleqa.oracle import TabularCMDP
+
+if TYPE_CHECKING:
+    from sb3_tripleqa.wrappers import JointSpaceWrapper, PerAgentWrapper
 
 __all__ = ["INTERACTIONS", "MultiGridWorldEnv", "parallel_env"]
 
@@ -106,7 +113,8 @@ class MultiGridWorldEnv(ParallelEnv):
         self._action_spaces = {a: spaces.Discrete(self.grid_map.n_actions) for a in self.possible_agents}
         self.state_space = spaces.MultiDiscrete([self.grid_map.n_states] * n_agents)
         self._actions = np.zeros(n_agents, dtype=np.int64)
-        self._actual_actions = np.zeros(n_agents, dtype=np.int64)
+        #: The map's arrays for this env's agents, and the step's scratch (:func:`~sb3_tripleqa.envs.world.world_step`).
+        self._world = self.grid_map.arrays(self.homes, self.no_overlap)
         self._rewards = np.zeros(n_agents, dtype=np.float64)
         self._costs = np.zeros(n_agents, dtype=np.float64)
         self.np_random: np.random.Generator | None = None
@@ -165,11 +173,8 @@ class MultiGridWorldEnv(ParallelEnv):
                 raise ValueError(f"action of {agent!r} must be in [0, {n_actions}), got {actions[agent]!r}")
             self._actions[i] = a
         assert self.np_random is not None
-        uniforms = self.np_random.random(self.n_agents)
-        self.grid_map.step(
-            self.positions, self._actions, uniforms, self.homes, self.no_overlap,
-            self._actual_actions, self._rewards, self._costs,
-        )  # fmt: skip
+        self._world.uniforms[:] = self.np_random.random(self.n_agents)
+        world_step(self._world, self.positions, self._actions, self._rewards, self._costs)
         self.num_cycles += 1
         truncated = self.max_cycles is not None and self.num_cycles >= self.max_cycles
         agents = self.agents
@@ -185,6 +190,24 @@ class MultiGridWorldEnv(ParallelEnv):
     def _observations(self, agents: list[str]) -> dict[str, np.int64]:
         # numpy scalars of the observation spaces' dtype (int64), agent i's at entry i of ``positions``
         return {agent: np.int64(self.positions[i]) for i, agent in enumerate(agents)}
+
+    def tripleqa_compiled_world(self) -> CompiledWorld | None:
+        """
+        The compiled dynamics of this env for TripleQA's compiled loop (:mod:`sb3_tripleqa.contract`), each robot a
+        world agent, observed as its positions; the signals of a step are the team's and each agent's, as the
+        gymnasium wrappers (:class:`sb3_tripleqa.wrappers.PerAgentWrapper`, ``JointSpaceWrapper``) give them.
+        ``None`` for a subclass (whose ``step`` may differ), with ``max_cycles`` (the compiled loop does not count
+        cycles), or before ``reset()``.
+        """
+        if type(self) is not MultiGridWorldEnv or self.max_cycles is not None or self.np_random is None:
+            return None
+        if not self.agents:
+            return None
+        positions = self.positions
+        return compiled_grid_world(
+            self.grid_map, positions, self.homes, self.no_overlap, self.np_random,
+            observe=lambda: positions.copy(), step_signals=functools.partial(team_signals, list(self.possible_agents)),
+        )  # fmt: skip
 
     def state(self) -> np.ndarray:
         """Global state: every agent's cell.
@@ -248,3 +271,54 @@ def parallel_env(**kwargs: Any) -> MultiGridWorldEnv:
     :return: a new environment
     """
     return MultiGridWorldEnv(**kwargs)
+
+
+def team_signals(agents: list[Any], rewards: np.ndarray, costs: np.ndarray) -> tuple[float, dict[str, Any]]:
+    """
+    The team reward and the ``info`` of one step of the robots (rewards and costs in agent order), as the
+    gymnasium wrappers of a ParallelEnv give them: the team's cost, and each agent's signals and ``info``
+    (:mod:`sb3_tripleqa.contract`'s keys).
+    """
+    n = len(agents)
+    team_reward = team_cost = 0.0
+    for r, c in zip(rewards[:n].tolist(), costs[:n].tolist(), strict=True):  # in agent order, as the wrappers sum
+        team_reward += r
+        team_cost += c
+    return team_reward, {
+        COST_KEY: team_cost,
+        AGENT_REWARDS_KEY: rewards[:n].copy(),
+        AGENT_COSTS_KEY: costs[:n].copy(),
+        AGENT_INFOS_KEY: {agent: {COST_KEY: float(costs[i])} for i, agent in enumerate(agents)},
+    }
+
+
+def make_ctde_grid(n_agents: int = 2, interaction: str = "none", **kwargs: Any) -> PerAgentWrapper:
+    """
+    The multi-robot grid world for CTDE, as registered under ``"sb3_tripleqa/MultiGridWorldCTDE-v0"``:
+    ``PerAgentWrapper(MultiGridWorldEnv(n_agents, interaction, **kwargs))``.
+
+    :param n_agents: number of robots N
+    :param interaction: ``"none"`` or ``"no-overlap"``
+    :param kwargs: further arguments of :class:`sb3_tripleqa.envs.MultiGridWorldEnv`
+    """
+    from sb3_tripleqa.wrappers import PerAgentWrapper  # above the envs: the wrappers know no env
+
+    return PerAgentWrapper(MultiGridWorldEnv(n_agents=n_agents, interaction=interaction, **kwargs))
+
+
+def make_joint_grid(
+    n_agents: int = 2, interaction: str = "none", memory_budget: float = 2 * 2**30, **kwargs: Any
+) -> JointSpaceWrapper:
+    """
+    The multi-robot grid world over its joint state and action, as registered under
+    ``"sb3_tripleqa/MultiGridWorldJoint-v0"``: ``JointSpaceWrapper(MultiGridWorldEnv(...), memory_budget)``.
+
+    :param n_agents: number of robots N
+    :param interaction: ``"none"`` or ``"no-overlap"``
+    :param memory_budget: bytes the learner's joint tables may take
+    :param kwargs: further arguments of :class:`sb3_tripleqa.envs.MultiGridWorldEnv`
+    """
+    from sb3_tripleqa.wrappers import JointSpaceWrapper  # above the envs: the wrappers know no env
+
+    par_env = MultiGridWorldEnv(n_agents=n_agents, interaction=interaction, **kwargs)
+    return JointSpaceWrapper(par_env, memory_budget=memory_budget)

@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from sb3_tripleqa import _pcg64, contract
 from sb3_tripleqa._jit import jit
 from sb3_tripleqa.oracle import ROW_SUM_ATOL, TabularCMDP, _check_finite
 
@@ -62,6 +64,30 @@ def tabular_step(
     for k in range(cost_table.shape[0]):
         costs_out[k] = cost_table[k, state, action, next_state]
     return next_state, reward_table[state, action, next_state]
+
+
+class TabularArrays(NamedTuple):
+    """A :class:`TabularCMDPEnv`'s dynamics as the compiled loop reads them: the env's own tables (not copies)."""
+
+    cum_p: np.ndarray  # float64 (S, A, S): cumulative transitions
+    reward: np.ndarray  # float64 (S, A, S): reward of each transition
+    cost: np.ndarray  # float64 (m, S, A, S): cost of each transition
+
+
+@jit
+def tabular_compiled_step(arrays: TabularArrays, state, actions, rng_state, rewards, costs) -> None:
+    """
+    One step of a :class:`TabularCMDPEnv` for the compiled loop (:mod:`sb3_tripleqa.contract`'s protocol, one
+    agent): the one uniform its ``step()`` draws, then :func:`tabular_step`.
+    """
+    next_state, reward = tabular_step(
+        state[0], actions[0], _pcg64.next_double(rng_state), arrays.cum_p, arrays.reward, arrays.cost, costs
+    )
+    rewards[0] = reward
+    state[0] = next_state
+
+
+contract.register_world_step(TabularArrays, tabular_compiled_step)
 
 
 def _cumulative(P: np.ndarray) -> np.ndarray:
@@ -369,6 +395,28 @@ class TabularCMDPEnv(gym.Env[int, int]):
         cost: float | np.ndarray = float(self._costs[0]) if self.n_constraints == 1 else self._costs.copy()
         return int(s_next), float(reward), False, False, {"cost": cost}
 
+    def tripleqa_compiled_world(self) -> contract.CompiledWorld | None:
+        """
+        The compiled dynamics of this env for TripleQA's compiled loop (:mod:`sb3_tripleqa.contract`): its own
+        tables, state and generator (a change of the tables between two runs is seen, and checked, by the next);
+        ``None`` for a subclass, whose ``step`` may differ.
+        """
+        if type(self) is not TabularCMDPEnv:
+            return None
+        state, m = self.current_state, int(self.cost_table.shape[0])
+        return contract.CompiledWorld(
+            arrays=TabularArrays(self.cum_p, self.reward_table, self.cost_table),
+            state=state,
+            rng=self.np_random,
+            observe=lambda: np.array([int(state[0])]),
+            n_states=np.array([self.observation_space.n], dtype=np.int64),
+            n_actions=np.array([self.action_space.n], dtype=np.int64),
+            n_costs=m,
+            signal_values=lambda: (self.reward_table, self.cost_table.reshape(m, -1)),
+            signals_fixed=False,
+            step_signals=functools.partial(_step_signals, m),
+        )
+
     def render(self) -> str | None:
         """The current state as text (``render_mode="ansi"``).
 
@@ -390,3 +438,8 @@ class TabularCMDPEnv(gym.Env[int, int]):
 
 
 from_toy_text = TabularCMDPEnv.from_toy_text
+
+
+def _step_signals(m: int, rewards: np.ndarray, costs: np.ndarray) -> tuple[float, dict[str, Any]]:
+    """The reward and ``info`` of :meth:`TabularCMDPEnv.step` from the world's rewards and costs of a step."""
+    return float(rewards[0]), {contract.COST_KEY: float(costs[0]) if m == 1 else costs[:m].copy()}

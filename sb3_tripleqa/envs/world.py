@@ -37,15 +37,18 @@ Conventions:
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cache
+from typing import Any, NamedTuple
 
 import numba
 import numpy as np
 import scipy.sparse as sp
 
+from sb3_tripleqa import _pcg64, contract
 from sb3_tripleqa._jit import jit
+from sb3_tripleqa.contract import decode_joint_index, encode_joint_index
 from sb3_tripleqa.oracle import TabularCMDP
 
 __all__ = [
@@ -232,32 +235,28 @@ class GridMap:
         row, col = divmod(state, self.n_cols)
         return row + 1, col + 1
 
-    def step(
-        self,
-        positions: np.ndarray,
-        actions: np.ndarray,
-        uniforms: np.ndarray,
-        homes: np.ndarray,
-        no_overlap: bool,
-        actual_actions_out: np.ndarray,
-        rewards_out: np.ndarray,
-        costs_out: np.ndarray,
-    ) -> None:
-        """One step of N agents on this map: :func:`world_step` with the map's arrays (for the Python envs).
-
-        :param positions: int64 ``(N,)`` state of each agent, updated in place
-        :param actions: int64 ``(N,)`` intended actions
-        :param uniforms: float64 ``(N,)`` the step's uniforms, ``rng.random(N)``
-        :param homes: int64 ``(N,)`` home state of each agent
-        :param no_overlap: forbid two agents on one cell
-        :param actual_actions_out: int64 ``(N,)`` receives the actual actions
-        :param rewards_out: float64 ``(N,)`` receives each agent's reward
-        :param costs_out: float64 ``(N,)`` receives each agent's cost
+    def arrays(self, homes: np.ndarray, no_overlap: bool, copy: bool = False) -> GridArrays:
         """
-        world_step(
-            positions, actions, uniforms, self.slip_prob, self.move, self.arrival_reward, self.arrival_cost,
-            self.goal_state, self.start_states, homes, no_overlap, actual_actions_out, rewards_out, costs_out,
-        )  # fmt: skip
+        The map's dynamics for N agents as :func:`world_step` reads them, with the step's scratch space.
+
+        :param homes: int64 ``(N,)`` home state of each agent (held, not copied, unless ``copy``)
+        :param no_overlap: forbid two agents on one cell
+        :param copy: copies of the map's arrays (for a compiled loop, which must not see later edits)
+        """
+        take = np.array if copy else np.asarray
+        n = len(homes)
+        return GridArrays(
+            slip_prob=float(self.slip_prob),
+            move=take(self.move, dtype=np.int64),
+            arrival_reward=take(self.arrival_reward, dtype=np.float64),
+            arrival_cost=take(self.arrival_cost, dtype=np.float64),
+            goal_state=int(self.goal_state),
+            start_states=take(self.start_states, dtype=np.int64),
+            homes=take(homes, dtype=np.int64),
+            no_overlap=bool(no_overlap),
+            uniforms=np.zeros(n),
+            actual_actions=np.zeros(n, dtype=np.int64),
+        )
 
     @property
     def max_agents(self) -> int:
@@ -377,100 +376,109 @@ def sample_actual_actions(actions: np.ndarray, uniforms: np.ndarray, slip_prob: 
             out[i] = actions[i]
 
 
+class GridArrays(NamedTuple):
+    """The grid world's dynamics for N agents as :func:`world_step` reads them (:meth:`GridMap.arrays`), and scratch."""
+
+    slip_prob: float  # probability of a random replacement of the intended action
+    move: np.ndarray  # int64 (S, 4): the cell each action leads to
+    arrival_reward: np.ndarray  # float64 (S,): reward of arriving at each cell
+    arrival_cost: np.ndarray  # float64 (S,): cost of arriving at each cell
+    goal_state: int  # the goal's state index
+    start_states: np.ndarray  # int64 (n_start,): start cells in order
+    homes: np.ndarray  # int64 (N,): each agent's home
+    no_overlap: bool  # forbid two agents on one cell
+    uniforms: np.ndarray  # float64 (N,) scratch: the step's uniforms
+    actual_actions: np.ndarray  # int64 (N,) scratch: the actions after the slip
+
+
 @jit
 def world_step(
-    positions: np.ndarray,
-    actions: np.ndarray,
-    uniforms: np.ndarray,
-    slip_prob: float,
-    move: np.ndarray,
-    arrival_reward: np.ndarray,
-    arrival_cost: np.ndarray,
-    goal_state: int,
-    start_states: np.ndarray,
-    homes: np.ndarray,
-    no_overlap: bool,
-    actual_actions_out: np.ndarray,
-    rewards_out: np.ndarray,
-    costs_out: np.ndarray,
+    world: GridArrays, positions: np.ndarray, actions: np.ndarray, rewards_out: np.ndarray, costs_out: np.ndarray
 ) -> None:
     """One step of the world: :func:`sample_actual_actions` then :func:`apply_moves`.
 
+    :param world: the map's arrays for N agents (:meth:`GridMap.arrays`), with the step's uniforms in
+        ``world.uniforms`` (``rng.random(N)``); the actual actions are written to ``world.actual_actions``
     :param positions: int64 ``(N,)`` state of each agent, updated in place
     :param actions: int64 ``(N,)`` intended actions
-    :param uniforms: float64 ``(N,)`` the step's uniforms, ``rng.random(N)``
-    :param slip_prob: probability of a random replacement
-    :param move: int64 ``(S, 4)`` move table
-    :param arrival_reward: float64 ``(S,)`` reward of arriving at each cell
-    :param arrival_cost: float64 ``(S,)`` cost of arriving at each cell
-    :param goal_state: state index of the goal
-    :param start_states: int64 ``(n_start,)`` start cells in order
-    :param homes: int64 ``(N,)`` home state of each agent
-    :param no_overlap: forbid two agents on one cell
-    :param actual_actions_out: int64 ``(N,)`` receives the actual actions
     :param rewards_out: float64 ``(N,)`` receives each agent's reward
     :param costs_out: float64 ``(N,)`` receives each agent's cost
     """
-    sample_actual_actions(actions, uniforms, slip_prob, actual_actions_out)
+    sample_actual_actions(actions, world.uniforms, world.slip_prob, world.actual_actions)
     apply_moves(
         positions,
-        actual_actions_out,
-        move,
-        arrival_reward,
-        arrival_cost,
-        goal_state,
-        start_states,
-        homes,
-        no_overlap,
+        world.actual_actions,
+        world.move,
+        world.arrival_reward,
+        world.arrival_cost,
+        world.goal_state,
+        world.start_states,
+        world.homes,
+        world.no_overlap,
         rewards_out,
         costs_out,
     )
 
 
 # ----------------------------------------------------------------------------------------------
-# Joint indices
+# The compiled world (the protocol of sb3_tripleqa.contract)
 # ----------------------------------------------------------------------------------------------
 
 
-def encode_joint_index(digits: Sequence[int] | np.ndarray, sizes: Sequence[int] | np.ndarray) -> int:
+@jit
+def grid_compiled_step(arrays: GridArrays, positions, actions, rng_state, rewards, costs) -> None:
     """
-    Mixed-radix index ``sum_i digits[i] * prod_{j<i} sizes[j]``, agent 0 the least significant digit.
-
-    With equal sizes ``S``: :func:`encode_joint_state` (``sum_i d_i S**i``).
-
-    :param digits: each agent's state (or action), shape ``(N,)``
-    :param sizes: each agent's number of states (or actions), shape ``(N,)``
-    :return: the joint index in ``[0, prod(sizes))`` (a Python int: no overflow)
+    One step of the grid world for the compiled loop (:mod:`sb3_tripleqa.contract`'s protocol; one cost, so
+    ``costs`` is (N,)): the N uniforms the Python envs draw with ``np_random.random(N)``, then :func:`world_step`.
     """
-    digits_list = np.asarray(digits, dtype=np.int64).reshape(-1).tolist()
-    sizes_list = [int(n) for n in np.asarray(sizes).reshape(-1).tolist()]
-    if len(digits_list) != len(sizes_list):
-        raise ValueError(f"{len(digits_list)} digits for {len(sizes_list)} sizes")
-    index, radix = 0, 1
-    for i, (d, n) in enumerate(zip(digits_list, sizes_list, strict=True)):
-        if not 0 <= d < n:
-            raise ValueError(f"agent {i}'s value {d} is outside [0, {n})")
-        index += d * radix
-        radix *= n
-    return index
+    for j in range(positions.shape[0]):
+        arrays.uniforms[j] = _pcg64.next_double(rng_state)
+    world_step(arrays, positions, actions, rewards, costs)
 
 
-def decode_joint_index(index: int, sizes: Sequence[int] | np.ndarray) -> np.ndarray:
+contract.register_world_step(GridArrays, grid_compiled_step)
+
+
+def compiled_grid_world(
+    grid_map: GridMap,
+    positions: np.ndarray,
+    homes: np.ndarray,
+    no_overlap: bool,
+    rng: np.random.Generator,
+    observe: Callable[[], Any],
+    step_signals: Callable[[np.ndarray, np.ndarray], tuple[float, dict[str, Any]]],
+) -> contract.CompiledWorld:
     """
-    Inverse of :func:`encode_joint_index`; with equal sizes :func:`decode_joint_state`.
+    The compiled world of N agents on a map (what the grid-world envs offer as ``tripleqa_compiled_world()``).
 
-    :param index: the joint index in ``[0, prod(sizes))``
-    :param sizes: each agent's number of states (or actions), shape ``(N,)``
-    :return: int64 ``(N,)``, each agent's digit
+    :param grid_map: the map
+    :param positions: int64 (N,), the env's live positions (stepped in place)
+    :param homes: int64 (N,), each agent's home
+    :param no_overlap: forbid two agents on one cell
+    :param rng: the env's ``np_random``
+    :param observe: the env's observation now, shaped as a VecEnv's
+    :param step_signals: the env's reward and ``info`` of a step, from the world's rewards and costs
     """
-    sizes_list = [int(n) for n in np.asarray(sizes).reshape(-1).tolist()]
-    index = int(index)
-    if not 0 <= index < math.prod(sizes_list):
-        raise ValueError(f"joint index {index} is outside [0, {math.prod(sizes_list)})")
-    out = np.empty(len(sizes_list), dtype=np.int64)
-    for i, n in enumerate(sizes_list):
-        index, out[i] = divmod(index, n)
-    return out
+    n = len(positions)
+    arrays = grid_map.arrays(homes, no_overlap, copy=True)
+    arrival_reward, arrival_cost = arrays.arrival_reward, arrays.arrival_cost
+    return contract.CompiledWorld(
+        arrays=arrays,
+        state=positions,
+        rng=rng,
+        observe=observe,
+        n_states=np.full(n, grid_map.n_states, dtype=np.int64),
+        n_actions=np.full(n, grid_map.n_actions, dtype=np.int64),
+        n_costs=1,
+        signal_values=lambda: (arrival_reward, arrival_cost[None, :]),
+        signals_fixed=True,
+        step_signals=step_signals,
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# Joint indices
+# ----------------------------------------------------------------------------------------------
 
 
 def encode_joint_state(positions: np.ndarray, n_states: int) -> int:
