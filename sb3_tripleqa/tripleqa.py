@@ -75,6 +75,10 @@ SCHEDULES: dict[str, dict[str, float | None]] = {
     "robust": {"horizon": 1 / 4, "eta": 1 / 10, "chi": 1 / 3, "frame_length": 0.45, "initial_value": 1 / 6},
 }
 
+#: Learning loops of ``TripleQA(loop=...)``: ``"auto"`` (the compiled loop where it can run, else the per-step
+#: one), ``"compiled"`` (it or an error saying why not), ``"per-step"`` (always the per-step loop).
+LOOPS: tuple[str, ...] = ("auto", "compiled", "per-step")
+
 #: How far the running average cost may exceed the limit before ``learn()`` warns: this much in the cost's own
 #: units, or this share of the limit for limits above 1 (the margin of "keeps the limit" in
 #: :mod:`sb3_tripleqa.benchmark`, whose costs are on [0, 1]); but never more than
@@ -514,8 +518,8 @@ class TripleQA(BaseAlgorithm):
                 raise ValueError(f"{name} must be one of {sorted(registry)}, got {getattr(self, name)!r}")
         if not isinstance(self.schedule_fixed, bool):
             raise ValueError(f"schedule_fixed must be True or False, got {self.schedule_fixed!r}")
-        if self.loop not in ("auto", "compiled", "per-step"):
-            raise ValueError(f"loop must be 'auto', 'compiled' or 'per-step', got {self.loop!r}")
+        if self.loop not in LOOPS:
+            raise ValueError(f"loop must be one of {list(LOOPS)}, got {self.loop!r}")
         if isinstance(self.tightness, str):
             if self.tightness not in ("auto", "theory"):
                 raise ValueError(f"tightness must be a finite float, 'auto' or 'theory', got {self.tightness!r}")
