@@ -28,11 +28,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NoReturn
 
+from sb3_tripleqa import experiments
 from sb3_tripleqa.core import FRAME_END_MODES, QUEUE_SIGNALS
 from sb3_tripleqa.envs.world import COST_LIMIT, START_CELLS
-from sb3_tripleqa.experiments import PARTIAL_RESULTS
+from sb3_tripleqa.experiments import EXPERIMENT_NAMES, PARTIAL_RESULTS
 from sb3_tripleqa.suite import SPLITS
-from sb3_tripleqa.tripleqa import DEFAULTS_0_1, SCHEDULES, ConstraintViolationWarning
+from sb3_tripleqa.tripleqa import SCHEDULES, ConstraintViolationWarning
 from sb3_tripleqa.version import __version__
 
 #: Default folder of ``train``'s model files (named after the configuration, see ``model_file_name``).
@@ -133,78 +134,6 @@ def parse_bytes(text: str) -> int:
             f"must be a positive size in bytes, e.g. 4GiB, 512MiB or 3e9, got {text!r}"
         ) from None
     return math.ceil(value)
-
-
-# ----------------------------------------------------------------------------------------- experiments
-#: The experiments of ``sb3-tripleqa reproduce NAME``: lists of (name, Setting keyword arguments).
-#: Constants per frame-end treatment, each the best found by ``benchmarks/tune_defaults.py`` for it on
-#: the grid world under release 0.1's defaults (:data:`sb3_tripleqa.tripleqa.DEFAULTS_0_1`) (every seed at or under the limit; see benchmarks/tune_*.txt).
-#: A full reset biases the frame's utility estimate C̄ upwards (the tables restart at H), which a larger
-#: tightness ε offsets. ``"robust"`` is this release's defaults.
-FRAME_MODE_CONSTANTS = {
-    "reset": {**DEFAULTS_0_1, "frame_end": "reset", "bonus_scale": 0.005, "tightness": 0.1},
-    "bonus4": {**DEFAULTS_0_1, "frame_end": "bonus", "frame_bonus": 4.0, "bonus_scale": 0.005, "tightness": 0.06},
-    "bonus0.25": {
-        **DEFAULTS_0_1,
-        "frame_end": "bonus",
-        "frame_bonus": 0.25,
-        "bonus_scale": 0.005,
-        "tightness": 0.0,
-    },  # fmt: skip
-    "none": {**DEFAULTS_0_1, "frame_end": "none"},
-    "sync": {**DEFAULTS_0_1, "frame_end": "sync"},  # release 0.1's defaults
-    "robust": {"frame_end": "sync"},  # the defaults
-}
-
-
-def _options_grid() -> list[tuple[str, dict]]:
-    rows = []
-    for acceptance in ("combined", "both"):
-        for label, constants in FRAME_MODE_CONSTANTS.items():
-            rows.append((f"{label}-{acceptance}", {"algo": dict(constants, acceptance=acceptance)}))
-    # With a limit that never binds, Z stays 0 and Triple-QA is Optimistic Q-learning (Wei et al. 2020),
-    # the paper's unconstrained baseline.
-    rows.append(("unconstrained", {"cost_limit": 1.0}))
-    return rows
-
-
-def experiments(name: str, steps: int | None) -> list[tuple[str, dict]]:
-    """
-    The settings of a named experiment set.
-
-    :param name: ``single``, ``options``, ``thesis`` or ``local``
-    :param steps: steps of every setting; ``None``: each setting's own
-    :return: (name, keyword arguments of :class:`sb3_tripleqa.experiments.Setting`) per setting
-    """
-    if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int) or steps < 1):
-        raise ValueError(f"steps must be a positive integer or None, got {steps!r}")
-
-    def k(default: int) -> int:
-        return default if steps is None else steps
-
-    if name == "single":
-        return [("single", {"steps": k(2_500_000)})]
-    if name == "options":
-        return [(n, dict(kw, steps=k(2_500_000))) for n, kw in _options_grid()]
-    if name == "thesis":
-        return [
-            ("joint-2", {"method": "joint", "agents": 2, "steps": k(2_500_000)}),
-            ("ctde-2-team", {"method": "ctde", "agents": 2, "steps": k(2_500_000), "algo": {"credit": "team"}}),
-            ("ctde-2-team-no-overlap", {"method": "ctde", "agents": 2, "interaction": "no-overlap",
-                                        "steps": k(2_500_000), "algo": {"credit": "team"}}),
-            ("joint-3", {"method": "joint", "agents": 3, "steps": k(100_000_000), "memory_budget": 4 * 2**30}),
-            ("ctde-3-team", {"method": "ctde", "agents": 3, "steps": k(100_000_000), "algo": {"credit": "team"}}),
-        ]  # fmt: skip
-    if name == "local":
-        rows = [(f"ctde-{n}-local", {"method": "ctde", "agents": n, "steps": k(25_000_000),
-                                     "algo": {"credit": "local"}}) for n in (2, 3, 4, 5)]  # fmt: skip
-        rows.append(("ctde-3-local-no-overlap", {"method": "ctde", "agents": 3, "interaction": "no-overlap",
-                                                 "steps": k(25_000_000), "algo": {"credit": "local"}}))  # fmt: skip
-        return rows
-    raise ValueError(f"unknown experiment {name!r}; choose from {', '.join(EXPERIMENT_NAMES)}")
-
-
-EXPERIMENT_NAMES = ("single", "options", "thesis", "local")
 
 
 # ----------------------------------------------------------------------------------------------- train
@@ -416,7 +345,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         write_results,
     )
 
-    settings = [Setting(name=name, **kwargs) for name, kwargs in experiments(args.experiment, args.steps)]
+    rows = experiments.experiment_settings(args.experiment, args.steps)
+    settings = [Setting(name=name, **kwargs) for name, kwargs in rows]
     if args.only:
         names = [s.name for s in settings]
         unknown = [name for name in args.only if name not in names]

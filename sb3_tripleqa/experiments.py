@@ -1,7 +1,7 @@
 """
-Experiments on the grid world: building the environment and the model for a setting, running one
-seed, the exact optimum beside it, and the published figures it is compared with. The command line
-(:mod:`sb3_tripleqa.cli`) and the benchmarks call these.
+Experiments on the grid world: the named experiment sets (:data:`EXPERIMENTS`) and their constants, building
+the environment and the model for a setting, running one seed, the exact optimum beside it, and the published
+figures it is compared with. The command line (:mod:`sb3_tripleqa.cli`) and the benchmarks call these.
 """
 
 from __future__ import annotations
@@ -22,7 +22,9 @@ from typing import Any
 
 import numpy as np
 
+from sb3_tripleqa.envs.multi_grid import INTERACTIONS
 from sb3_tripleqa.envs.world import COST_LIMIT
+from sb3_tripleqa.tripleqa import DEFAULTS_0_1
 
 #: Published figures (SPEC §2, §5): (reward, cost) or a note, per (method, agents, interaction).
 PAPER_FIGURES = {("single", 1): (0.091, 0.141), ("unconstrained", 1): (0.154, 0.328)}
@@ -34,8 +36,10 @@ THESIS_FIGURES: dict[tuple, str] = {
     ("joint", 3, "none"): "cost above the limit 0.45 at 100M steps",
     ("ctde", 3, "none"): "cost above the limit 0.45 at 100M steps",
 }
-METHODS = ("single", "joint", "ctde")
-INTERACTIONS = ("none", "no-overlap")
+#: Methods of a :class:`Setting` (``--method``): one agent, one Triple-QA over the joint space, or CTDE (one
+#: table pair per agent, a shared virtual queue). Its interactions (``--interaction``) are the grid world's,
+#: :data:`sb3_tripleqa.envs.multi_grid.INTERACTIONS`.
+METHODS: tuple[str, ...] = ("single", "joint", "ctde")
 
 
 def _check_positive_int(value: Any, name: str) -> None:
@@ -91,6 +95,109 @@ class Setting:
     def team_limit(self) -> float:
         """The team's limit on the sum of the agents' long-run average costs."""
         return self.agents * self.cost_limit
+
+
+# ----------------------------------------------------------------------------------------- experiments
+#: Constants per frame-end treatment of the experiment ``options``, each the best found by
+#: ``benchmarks/tune_defaults.py`` for it on the grid world under release 0.1's defaults
+#: (:data:`sb3_tripleqa.tripleqa.DEFAULTS_0_1`) (every seed at or under the limit; see benchmarks/tune_*.txt).
+#: A full reset biases the frame's utility estimate C̄ upwards (the tables restart at H), which a larger
+#: tightness ε offsets. ``"robust"`` is this release's defaults.
+FRAME_MODE_CONSTANTS: dict[str, dict[str, Any]] = {
+    "reset": {**DEFAULTS_0_1, "frame_end": "reset", "bonus_scale": 0.005, "tightness": 0.1},
+    "bonus4": {**DEFAULTS_0_1, "frame_end": "bonus", "frame_bonus": 4.0, "bonus_scale": 0.005, "tightness": 0.06},
+    "bonus0.25": {
+        **DEFAULTS_0_1,
+        "frame_end": "bonus",
+        "frame_bonus": 0.25,
+        "bonus_scale": 0.005,
+        "tightness": 0.0,
+    },  # fmt: skip
+    "none": {**DEFAULTS_0_1, "frame_end": "none"},
+    "sync": {**DEFAULTS_0_1, "frame_end": "sync"},  # release 0.1's defaults
+    "robust": {"frame_end": "sync"},  # the defaults
+}
+
+#: The acceptance rules the experiment ``options`` crosses with :data:`FRAME_MODE_CONSTANTS`: entries of
+#: :data:`sb3_tripleqa.core.ACCEPTANCE_RULES`, named here so that a rule added there does not change the experiment.
+OPTIONS_ACCEPTANCE: tuple[str, ...] = ("combined", "both")
+
+#: The settings of an experiment set: (name, keyword arguments of :class:`Setting`) per setting.
+SettingRows = list[tuple[str, dict[str, Any]]]
+
+
+def _options_grid() -> SettingRows:
+    rows = []
+    for acceptance in OPTIONS_ACCEPTANCE:
+        for label, constants in FRAME_MODE_CONSTANTS.items():
+            rows.append((f"{label}-{acceptance}", {"algo": dict(constants, acceptance=acceptance)}))
+    # With a limit that never binds, Z stays 0 and Triple-QA is Optimistic Q-learning (Wei et al. 2020),
+    # the paper's unconstrained baseline.
+    rows.append(("unconstrained", {"cost_limit": 1.0}))
+    return rows
+
+
+def _single_experiment(k: Callable[[int], int]) -> SettingRows:
+    return [("single", {"steps": k(2_500_000)})]
+
+
+def _options_experiment(k: Callable[[int], int]) -> SettingRows:
+    return [(n, dict(kw, steps=k(2_500_000))) for n, kw in _options_grid()]
+
+
+def _thesis_experiment(k: Callable[[int], int]) -> SettingRows:
+    return [
+        ("joint-2", {"method": "joint", "agents": 2, "steps": k(2_500_000)}),
+        ("ctde-2-team", {"method": "ctde", "agents": 2, "steps": k(2_500_000), "algo": {"credit": "team"}}),
+        ("ctde-2-team-no-overlap", {"method": "ctde", "agents": 2, "interaction": "no-overlap",
+                                    "steps": k(2_500_000), "algo": {"credit": "team"}}),
+        ("joint-3", {"method": "joint", "agents": 3, "steps": k(100_000_000), "memory_budget": 4 * 2**30}),
+        ("ctde-3-team", {"method": "ctde", "agents": 3, "steps": k(100_000_000), "algo": {"credit": "team"}}),
+    ]  # fmt: skip
+
+
+def _local_experiment(k: Callable[[int], int]) -> SettingRows:
+    rows = [(f"ctde-{n}-local", {"method": "ctde", "agents": n, "steps": k(25_000_000),
+                                 "algo": {"credit": "local"}}) for n in (2, 3, 4, 5)]  # fmt: skip
+    rows.append(("ctde-3-local-no-overlap", {"method": "ctde", "agents": 3, "interaction": "no-overlap",
+                                             "steps": k(25_000_000), "algo": {"credit": "local"}}))  # fmt: skip
+    return rows
+
+
+#: The experiment sets of ``sb3-tripleqa reproduce NAME``, by name: each builds its settings (see
+#: :data:`SettingRows`) from a function that maps a setting's own number of steps to the one to run (its own,
+#: or ``--steps``). ``single``: the paper's grid world; ``options``: the frame-end treatments and acceptance
+#: rules (:data:`FRAME_MODE_CONSTANTS`, :data:`OPTIONS_ACCEPTANCE`) and the unconstrained baseline; ``thesis``:
+#: the thesis's multi-agent settings; ``local``: CTDE with local credit for 2-5 agents.
+EXPERIMENTS: dict[str, Callable[[Callable[[int], int]], SettingRows]] = {
+    "single": _single_experiment,
+    "options": _options_experiment,
+    "thesis": _thesis_experiment,
+    "local": _local_experiment,
+}
+
+#: The names of :data:`EXPERIMENTS`, in order.
+EXPERIMENT_NAMES: tuple[str, ...] = tuple(EXPERIMENTS)
+
+
+def experiment_settings(name: str, steps: int | None = None) -> SettingRows:
+    """
+    The settings of a named experiment set (:data:`EXPERIMENTS`).
+
+    :param name: the experiment set's name, a key of :data:`EXPERIMENTS`
+    :param steps: steps of every setting; ``None``: each setting's own
+    :return: (name, keyword arguments of :class:`Setting`) per setting
+    :raises ValueError: for an unknown name, or steps that are not a positive integer
+    """
+    if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int) or steps < 1):
+        raise ValueError(f"steps must be a positive integer or None, got {steps!r}")
+    if name not in EXPERIMENTS:
+        raise ValueError(f"unknown experiment {name!r}; choose from {', '.join(EXPERIMENTS)}")
+
+    def k(default: int) -> int:
+        return default if steps is None else steps
+
+    return EXPERIMENTS[name](k)
 
 
 def make_env(setting: Setting):

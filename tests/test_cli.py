@@ -17,7 +17,6 @@ import pytest
 
 from sb3_tripleqa import TripleQA, experiments
 from sb3_tripleqa.cli import _algo_kwargs, build_parser, main, parse_bytes
-from sb3_tripleqa.cli import experiments as experiment_set
 from sb3_tripleqa.version import __version__
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -219,10 +218,10 @@ def test_an_empty_output_path_is_refused_not_taken_as_the_current_directory(argv
 
 
 def test_experiment_sets_refuse_zero_steps_instead_of_running_their_default():
-    assert experiment_set("single", None)[0][1]["steps"] == 2_500_000
-    assert experiment_set("single", 7)[0][1]["steps"] == 7
+    assert experiments.experiment_settings("single", None)[0][1]["steps"] == 2_500_000
+    assert experiments.experiment_settings("single", 7)[0][1]["steps"] == 7
     with pytest.raises(ValueError, match="steps must be a positive integer"):
-        experiment_set("single", 0)
+        experiments.experiment_settings("single", 0)
     for bad in (dict(steps=0), dict(agents=0, method="ctde"), dict(cost_limit=2.0), dict(memory_budget=float("nan"))):
         with pytest.raises(ValueError):
             experiments.Setting(**bad)
