@@ -11,6 +11,10 @@ Examples::
     sb3-tripleqa benchmark --split heldout --steps 5000000 --seeds 5 --out results/benchmark
     sb3-tripleqa solve --cost-limit 0.15
 
+The choices of the options that name a setting of the library (``--frame-end``, ``--method``, ...) are the names
+in its registries (:data:`sb3_tripleqa.core.FRAME_END_MODES`, :data:`sb3_tripleqa.experiments.METHODS`, ...),
+and the experiment sets of ``reproduce`` are :data:`sb3_tripleqa.experiments.EXPERIMENTS`.
+
 A bad argument ends the command before any work with one line on stderr,
 ``sb3-tripleqa <command>: error: ...``, and exit status 2; Ctrl-C ends it with status 130.
 """
@@ -18,22 +22,22 @@ A bad argument ends the command before any work with one line on stderr,
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import math
 import os
 import sys
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, NoReturn
 
-from sb3_tripleqa import experiments
-from sb3_tripleqa.core import FRAME_END_MODES, QUEUE_SIGNALS
+from sb3_tripleqa import core, experiments, suite, tripleqa
+from sb3_tripleqa.envs import multi_grid
 from sb3_tripleqa.envs.world import COST_LIMIT, START_CELLS
-from sb3_tripleqa.experiments import EXPERIMENT_NAMES, PARTIAL_RESULTS
-from sb3_tripleqa.suite import SPLITS
-from sb3_tripleqa.tripleqa import SCHEDULES, ConstraintViolationWarning
+from sb3_tripleqa.experiments import PARTIAL_RESULTS
+from sb3_tripleqa.tripleqa import ConstraintViolationWarning
 from sb3_tripleqa.version import __version__
 
 #: Default folder of ``train``'s model files (named after the configuration, see ``model_file_name``).
@@ -214,6 +218,12 @@ def _table_error(error: ValueError, setting: Any) -> str:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    """
+    ``sb3-tripleqa train``: train one seed on the grid world, print its figures beside the exact optimum, save it.
+
+    :param args: the parsed command line
+    :return: the exit status (1 for a broken limit under ``--strict``)
+    """
     from sb3_tripleqa.experiments import (
         Setting,
         deployed_figures,
@@ -338,6 +348,13 @@ def _keeping_finished(
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
+    """
+    ``sb3-tripleqa reproduce``: run an experiment set (:data:`sb3_tripleqa.experiments.EXPERIMENTS`) over seeds
+    and write its results.
+
+    :param args: the parsed command line
+    :return: the exit status (130 when interrupted)
+    """
     from sb3_tripleqa.experiments import (
         Setting,
         results_markdown,
@@ -373,6 +390,12 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 # ------------------------------------------------------------------------------------------- benchmark
 def cmd_benchmark(args: argparse.Namespace) -> int:
+    """
+    ``sb3-tripleqa benchmark``: run the suite's cases over seeds against their LP optima and write the results.
+
+    :param args: the parsed command line
+    :return: the exit status (1 for a case that does not pass under ``--strict``, 130 when interrupted)
+    """
     from sb3_tripleqa.benchmark import benchmark_markdown, run_suite, summarize, write_benchmark
     from sb3_tripleqa.suite import suite_cases
 
@@ -404,6 +427,12 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
 
 # ----------------------------------------------------------------------------------------------- solve
 def cmd_solve(args: argparse.Namespace) -> int:
+    """
+    ``sb3-tripleqa solve``: print the grid world's exact optimum under a cost limit.
+
+    :param args: the parsed command line
+    :return: the exit status (2 for an infeasible limit, 1 for a solution the oracle cannot certify)
+    """
     from sb3_tripleqa.envs.world import agent_model, default_grid_map
     from sb3_tripleqa.oracle import InfeasibleCostLimitError, solve_cmdp, solve_team_cmdp
 
@@ -441,6 +470,27 @@ def cmd_solve(args: argparse.Namespace) -> int:
 
 
 # ------------------------------------------------------------------------------------------------ main
+def _choices(registry: Iterable[str]) -> tuple[str, ...]:
+    """
+    The command line's choices of an option: the names in the library's registry of it (a dict's keys or a
+    tuple), read when the parser is built, so that an entry added to the registry is a choice too.
+
+    :param registry: the registry
+    :return: its names, in its order
+    """
+    return tuple(registry)
+
+
+def _learner_default(name: str) -> Any:
+    """
+    The default of a keyword argument of :class:`sb3_tripleqa.TripleQA`, for the help texts.
+
+    :param name: the argument's name
+    :return: its default
+    """
+    return inspect.signature(tripleqa.TripleQA.__init__).parameters[name].default
+
+
 class _ArgumentParser(argparse.ArgumentParser):
     """argparse with one-line errors: ``prog: error: message (see prog --help)``, exit status 2."""
 
@@ -449,14 +499,23 @@ class _ArgumentParser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """
+    The parser of the command line. The choices of an option that names a setting of the library (``--frame-end``,
+    ``--acceptance``, ``--credit``, ``--queue-signal``, ``--schedule``, ``--loop``, ``--method``, ``--interaction``,
+    the experiment of ``reproduce``, ``--split``) are the names in its registry at the time of the call.
+
+    :return: the parser; ``parse_args`` gives the namespace whose ``func`` runs the command
+    """
     parser = _ArgumentParser(prog="sb3-tripleqa", description="Triple-QA for long-run average reward and cost.")
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     def algo_options(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--frame-end", dest="frame_end", choices=tuple(FRAME_END_MODES), default=None)
+        p.add_argument("--frame-end", dest="frame_end", choices=_choices(core.FRAME_END_MODES), default=None,
+                       help=f"what a frame's end does (default: {_learner_default('frame_end')})")  # fmt: skip
         p.add_argument("--frame-bonus", dest="frame_bonus", type=_finite_float, default=None)
-        p.add_argument("--acceptance", choices=("combined", "both"), default=None)
+        p.add_argument("--acceptance", choices=_choices(core.ACCEPTANCE_RULES), default=None,
+                       help=f"default: {_learner_default('acceptance')}")  # fmt: skip
         p.add_argument("--bonus-scale", dest="bonus_scale", type=_finite_float, default=None, help="κ")
         p.add_argument(
             "--tightness",
@@ -467,27 +526,31 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument(
             "--queue-signal",
             dest="queue_signal",
-            choices=tuple(QUEUE_SIGNALS),
+            choices=_choices(core.QUEUE_SIGNALS),
             default=None,
-            help="what the virtual queue reads (default: observed; the paper's: estimate)",
+            help=f"what the virtual queue reads (default: {_learner_default('queue_signal')}; "
+            f"the paper's: {tripleqa.DEFAULTS_0_1['queue_signal']})",
         )
         p.add_argument(
             "--schedule",
-            choices=tuple(SCHEDULES),
+            choices=_choices(tripleqa.SCHEDULES),
             default=None,
-            help="how H, η, the frame length and the initial value follow K (default: robust)",
+            help=f"how H, η, the frame length and the initial value follow K (default: {_learner_default('schedule')})",
         )
         p.add_argument("--exploration", type=_finite_float, default=None)
-        p.add_argument("--loop", choices=("auto", "compiled", "per-step"), default=None)
+        p.add_argument("--loop", choices=_choices(tripleqa.LOOPS), default=None,
+                       help=f"default: {_learner_default('loop')}")  # fmt: skip
 
     train = sub.add_parser("train", help="train Triple-QA on the grid world and print its figures")
     train.add_argument("--steps", type=_steps, default=2_500_000)
     train.add_argument("--seed", type=_seed, default=0)
     train.add_argument("--agents", type=_agents, default=1)
-    train.add_argument("--method", choices=("single", "joint", "ctde"), default=None,
+    train.add_argument("--method", choices=_choices(experiments.METHODS), default=None,
                        help="default: single for one agent, ctde for several")  # fmt: skip
-    train.add_argument("--credit", choices=("local", "team"), default="local")
-    train.add_argument("--interaction", choices=("none", "no-overlap"), default="none")
+    train.add_argument("--credit", choices=_choices(core.CREDIT_MODES), default=_learner_default("credit"),
+                       help="the agents' credit under --method ctde (default: %(default)s)")  # fmt: skip
+    train.add_argument("--interaction", choices=_choices(multi_grid.INTERACTIONS),
+                       default=experiments.Setting.interaction, help="default: %(default)s")  # fmt: skip
     train.add_argument("--cost-limit", dest="cost_limit", type=_finite_float, default=COST_LIMIT,
                        help="per agent, in [0, 1]")  # fmt: skip
     train.add_argument("--memory-budget", dest="memory_budget", type=parse_bytes, default=2 * 2**30,
@@ -506,7 +569,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.set_defaults(func=cmd_train)
 
     rep = sub.add_parser("reproduce", help="run an experiment set over seeds and write results")
-    rep.add_argument("experiment", choices=EXPERIMENT_NAMES)
+    rep.add_argument("experiment", choices=_choices(experiments.EXPERIMENTS),
+                     help="the experiment set (sb3_tripleqa.experiments.EXPERIMENTS)")  # fmt: skip
     rep.add_argument("--seeds", type=_positive_int, default=5)
     rep.add_argument("--steps", type=_steps, default=None, help="default: the experiment's own")
     rep.add_argument("--out", default="results",
@@ -519,9 +583,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("benchmark", help="Triple-QA on the suite of CMDPs with ground truth, against the LP")
     bench.add_argument(
         "--split",
-        choices=("all", *SPLITS),
+        choices=("all", *_choices(suite.SPLITS)),
         default="all",
-        help="which part of the suite (tune: constants may be chosen on it; heldout: only reported)",
+        help=f"which part of the suite: all (the default) or one of {', '.join(suite.SPLITS)} (constants may be "
+        "chosen on tune; heldout is only reported)",
     )
     bench.add_argument("--steps", type=_steps, default=5_000_000)
     bench.add_argument("--seeds", type=_positive_int, default=5)
@@ -530,7 +595,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--out",
         default="results/benchmark",
         help="directory of results.json, results.md, benchmark.png (finished runs are kept in "
-        "results.partial.json until all are done)",
+        f"{PARTIAL_RESULTS} until all are done)",
     )
     bench.add_argument("--workers", type=_positive_int, default=None, help="processes (default: one per core)")
     bench.add_argument(
