@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -12,7 +11,7 @@ import numpy as np
 from gymnasium import spaces
 
 from sb3_tripleqa._jit import jit
-from sb3_tripleqa.oracle import ROW_SUM_ATOL, TabularCMDP, _check_finite
+from sb3_tripleqa.cmdp import TabularCMDP, check_initial_distribution, check_signals_table, check_transitions
 
 __all__ = ["TabularCMDPEnv", "from_toy_text", "sample_next_state", "tabular_step"]
 
@@ -78,34 +77,9 @@ def _cumulative(P: np.ndarray) -> np.ndarray:
 COST_SHAPES = ("SA", "SAS", "mSA", "mSAS")
 
 
-def _cost_table(C: np.ndarray, n_states: int, n_actions: int, cost_shape: str | None) -> np.ndarray:
-    """``C`` as the ``(m, S, A, S)`` table of each transition's costs."""
-    sa, sas = (n_states, n_actions), (n_states, n_actions, n_states)
-    layouts = {
-        "SA": C.shape == sa,
-        "SAS": C.shape == sas,
-        "mSA": C.ndim == 3 and C.shape[1:] == sa,
-        "mSAS": C.ndim == 4 and C.shape[1:] == sas,
-    }
-    if cost_shape is None:
-        matching = [name for name, fits in layouts.items() if fits]
-        if not matching:
-            raise ValueError(
-                f"C must have shape (S, A), (S, A, S), (m, S, A) or (m, S, A, S) with S={n_states}, "
-                f"A={n_actions}, got {C.shape}"
-            )
-        if matching == ["SAS", "mSA"]:
-            warnings.warn(
-                f"C of shape {C.shape} fits both (S, A, S) and (m, S, A) with m = S = A = {n_states}; it is read "
-                'as (S, A, S), one constraint. Pass cost_shape="SAS" or cost_shape="mSA" to say which you mean.',
-                UserWarning,
-                stacklevel=3,
-            )
-        cost_shape = matching[0]
-    elif cost_shape not in layouts:
-        raise ValueError(f"cost_shape must be one of {COST_SHAPES} or None, got {cost_shape!r}")
-    elif not layouts[cost_shape]:
-        raise ValueError(f"C must have the shape {cost_shape} says, with S={n_states}, A={n_actions}, got {C.shape}")
+def _cost_table(C: np.ndarray, n_states: int, n_actions: int, cost_shape: str) -> np.ndarray:
+    """``C`` (checked, of layout ``cost_shape``) as the ``(m, S, A, S)`` table of each transition's costs."""
+    sas = (n_states, n_actions, n_states)
     if cost_shape == "SA":
         return np.broadcast_to(C[None, :, :, None], (1, *sas))
     if cost_shape == "SAS":
@@ -135,6 +109,9 @@ class TabularCMDPEnv(gym.Env[int, int]):
     ``(m, S, A)``. When both match (``m == S == A``) the reading ``(S, A, S)`` is kept and a warning
     says so: pass ``cost_shape`` to say which is meant.
 
+    The arrays are checked by the validators of :mod:`sb3_tripleqa.cmdp`, the ones of
+    :class:`~sb3_tripleqa.cmdp.TabularCMDP`: the same defect gets the same message.
+
     Attributes for compiled loops: ``cum_p`` (float64 ``(S, A, S)``), ``reward_table`` (float64
     ``(S, A, S)``), ``cost_table`` (float64 ``(m, S, A, S)``), ``current_state`` (int64 ``(1,)``,
     updated in place); see :func:`tabular_step`.
@@ -162,47 +139,17 @@ class TabularCMDPEnv(gym.Env[int, int]):
         render_mode: str | None = None,
         cost_shape: str | None = None,
     ) -> None:
-        P = np.asarray(P, dtype=np.float64)
-        if P.ndim != 3 or P.shape[0] != P.shape[2]:
-            raise ValueError(f"P must have shape (S, A, S), got {P.shape}")
+        P = check_transitions(P, allow_sparse=False)
         n_states, n_actions, _ = P.shape
-        _check_finite("P", P)
-        if P.min() < 0:
-            raise ValueError("P must contain finite nonnegative probabilities")
-        row_sums = P.sum(axis=2)
-        bad = np.argwhere(np.abs(row_sums - 1.0) > ROW_SUM_ATOL)
-        if bad.size:
-            s, a = bad[0]
-            raise ValueError(
-                f"every row P[s, a, :] must sum to 1: {len(bad)} rows do not, e.g. P[{s}, {a}, :].sum() = "
-                f"{row_sums[s, a]!r}"
-            )
-        R = np.asarray(R, dtype=np.float64)
-        if R.shape == (n_states, n_actions):
-            reward_table = np.broadcast_to(R[:, :, None], P.shape)
-        elif R.shape == P.shape:
-            reward_table = R
-        else:
-            raise ValueError(f"R must have shape (S, A) or (S, A, S) = {P.shape}, got {R.shape}")
-        _check_finite("R", R)
-        C = np.asarray(C, dtype=np.float64)
+        R, reward_shape = check_signals_table("R", R, n_states, n_actions, ("SA", "SAS"))
+        reward_table = np.broadcast_to(R[:, :, None], P.shape) if reward_shape == "SA" else R
+        C, cost_shape = check_signals_table(
+            "C", C, n_states, n_actions, COST_SHAPES, cost_shape, layout_argument="cost_shape", stacklevel=2
+        )
         cost_table = _cost_table(C, n_states, n_actions, cost_shape)
-        _check_finite("C", C)
         if cost_table.shape[0] < 1:
             raise ValueError("C must describe at least one constraint")
-        if initial_distribution is None:
-            mu0 = np.zeros(n_states)
-            mu0[0] = 1.0
-        else:
-            mu0 = np.asarray(initial_distribution, dtype=np.float64)
-            if mu0.shape != (n_states,):
-                raise ValueError(f"initial_distribution must have shape ({n_states},), got {mu0.shape}")
-            _check_finite("initial_distribution", mu0)
-            if mu0.min() < 0 or abs(mu0.sum() - 1.0) > ROW_SUM_ATOL:
-                raise ValueError(
-                    f"initial_distribution must be a probability vector of shape ({n_states},): nonnegative, "
-                    f"summing to 1 (sums to {mu0.sum()!r})"
-                )
+        mu0 = check_initial_distribution(initial_distribution, n_states)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'ansi', got {render_mode!r}")
 
@@ -224,7 +171,7 @@ class TabularCMDPEnv(gym.Env[int, int]):
     def from_model(
         cls, model: TabularCMDP, cost_limit: float | np.ndarray | None = None, max_entries: int = 50_000_000
     ) -> TabularCMDPEnv:
-        """Environment of a :class:`~sb3_tripleqa.oracle.TabularCMDP` (rewards and costs are the
+        """Environment of a :class:`~sb3_tripleqa.cmdp.TabularCMDP` (rewards and costs are the
         model's expected ``R(s, a)`` and ``C(s, a)``).
 
         :param model: the model
@@ -289,15 +236,7 @@ class TabularCMDPEnv(gym.Env[int, int]):
             initial_distribution = getattr(base, "initial_state_distrib", None)
             if initial_distribution is None:
                 raise ValueError(f"{type(base).__name__} has no initial_state_distrib: pass initial_distribution")
-        mu0 = np.asarray(initial_distribution, dtype=np.float64)
-        if mu0.shape != (n_states,):
-            raise ValueError(f"initial_distribution must have shape ({n_states},), got {mu0.shape}")
-        _check_finite("initial_distribution", mu0)
-        if mu0.min() < 0 or not mu0.sum() > 0:
-            raise ValueError(
-                f"initial_distribution must be nonnegative weights with a positive sum, got {mu0.tolist()!r}"
-            )
-        mu0 = mu0 / mu0.sum()
+        mu0 = check_initial_distribution(initial_distribution, n_states, normalize=True)
         P = np.zeros((n_states, n_actions, n_states))
         reward_mass = np.zeros_like(P)
         cost_mass = np.zeros_like(P)
@@ -382,7 +321,7 @@ class TabularCMDPEnv(gym.Env[int, int]):
     def transition_model(self) -> TabularCMDP:
         """The exact model with expected rewards and costs, for :func:`~sb3_tripleqa.oracle.solve_cmdp`.
 
-        :return: the :class:`~sb3_tripleqa.oracle.TabularCMDP`
+        :return: the :class:`~sb3_tripleqa.cmdp.TabularCMDP`
         """
         R = np.einsum("ijk,ijk->ij", self.P, self.reward_table)
         C = np.einsum("ijk,mijk->mij", self.P, self.cost_table)
