@@ -6,9 +6,10 @@ Importing the package registers the grid world ``"sb3_tripleqa/GridWorld-v0"`` w
 
 from sb3_tripleqa import envs  # noqa: F401  (registers the environments)
 from sb3_tripleqa.callbacks import ConstraintLoggerCallback
+from sb3_tripleqa.cmdp import TabularCMDP
 from sb3_tripleqa.envs import GridWorldEnv, MultiGridWorldEnv, TabularCMDPEnv
 from sb3_tripleqa.evaluation import evaluate_constrained_policy, exact_policy_figures
-from sb3_tripleqa.oracle import CMDPSolution, InfeasibleCostLimitError, TabularCMDP, solve_cmdp, solve_team_cmdp
+from sb3_tripleqa.oracle import CMDPSolution, InfeasibleCostLimitError, solve_cmdp, solve_team_cmdp
 from sb3_tripleqa.policies import MultiAgentTabularPolicy, TablesTooLargeError, TabularPolicy
 from sb3_tripleqa.tripleqa import ConstraintViolationWarning, TripleQA
 from sb3_tripleqa.version import __version__

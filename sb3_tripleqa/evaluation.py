@@ -19,7 +19,8 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_tripleqa.oracle import TabularCMDP, policy_long_run_average
+from sb3_tripleqa.cmdp import TabularCMDP
+from sb3_tripleqa.oracle import policy_long_run_average
 
 __all__ = ["evaluate_constrained_policy", "exact_policy_figures"]
 

@@ -50,8 +50,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from sb3_tripleqa.cmdp import TabularCMDP
 from sb3_tripleqa.envs.tabular import TabularCMDPEnv
-from sb3_tripleqa.oracle import TabularCMDP, solve_cmdp
+from sb3_tripleqa.oracle import solve_cmdp
 
 __all__ = ["SPLITS", "SUITE", "GroundTruth", "SuiteCase", "case_by_name", "suite_cases"]
 

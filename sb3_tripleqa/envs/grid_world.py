@@ -8,8 +8,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from sb3_tripleqa.cmdp import TabularCMDP
 from sb3_tripleqa.envs.world import GridMap, agent_model, default_grid_map, render_ansi
-from sb3_tripleqa.oracle import TabularCMDP
 
 __all__ = ["GridWorldEnv", "render_rgb_array"]
 

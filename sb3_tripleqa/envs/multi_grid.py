@@ -11,6 +11,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
+from sb3_tripleqa.cmdp import TabularCMDP
 from sb3_tripleqa.envs.grid_world import render_rgb_array
 from sb3_tripleqa.envs.world import (
     GridMap,
@@ -20,7 +21,6 @@ from sb3_tripleqa.envs.world import (
     joint_model,
     render_ansi,
 )
-from sb3_tripleqa.oracle import TabularCMDP
 
 __all__ = ["INTERACTIONS", "MultiGridWorldEnv", "parallel_env"]
 

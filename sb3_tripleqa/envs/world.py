@@ -46,7 +46,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from sb3_tripleqa._jit import jit
-from sb3_tripleqa.oracle import TabularCMDP
+from sb3_tripleqa.cmdp import TabularCMDP
 
 __all__ = [
     "ACTION_NAMES",
