@@ -46,7 +46,9 @@ def test_an_edit_of_core_recompiles_the_loop_and_the_unchanged_source_reuses_its
     first = _run(tmp_path / "src", cache)
     loops = sorted(p.name for p in cache.rglob("*run_compiled*.nbi"))
     assert loops, "the compiled loop was not cached"
-    core_file.write_text(original.replace(rate, "    alpha = 0.5 + 0.0 * (chi + tau)\n"), encoding="utf-8")  # a different rule
+    core_file.write_text(
+        original.replace(rate, "    alpha = 0.5 + 0.0 * (chi + tau)\n"), encoding="utf-8"
+    )  # a different rule
     edited = _run(tmp_path / "src", cache)
     assert edited != first  # a stale cache would have run the original rule
     assert len(sorted(p.name for p in cache.rglob("*run_compiled*.nbi"))) == len(loops) + 1  # a new name

@@ -8,6 +8,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from sb3_tripleqa.cmdp import TabularCMDP
 from sb3_tripleqa.contract import COST_KEY, CompiledWorld
 from sb3_tripleqa.envs.world import (
     GridMap,
@@ -17,7 +18,6 @@ from sb3_tripleqa.envs.world import (
     render_ansi,
     world_step,
 )
-from sb3_tripleqa.oracle import TabularCMDP
 
 __all__ = ["GridWorldEnv", "render_rgb_array"]
 

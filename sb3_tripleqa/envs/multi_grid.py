@@ -12,6 +12,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
+from sb3_tripleqa.cmdp import TabularCMDP
 from sb3_tripleqa.contract import AGENT_COSTS_KEY, AGENT_INFOS_KEY, AGENT_REWARDS_KEY, COST_KEY, CompiledWorld
 from sb3_tripleqa.envs.grid_world import render_rgb_array
 from sb3_tripleqa.envs.world import (
@@ -24,7 +25,6 @@ from sb3_tripleqa.envs.world import (
     render_ansi,
     world_step,
 )
-from sb3_tripleqa.oracle import TabularCMDP
 
 if TYPE_CHECKING:
     from sb3_tripleqa.wrappers import JointSpaceWrapper, PerAgentWrapper

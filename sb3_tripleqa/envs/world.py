@@ -48,8 +48,8 @@ import scipy.sparse as sp
 
 from sb3_tripleqa import _pcg64, contract
 from sb3_tripleqa._jit import jit
+from sb3_tripleqa.cmdp import TabularCMDP
 from sb3_tripleqa.contract import decode_joint_index, encode_joint_index
-from sb3_tripleqa.oracle import TabularCMDP
 
 __all__ = [
     "ACTION_NAMES",
