@@ -23,7 +23,7 @@ from sb3_tripleqa.contract import (  # re-exported: the tables' size is what the
 #: :class:`sb3_tripleqa.core.Tables` (without the sizes), then η.
 TABLE_NAMES = (*(name for name in core.Tables._fields if name not in ("n_states", "n_actions")), "eta")
 
-#: The layout of the float-coded hyperparameter vector of files saved by releases 0.1 and 0.2 (the buffer
+#: The layout of the float-coded hyperparameter vector of files saved by release 0.1 and by 0.2.0.dev0 up to commit 6e1ce18 (the buffer
 #: ``hyperparameters``; 0.1's lacks the last two slots), by the names of :class:`sb3_tripleqa.core.Rule`'s fields.
 #: Only read, when such a file is loaded (``TabularPolicy.legacy_hyperparameters``).
 LEGACY_HYPERPARAMETERS = (
@@ -188,14 +188,14 @@ class TabularPolicy(BasePolicy):
         self.register_buffer("stats", th.zeros((core.STATS_AGENT0 + n_agents, 1 + m), dtype=f64))
         #: η, the scale of the virtual queue (Z/η estimates the multiplier), as the last ``learn()`` set it.
         self.register_buffer("eta", th.ones((), dtype=f64))
-        #: A file of release 0.1 or 0.2 loaded: its float-coded hyperparameters, by name (else ``None``).
+        #: A file of release 0.1 or of 0.2.0.dev0 before the records loaded: its float-coded hyperparameters, by name (else ``None``).
         self.legacy_hyperparameters: dict[str, float] | None = None
         #: Generator of the stochastic ``predict`` (exploration and tie-break); seeded by the algorithm.
         self.rng = np.random.default_rng()
 
     def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str, *args: Any, **kwargs: Any) -> None:
         """
-        Read the tables of files saved by releases 0.1 and 0.2 as well. Their options and schedule were a float
+        Read the tables of files saved by release 0.1 and by 0.2.0.dev0 before the records as well. Their options and schedule were a float
         vector (``hyperparameters``, :data:`LEGACY_HYPERPARAMETERS`): its η becomes the buffer ``eta``, and the
         whole vector is kept, by name, in :attr:`legacy_hyperparameters` for the algorithm's checks. Files of 0.1
         have no action counts (the visit counts stand in: with the frame ends that keep them, ``"sync"`` and

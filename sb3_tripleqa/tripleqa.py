@@ -739,7 +739,7 @@ class TripleQA(BaseAlgorithm):
         self.policy.eta.fill_(rule.eta)
 
     def _legacy_fixed_schedule(self, rule: core.Rule) -> dict[str, Any]:
-        """What the first ``learn()`` of a file of release 0.1 or 0.2 fixed: its hyperparameter vector says it."""
+        """What the first ``learn()`` of a file of release 0.1 or of 0.2.0.dev0 before the records fixed: its hyperparameter vector says it."""
         legacy = self.policy.legacy_hyperparameters or {}
         fixed: dict[str, Any] = {"schedule": self.__dict__.pop("_schedule_used", None) or self.schedule}
         for name in _FIXED_BY_FIRST_LEARN:
@@ -1060,7 +1060,9 @@ class TripleQA(BaseAlgorithm):
         if self.schedule_fixed and float(tables["eta"]) != float(self.eta):
             raise refuse(f"the policy's eta {float(tables['eta'])!r} contradicts the model's setting eta {self.eta!r}")
         legacy = self.policy.legacy_hyperparameters
-        if self.schedule_fixed and legacy is not None:  # a file of release 0.1 or 0.2: its vector against its settings
+        if (
+            self.schedule_fixed and legacy is not None
+        ):  # a file of 0.1 or of 0.2.0.dev0 before the records: its vector against its settings
             expected = self.rule()._asdict()
             differ = [
                 f"{name} {value!r} (settings: {float(expected[name])!r})"

@@ -1,7 +1,7 @@
 """
 A fixed set of runs whose final state is recorded in ``tests/data/golden_record.npz``: every table, the
 virtual queue, the counters and statistics, and both generators' states (the learner's and the environment's),
-for both loops. The record was written by the code of release 0.2's main (commit 6e1ce18, before the
+for both loops. The record was written by 0.2.0.dev0's main (commit 6e1ce18, before the
 records redesign) and must be reproduced bit for bit by every later version: same algorithm, same stream.
 
 The runs use the public API only (the constructor's settings, the policy's buffers by name, the generators),
@@ -96,7 +96,7 @@ def record() -> dict[str, np.ndarray]:
     return out
 
 
-#: Files saved by release 0.2's main (commit 6e1ce18): a grid-world model and a CTDE model of two agents, each
+#: Files saved by 0.2.0.dev0's main (commit 6e1ce18): a grid-world model and a CTDE model of two agents, each
 #: after 20,000 steps of a 100,000-step schedule. The record holds their state after loading and learning
 #: 20,000 more steps.
 SAVED = {

@@ -1,6 +1,6 @@
 """
 Same algorithm, bit for bit: the fixed set of runs of ``golden_runs.py`` reproduces the record written by
-release 0.2's main (commit 6e1ce18) exactly: every table, Z, the counters and statistics, and both generators'
+0.2.0.dev0's main (commit 6e1ce18) exactly: every table, Z, the counters and statistics, and both generators'
 states, on both loops; and the files that main saved load and continue exactly as main continued them.
 """
 
@@ -42,5 +42,5 @@ def test_a_run_reproduces_the_record(golden, name, loop):
 
 
 @pytest.mark.parametrize("name", list(SAVED))
-def test_a_file_saved_by_release_0_2_loads_and_continues_as_it_did(golden, name):
+def test_a_file_saved_before_the_records_loads_and_continues_as_it_did(golden, name):
     _assert_matches(golden, continue_saved(name, str(DATA)))

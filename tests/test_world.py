@@ -36,10 +36,7 @@ def _apply(positions, actual, homes, no_overlap, gm=GM):
     homes = np.array(homes, dtype=np.int64)
     rewards = np.zeros(len(positions))
     costs = np.zeros(len(positions))
-    apply_moves(
-        positions, actual, gm.move, gm.arrival_reward, gm.arrival_cost, gm.goal_state, gm.start_states,
-        homes, no_overlap, rewards, costs,
-    )  # fmt: skip
+    apply_moves(gm.arrays(homes, no_overlap), positions, actual, rewards, costs)
     return positions, rewards, costs
 
 

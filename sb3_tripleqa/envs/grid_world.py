@@ -133,9 +133,18 @@ class GridWorldEnv(gym.Env[int, int]):
     :func:`~sb3_tripleqa.envs.world.world_step`, so a compiled loop that draws the same uniforms
     from the same generator reproduces the trajectory bit for bit.
 
-    Attributes read by compiled loops: ``grid_map`` (:class:`~sb3_tripleqa.envs.world.GridMap`),
-    ``positions`` (int64 ``(1,)``, the current state, updated in place), ``homes`` (int64 ``(1,)``),
-    ``no_overlap`` (``False``).
+    Compiled dynamics: :meth:`tripleqa_compiled_world` (the protocol of :mod:`sb3_tripleqa.contract`), the map's
+    :class:`~sb3_tripleqa.envs.world.GridArrays` with this env's ``positions`` (int64 ``(1,)``, the current
+    state, updated in place) and ``np_random``.
+
+    **Arguments**::
+
+        gymnasium.make("sb3_tripleqa/GridWorld-v0", render_mode=None, grid_map=None, home_index=0)
+
+    **Version History**
+
+    * v0 (sb3-tripleqa 0.1): the paper's grid world. Since 0.2 ``TripleQA`` learns at the env's ``cost_limit``
+      unless told otherwise, and the env offers its compiled dynamics itself (same dynamics, same trajectories).
 
     :param render_mode: ``None``, ``"ansi"`` or ``"rgb_array"``
     :param grid_map: the map; ``None`` for the paper's map

@@ -69,6 +69,18 @@ class MultiGridWorldEnv(ParallelEnv):
     place), ``homes`` (int64 ``(N,)`` state indices), ``no_overlap`` (bool).
 
     :param n_agents: number of robots, at most the number of start cells (10)
+    **Arguments**::
+
+        MultiGridWorldEnv(n_agents=2, interaction="none", grid_map=None, max_cycles=None, render_mode=None)
+        gymnasium.make("sb3_tripleqa/MultiGridWorldCTDE-v0", n_agents=2, interaction="none")   # PerAgentWrapper
+        gymnasium.make("sb3_tripleqa/MultiGridWorldJoint-v0", n_agents=2, interaction="none")  # JointSpaceWrapper
+
+    **Version History**
+
+    * sb3-tripleqa 0.1: first version. Since 0.2 its ``cost_limit`` (the team's, ``0.15 * N``) is what ``TripleQA``
+      learns at through both wrappers unless told otherwise, and the env offers its compiled dynamics itself
+      (:meth:`tripleqa_compiled_world`; same dynamics, same trajectories).
+
     :param interaction: ``"none"`` or ``"no-overlap"``
     :param grid_map: the map; ``None`` for the paper's map
     :param max_cycles: truncate after this many steps; ``None`` never truncates

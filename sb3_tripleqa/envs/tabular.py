@@ -138,16 +138,24 @@ class TabularCMDPEnv(gym.Env[int, int]):
     The arrays are checked by the validators of :mod:`sb3_tripleqa.cmdp`, the ones of
     :class:`~sb3_tripleqa.cmdp.TabularCMDP`: the same defect gets the same message.
 
-    Attributes for compiled loops: ``cum_p`` (float64 ``(S, A, S)``), ``reward_table`` (float64
-    ``(S, A, S)``), ``cost_table`` (float64 ``(m, S, A, S)``), ``current_state`` (int64 ``(1,)``,
-    updated in place); see :func:`tabular_step`.
+    **Version History**
+
+    * sb3-tripleqa 0.1: first version. Since 0.2 ``TripleQA`` learns at ``cost_limit`` when it is given (it was only
+      stated before), the arrays are validated as :class:`~sb3_tripleqa.cmdp.TabularCMDP`'s are, and the env offers
+      its compiled dynamics itself (:meth:`tripleqa_compiled_world`; same dynamics, same trajectories).
+
+    Compiled dynamics: :meth:`tripleqa_compiled_world` (the protocol of :mod:`sb3_tripleqa.contract`), the env's own
+    ``cum_p`` (float64 ``(S, A, S)``), ``reward_table`` (float64 ``(S, A, S)``), ``cost_table`` (float64
+    ``(m, S, A, S)``) as a :class:`TabularArrays`, and ``current_state`` (int64 ``(1,)``, updated in place); see
+    :func:`tabular_step`.
 
     :param P: transition probabilities, shape ``(S, A, S)``; every row must sum to one
     :param R: rewards, shape ``(S, A)`` or ``(S, A, S)``
     :param C: costs, shape ``(S, A)``, ``(S, A, S)``, ``(m, S, A)`` or ``(m, S, A, S)``
     :param initial_distribution: distribution of the initial state, shape ``(S,)``;
         ``None`` starts in state 0
-    :param cost_limit: the task's limit on the long-run average per-step cost (informational)
+    :param cost_limit: the task's limit on the long-run average per-step cost, one per constraint; what ``TripleQA``
+        learns at unless given its own (``None``: the task states none)
     :param render_mode: ``None`` or ``"ansi"``
     :param cost_shape: the layout of ``C``: ``"SA"``, ``"SAS"``, ``"mSA"`` or ``"mSAS"``; ``None``
         infers it from the shape (see above)
@@ -201,7 +209,7 @@ class TabularCMDPEnv(gym.Env[int, int]):
         model's expected ``R(s, a)`` and ``C(s, a)``).
 
         :param model: the model
-        :param cost_limit: the task's cost limit (informational)
+        :param cost_limit: the task's cost limit (what ``TripleQA`` learns at unless given its own)
         :param max_entries: refuse models whose dense ``P`` would have more than this many entries
         :return: the environment
         """
@@ -241,7 +249,7 @@ class TabularCMDPEnv(gym.Env[int, int]):
             and a reward of 1 per finished episode); give exactly one of the two
         :param initial_distribution: shape ``(S,)``, nonnegative weights (normalized); ``None`` uses
             ``env.unwrapped.initial_state_distrib``
-        :param cost_limit: the task's cost limit (informational)
+        :param cost_limit: the task's cost limit (what ``TripleQA`` learns at unless given its own)
         :return: the environment
         """
         if (cost_fn is None) == (outcome_fn is None):

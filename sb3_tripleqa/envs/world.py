@@ -302,15 +302,9 @@ def _occupied_by_other(positions: np.ndarray, agent: int, cell: int) -> bool:
 
 @jit
 def apply_moves(
+    world: GridArrays,
     positions: np.ndarray,
     actual_actions: np.ndarray,
-    move: np.ndarray,
-    arrival_reward: np.ndarray,
-    arrival_cost: np.ndarray,
-    goal_state: int,
-    start_states: np.ndarray,
-    homes: np.ndarray,
-    no_overlap: bool,
     rewards_out: np.ndarray,
     costs_out: np.ndarray,
 ) -> None:
@@ -322,18 +316,15 @@ def apply_moves(
     of the cell arrived at. A goal arrival puts it at ``homes[i]``; under ``no_overlap``, if that
     cell is occupied by another agent, at the first unoccupied cell of ``start_states``.
 
+    :param world: the map's arrays (:meth:`GridMap.arrays`: the move table, arrival rewards and costs, the goal,
+        the start cells, each agent's home, ``no_overlap``)
     :param positions: int64 ``(N,)`` state of each agent, updated in place
     :param actual_actions: int64 ``(N,)`` actual action of each agent
-    :param move: int64 ``(S, 4)`` move table
-    :param arrival_reward: float64 ``(S,)`` reward of arriving at each cell
-    :param arrival_cost: float64 ``(S,)`` cost of arriving at each cell
-    :param goal_state: state index of the goal
-    :param start_states: int64 ``(n_start,)`` start cells in order
-    :param homes: int64 ``(N,)`` home state (a state index) of each agent
-    :param no_overlap: forbid two agents on one cell
     :param rewards_out: float64 ``(N,)`` receives each agent's reward
     :param costs_out: float64 ``(N,)`` receives each agent's cost
     """
+    move, arrival_reward, arrival_cost = world.move, world.arrival_reward, world.arrival_cost
+    goal_state, start_states, homes, no_overlap = world.goal_state, world.start_states, world.homes, world.no_overlap
     n_agents = positions.shape[0]
     for i in range(n_agents):
         pos = positions[i]
@@ -405,19 +396,7 @@ def world_step(
     :param costs_out: float64 ``(N,)`` receives each agent's cost
     """
     sample_actual_actions(actions, world.uniforms, world.slip_prob, world.actual_actions)
-    apply_moves(
-        positions,
-        world.actual_actions,
-        world.move,
-        world.arrival_reward,
-        world.arrival_cost,
-        world.goal_state,
-        world.start_states,
-        world.homes,
-        world.no_overlap,
-        rewards_out,
-        costs_out,
-    )
+    apply_moves(world, positions, world.actual_actions, rewards_out, costs_out)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -557,6 +536,7 @@ def agent_model(grid_map: GridMap | None = None, home_index: int = 0) -> Tabular
     P = np.zeros((n_states, N_ACTIONS, n_states))
     R = np.zeros((n_states, N_ACTIONS))
     C = np.zeros((n_states, N_ACTIONS))
+    world = gm.arrays(homes, False)
     positions = np.empty(1, dtype=np.int64)
     actual = np.empty(1, dtype=np.int64)
     reward = np.empty(1)
@@ -565,10 +545,7 @@ def agent_model(grid_map: GridMap | None = None, home_index: int = 0) -> Tabular
         for b in range(N_ACTIONS):
             positions[0] = s
             actual[0] = b
-            apply_moves(
-                positions, actual, gm.move, gm.arrival_reward, gm.arrival_cost, gm.goal_state,
-                gm.start_states, homes, False, reward, cost,
-            )  # fmt: skip
+            apply_moves(world, positions, actual, reward, cost)
             for a in range(N_ACTIONS):
                 p = probs[a, b]
                 P[s, a, positions[0]] += p
@@ -600,14 +577,7 @@ def single_agent_model(grid_map: GridMap | None = None) -> TabularCMDP:
 def _enumerate_joint(
     n_agents: int,
     n_states: int,
-    slip_prob: float,
-    move: np.ndarray,
-    arrival_reward: np.ndarray,
-    arrival_cost: np.ndarray,
-    goal_state: int,
-    start_states: np.ndarray,
-    homes: np.ndarray,
-    no_overlap: bool,
+    world: GridArrays,
     rows: np.ndarray,
     cols: np.ndarray,
     probs: np.ndarray,
@@ -616,8 +586,10 @@ def _enumerate_joint(
 ) -> int:
     n_joint_states = n_states**n_agents
     n_joint_actions = N_ACTIONS**n_agents
-    p_same = 1.0 - slip_prob + slip_prob / N_ACTIONS
-    p_other = slip_prob / N_ACTIONS
+    p_same = 1.0 - world.slip_prob + world.slip_prob / N_ACTIONS
+    p_other = world.slip_prob / N_ACTIONS
+    state_sizes = np.full(n_agents, n_states, dtype=np.int64)
+    action_sizes = np.full(n_agents, N_ACTIONS, dtype=np.int64)
     base = np.empty(n_agents, dtype=np.int64)
     positions = np.empty(n_agents, dtype=np.int64)
     intended = np.empty(n_agents, dtype=np.int64)
@@ -626,38 +598,23 @@ def _enumerate_joint(
     costs = np.empty(n_agents)
     count = 0
     for s in range(n_joint_states):
-        rest = s
-        for i in range(n_agents):
-            base[i] = rest % n_states
-            rest //= n_states
+        contract.split_joint_index(s, state_sizes, base)
         for a in range(n_joint_actions):
-            rest = a
-            for i in range(n_agents):
-                intended[i] = rest % N_ACTIONS
-                rest //= N_ACTIONS
+            contract.split_joint_index(a, action_sizes, intended)
             row = s * n_joint_actions + a
             expected_reward = 0.0
             expected_cost = 0.0
             for b in range(n_joint_actions):
-                rest = b
+                contract.split_joint_index(b, action_sizes, actual)
                 p = 1.0
                 for i in range(n_agents):
-                    actual[i] = rest % N_ACTIONS
-                    rest //= N_ACTIONS
                     p *= p_same if actual[i] == intended[i] else p_other
                 if p == 0.0:
                     continue
                 for i in range(n_agents):
                     positions[i] = base[i]
-                apply_moves(
-                    positions, actual, move, arrival_reward, arrival_cost, goal_state, start_states,
-                    homes, no_overlap, rewards, costs,
-                )  # fmt: skip
-                target = 0
-                scale = 1
-                for i in range(n_agents):
-                    target += positions[i] * scale
-                    scale *= n_states
+                apply_moves(world, positions, actual, rewards, costs)
+                target = contract.joint_index(positions, state_sizes)
                 rows[count] = row
                 cols[count] = target
                 probs[count] = p
@@ -716,9 +673,8 @@ def joint_model(
     team_reward = np.empty(n_joint_states * n_joint_actions)
     team_cost = np.empty(n_joint_states * n_joint_actions)
     count = _enumerate_joint(
-        n_agents, n_states, gm.slip_prob, gm.move, gm.arrival_reward, gm.arrival_cost, gm.goal_state,
-        gm.start_states, homes_array, no_overlap, rows, cols, probs, team_reward, team_cost,
-    )  # fmt: skip
+        n_agents, n_states, gm.arrays(homes_array, no_overlap), rows, cols, probs, team_reward, team_cost
+    )
     shape = (n_joint_states * n_joint_actions, n_joint_states)
     P = sp.csr_matrix((probs[:count], (rows[:count], cols[:count])), shape=shape)
     P.sum_duplicates()
