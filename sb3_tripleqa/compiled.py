@@ -21,6 +21,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import inspect
+import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -77,7 +78,7 @@ def _compiled_world_of(env: gym.Env) -> tuple[CompiledWorld | None, str]:
                 env = env.env
                 continue
             return None, f"the environment has a time limit ({env._max_episode_steps} steps) that resets it"  # noqa: SLF001
-        if isinstance(env, pure):
+        if type(env) in pure:  # a subclass may change what passes through
             env = env.env
             continue
         return None, f"{type(env).__name__} does not offer compiled dynamics (tripleqa_compiled_world)"
@@ -148,7 +149,8 @@ def compiled_runner(world_type: type, view: int, n_world: int, n_learn: int, m: 
     :param n_learn: agents of the learner (tables)
     :param m: constraints
     """
-    world_step, split_joint_index = contract.world_step, contract.split_joint_index
+    # Only numbers in the closure: numba's cache key includes the closure's values, and a function in it (a
+    # dispatcher) would give another key in each process. The functions are the modules' globals.
     joint = view == VIEW_JOINT
 
     def run_compiled(
@@ -187,12 +189,14 @@ def compiled_runner(world_type: type, view: int, n_world: int, n_learn: int, m: 
                 progress[2] = status
                 return
             if joint:
-                split_joint_index(step.actions[0, 0], loop.world_n_actions, loop.world_actions)
+                contract.split_joint_index(step.actions[0, 0], loop.world_n_actions, loop.world_actions)
             else:
                 for j in range(n_world):
                     loop.world_actions[j] = step.actions[0, j]
             # step the world
-            world_step(world, world_state, loop.world_actions, loop.env_rng_state, loop.world_rewards, loop.world_costs)
+            contract.world_step(
+                world, world_state, loop.world_actions, loop.env_rng_state, loop.world_rewards, loop.world_costs
+            )
             if joint:
                 total_r = 0.0
                 for j in range(n_world):
@@ -240,6 +244,26 @@ def _observe(world_state, world_n_states, out, joint: bool, n_learn: int) -> Non
             out[0, j] = world_state[j]
 
 
+def check_sizes(world: CompiledWorld, n_states: np.ndarray, n_actions: np.ndarray) -> None:
+    """
+    Refuse a world whose agents, states or actions are not the learner's tables' (each agent's, or the joint ones).
+
+    :raises ValueError: naming both
+    """
+    world_states = [int(n) for n in np.asarray(world.n_states).tolist()]
+    world_actions = [int(n) for n in np.asarray(world.n_actions).tolist()]
+    if len(world_states) != world.n_agents or len(world_actions) != world.n_agents:
+        raise ValueError(f"the compiled world has {world.n_agents} agent(s) but sizes for {len(world_states)}")
+    if world.view == VIEW_JOINT:
+        world_states, world_actions = [math.prod(world_states)], [math.prod(world_actions)]
+    learner = ([int(n) for n in n_states.tolist()], [int(n) for n in n_actions.tolist()])
+    if (world_states, world_actions) != learner:
+        raise ValueError(
+            f"the compiled world's states and actions {world_states, world_actions} are not the learner's tables' "
+            f"{learner}: its tripleqa_compiled_world() describes another environment"
+        )
+
+
 class WorldRunner:
     """
     The compiled loop bound to the learner's tables and rule and to a world. The world is checked, the compiled
@@ -258,6 +282,7 @@ class WorldRunner:
         n_learn, m, n_world = len(tables.n_states), len(rule.rho), world.n_agents
         if world.n_costs != m:
             raise ValueError(f"the world has {world.n_costs} cost signal(s) and the learner {m} constraint(s)")
+        check_sizes(world, tables.n_states, tables.n_actions)
         self.world, self.tables, self.rule = world, tables, rule
         #: The learner's view of the last step (its rewards and costs name a refused signal).
         self.step = core.make_step(1, n_learn, m)

@@ -124,7 +124,7 @@ def world_step(arrays: Any, state: Any, actions: Any, rng_state: Any, rewards: A
     step(arrays, state, actions, rng_state, rewards, costs)
 
 
-@overload(world_step)
+@overload(world_step, inline="always")  # as the package's jit: inlined into the compiled loop
 def _world_step_overload(arrays, state, actions, rng_state, rewards, costs):  # noqa: ANN001, ANN202 (numba matches the names)
     step = _WORLD_STEPS.get(getattr(arrays, "instance_class", None))
     if step is None:

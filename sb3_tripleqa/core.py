@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 from typing import Any, NamedTuple
 
+import numba
 import numpy as np
 
 from sb3_tripleqa._jit import jit
@@ -214,6 +215,22 @@ def make_step(n_envs: int, n_agents: int, m: int) -> Step:
         next_states=np.zeros((n_envs, n_agents), dtype=np.int64),
         work=np.zeros(2 * m),
     )
+
+
+def entry_point(function: Any, *args: Any) -> Any:
+    """
+    The compiled code of a jitted function for the types of ``args`` (compiled, or read from the disk cache, now):
+    a call of it skips numba's type dispatch, which inspects each field of a record in Python (about 7 µs a call
+    for :class:`Tables`, :class:`Rule` and :class:`Step`, against 0.6 µs). Every argument must then be given.
+    A function that is not jitted (a test's stand-in) is returned as it is.
+
+    :param function: a jitted function of this module
+    :param args: arguments of the types it will be called with
+    """
+    compile_for = getattr(function, "compile", None)
+    if compile_for is None:
+        return function
+    return compile_for(tuple(numba.typeof(arg) for arg in args))
 
 
 @jit

@@ -11,7 +11,7 @@ import pathlib
 import sys
 import time
 import warnings
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any, ClassVar, TypeVar
 
 import gymnasium as gym
@@ -126,6 +126,9 @@ _CHANGEABLE_SETTINGS = frozenset(
 #: the tightness and its payback from ``tightness``).
 _RULE_SETTINGS = ("horizon", "chi", "iota", "eta", "frame_length", "bonus_scale", "exploration", "frame_bonus",
                   "initial_value", "acceptance", "frame_end", "credit", "queue_signal", "reward_bounds", "cost_bounds")  # fmt: skip
+
+#: Fields of files of earlier versions that this one reads into others (``_schedule_used``: ``_fixed_schedule``).
+_LEGACY_FIELDS = ("_schedule_used",)
 
 #: What the first ``learn()`` fixes for good (the counters and the tables depend on it): the rule's fields and the
 #: setting that names them in messages.
@@ -506,6 +509,12 @@ class TripleQA(BaseAlgorithm):
         limits = np.atleast_1d(np.asarray(self.cost_limit, dtype=np.float64))
         if limits.ndim != 1 or not np.all(np.isfinite(limits)):
             raise ValueError(f"cost_limit must be a finite float or a sequence of them, got {self.cost_limit!r}")
+        policy = self.__dict__.get("policy")
+        if policy is not None and len(limits) != policy.n_constraints:
+            raise ValueError(
+                f"cost_limit {self.cost_limit!r} has {len(limits)} entries, but the model's tables have "
+                f"{policy.n_constraints} constraint(s): give one limit per constraint (or start a new model)"
+            )
         reward_bounds = _pairs(self.reward_bounds, 1, "reward_bounds")[0]
         cost_bounds = _pairs(self.cost_bounds, len(limits), "cost_bounds")
         team = self.team_size
@@ -755,6 +764,7 @@ class TripleQA(BaseAlgorithm):
         """
         if not self.schedule_fixed:
             raise RuntimeError("the rule is fixed by the first learn(): its schedule is derived from its steps")
+        self._check_settings()  # a setting changed on the model gets its clear error here too
         auto = self.tightness == "auto"
         return core.make_rule(
             **{name: getattr(self, name) for name in _RULE_SETTINGS},
@@ -947,7 +957,9 @@ class TripleQA(BaseAlgorithm):
         try:
             data_keys = set(saving.read_data_json(content, source))
         except ValueError:
-            data_keys = set(LEGACY_SETTINGS)  # SB3's load reports what is wrong with the file
+            data_keys = {*LEGACY_SETTINGS, "cost_limit"}  # SB3's load reports what is wrong with the file
+        if "cost_limit" not in data_keys:  # SB3 would load it with the placeholder of a model without a limit yet
+            raise ValueError(f"{source} is not a complete TripleQA save file: it has no cost_limit")
         for name, value in LEGACY_SETTINGS.items():  # a file of a release without this setting ran the paper's
             if name not in data_keys:
                 kwargs.setdefault(name, value)
@@ -1016,6 +1028,7 @@ class TripleQA(BaseAlgorithm):
         # What SB3's load sets on the model: the attributes a model has, and the spaces and number of envs.
         known = set(cls(policy=policy, env=None, device=device, _init_setup_model=False).__dict__)
         known.update(("observation_space", "action_space", "n_envs", saving.PLAIN_DATA_KEY))
+        known.update(_LEGACY_FIELDS)
         unknown = sorted(set(data) - known - set(given))
         if unknown:
             raise ValueError(f"{source}: unknown field(s) {unknown}, which a TripleQA model does not have")
@@ -1210,6 +1223,9 @@ class TripleQA(BaseAlgorithm):
         tables, rule, step = self.policy.tables(), self._rule, core.make_step(n_envs, n_agents, m)
         counters = tables.counters
         step.states[:] = self._states(self._last_obs)
+        # the compiled entries for these records: a call skips numba's type dispatch (7 µs for records, 0.6 µs)
+        select = core.entry_point(core.select_actions, tables, rule, step, -1, -1, -1)
+        learn = core.entry_point(core.process_transitions, tables, rule, step, True, -1, -1, -1)
         single = n_agents == 1 and isinstance(self.action_space, spaces.Discrete)
         next_log = (self.num_timesteps // log_interval + 1) * log_interval
         callback.on_rollout_start()
@@ -1218,7 +1234,7 @@ class TripleQA(BaseAlgorithm):
         try:
             while self.num_timesteps < total_timesteps:
                 self._rng.random(out=step.uniforms)
-                if core.select_actions(tables, rule, step) < 0:
+                if select(tables, rule, step, -1, -1, -1) < 0:
                     raise self._signal_error(core.ERR_STATE, step.rewards, step.costs, step.states)
                 env_actions = step.actions[:, 0] if single else step.actions
                 steps_before, timesteps_before = int(counters[core.CNT_STEPS]), self.num_timesteps
@@ -1226,7 +1242,7 @@ class TripleQA(BaseAlgorithm):
                     pending = env.step(env_actions)
                 new_obs, rewards, dones, infos = pending
                 self.num_timesteps = timesteps_before + n_envs
-                self._learn_step(tables, rule, step, *pending)
+                self._learn_step(learn, tables, rule, step, *pending)
                 self._last_obs = new_obs
                 pending = None
                 step.states[:] = self._states(new_obs)  # (not next_states: a time limit's reset is the next start)
@@ -1247,7 +1263,7 @@ class TripleQA(BaseAlgorithm):
                     # An interrupt can land after process_transitions learned the step (the counters moved) or
                     # before: learn it then, once, so that the model stays where the env is.
                     if isinstance(error, KeyboardInterrupt) and int(counters[core.CNT_STEPS]) == steps_before:
-                        self._learn_step(tables, rule, step, *pending)
+                        self._learn_step(learn, tables, rule, step, *pending)
                 finally:
                     self.num_timesteps = timesteps_before + int(counters[core.CNT_STEPS]) - steps_before
             raise
@@ -1256,6 +1272,7 @@ class TripleQA(BaseAlgorithm):
 
     def _learn_step(
         self,
+        learn: Callable[..., int],
         tables: core.Tables,
         rule: core.Rule,
         step: core.Step,
@@ -1264,7 +1281,10 @@ class TripleQA(BaseAlgorithm):
         dones: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
-        """Learn from one step of the VecEnv: its signals and next states into ``step``, then the rule."""
+        """
+        Learn from one step of the VecEnv: its signals and next states into ``step``, then the rule (``learn``: the
+        compiled entry of :func:`core.process_transitions`).
+        """
         self._read_signals(rewards, infos, step.rewards, step.costs)
         next_states = step.next_states
         next_states[:] = self._states(new_obs)
@@ -1274,7 +1294,7 @@ class TripleQA(BaseAlgorithm):
                 # continues from the reset state (the usual reduction of an episodic task to a continuing one).
                 if infos[e].get("TimeLimit.truncated", False) and "terminal_observation" in infos[e]:
                     next_states[e] = self._states(infos[e]["terminal_observation"])[0]
-        frames = core.process_transitions(tables, rule, step)
+        frames = learn(tables, rule, step, True, -1, -1, -1)
         if frames < 0:
             raise self._signal_error(frames, step.rewards, step.costs, next_states)
 

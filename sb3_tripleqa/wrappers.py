@@ -166,6 +166,8 @@ class CostFunctionWrapper(gym.Wrapper):
     :param cost_fn: ``cost_fn(obs, action, next_obs, reward, info) -> float | array``, with ``obs`` the
         observation before the step and ``info`` the environment's info of the step
     :param cost_key: the ``info`` key that receives the cost
+    :param cost_limit: the limit of this cost (what ``TripleQA`` learns at unless given its own); ``None``: none is
+        stated (the wrapped env's limit is of its own cost, not of this one)
     """
 
     def __init__(
@@ -173,6 +175,7 @@ class CostFunctionWrapper(gym.Wrapper):
         env: gym.Env,
         cost_fn: Callable[[Any, Any, Any, SupportsFloat, dict[str, Any]], float | np.ndarray],
         cost_key: str = "cost",
+        cost_limit: float | Sequence[float] | None = None,
     ) -> None:
         super().__init__(env)
         if not callable(cost_fn):
@@ -181,6 +184,7 @@ class CostFunctionWrapper(gym.Wrapper):
             )
         self.cost_fn = cost_fn
         self.cost_key = cost_key
+        self.cost_limit = cost_limit
         self._last_obs: Any = None
         self._held_interrupt = False
 
@@ -521,7 +525,7 @@ class PerAgentWrapper(_ParallelEnvAdapter):
         :class:`sb3_tripleqa.envs.MultiGridWorldEnv` (learner agent i is world agent i), ``None`` for any
         other ParallelEnv (TripleQA then runs its per-step loop).
         """
-        world = self._compiled_world()
+        world = self._compiled_world() if type(self).step is PerAgentWrapper.step else None  # a subclass's step
         if world is None:
             return None
         observe = world.observe
@@ -678,7 +682,7 @@ class JointSpaceWrapper(_ParallelEnvAdapter):
         :class:`sb3_tripleqa.envs.MultiGridWorldEnv` seen through the joint encoding, ``None`` for any other
         ParallelEnv (TripleQA then runs its per-step loop).
         """
-        world = self._compiled_world()
+        world = self._compiled_world() if type(self).step is JointSpaceWrapper.step else None  # a subclass's step
         if world is None:
             return None
         state, sizes = world.state, world.n_states

@@ -20,18 +20,21 @@ _RUN = (
     "from sb3_tripleqa import TripleQA; from sb3_tripleqa.envs import GridWorldEnv; "
     "m = TripleQA('TabularPolicy', GridWorldEnv(), seed=0, loop='compiled', total_steps=20_000); m.learn(3_000); "
     "assert m.last_loop == 'compiled'; import sb3_tripleqa; print(sb3_tripleqa.__file__); "
+    "from sb3_tripleqa import compiled; from sb3_tripleqa.envs.world import GridArrays; "
+    "loop = compiled.compiled_runner(GridArrays, 0, 1, 1, 1); print(sum(loop.stats.cache_hits.values())); "
     "print(repr(float(m.policy.q_reward.sum())))"
 )
 
 
-def _run(package_parent: Path, cache: Path) -> str:
+def _run(package_parent: Path, cache: Path) -> tuple[str, int]:
+    """The run's figure, and how often its compiled loop was loaded from the cache."""
     env = dict(os.environ, PYTHONPATH=str(package_parent), NUMBA_CACHE_DIR=str(cache))
     result = subprocess.run(  # from the copy's folder: `python -c` puts the working directory first on the path
         [sys.executable, "-c", _RUN], env=env, capture_output=True, text=True, check=True, cwd=package_parent
     )
-    where, figure = result.stdout.strip().splitlines()[-2:]
+    where, hits, figure = result.stdout.strip().splitlines()[-3:]
     assert Path(where).parent.parent == package_parent  # the copy ran, not the installed package
-    return figure
+    return figure, int(hits)
 
 
 def test_an_edit_of_core_recompiles_the_loop_and_the_unchanged_source_reuses_its_files(tmp_path):
@@ -43,17 +46,20 @@ def test_an_edit_of_core_recompiles_the_loop_and_the_unchanged_source_reuses_its
     rate = "    alpha = (chi + 1.0) / (chi + tau)  # α_τ = (χ+1)/(χ+τ)\n"
     assert original.count(rate) == 1
 
-    first = _run(tmp_path / "src", cache)
+    first, hits = _run(tmp_path / "src", cache)
+    assert hits == 0  # an empty cache
     loops = sorted(p.name for p in cache.rglob("*run_compiled*.nbi"))
     assert loops, "the compiled loop was not cached"
     core_file.write_text(
         original.replace(rate, "    alpha = 0.5 + 0.0 * (chi + tau)\n"), encoding="utf-8"
     )  # a different rule
-    edited = _run(tmp_path / "src", cache)
-    assert edited != first  # a stale cache would have run the original rule
+    edited, hits = _run(tmp_path / "src", cache)
+    assert edited != first and hits == 0  # a stale cache would have run the original rule
     assert len(sorted(p.name for p in cache.rglob("*run_compiled*.nbi"))) == len(loops) + 1  # a new name
     core_file.write_text(original, encoding="utf-8")
-    assert _run(tmp_path / "src", cache) == first  # and the original's files serve the original again
+    # and the original's files serve the original again, from the cache (a function in the loop's closure, whose
+    # pickle differs from process to process, once made every process compile afresh)
+    assert _run(tmp_path / "src", cache) == (first, 1)
 
 
 def test_the_digest_covers_the_loop_modules_and_the_worlds_own():
