@@ -133,8 +133,8 @@ def source_digest(world_type: type) -> str:
 @functools.cache
 def compiled_runner(world_type: type, view: int, n_world: int, n_learn: int, m: int) -> Callable:
     """
-    The compiled loop for one kind of world, view and size: ``run_compiled(tables, rule, step, world, loop,
-    n_steps, stop_at_frame_end, validate)`` (below).
+    The compiled loop for one kind of world, view and size: ``run_compiled(tables, rule, step, world,
+    world_state, loop, n_steps, stop_at_frame_end, validate)`` (below).
 
     Each combination is compiled once (and cached on disk): with the numbers of world agents, learner
     agents and constraints as constants, the compiler unrolls the rule's loops over them (measured here:

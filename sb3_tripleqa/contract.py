@@ -115,8 +115,8 @@ def world_steps() -> dict[type, Any]:
 
 def world_step(arrays: Any, state: Any, actions: Any, rng_state: Any, rewards: Any, costs: Any) -> None:
     """
-    One step of a compiled world: the step registered for ``type(arrays)`` (callable from compiled code only,
-    where numba picks the step by the record's type; from Python call the world's step itself).
+    One step of a compiled world: the step registered for ``type(arrays)``. In compiled code numba picks the step
+    by the record's type when it compiles the caller; from Python the registry is looked up at each call.
     """
     step = _WORLD_STEPS.get(type(arrays))
     if step is None:

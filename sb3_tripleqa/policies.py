@@ -23,8 +23,8 @@ from sb3_tripleqa.contract import (  # re-exported: the tables' size is what the
 #: :class:`sb3_tripleqa.core.Tables` (without the sizes), then η.
 TABLE_NAMES = (*(name for name in core.Tables._fields if name not in ("n_states", "n_actions")), "eta")
 
-#: The layout of the float-coded hyperparameter vector of files saved by release 0.1 and by 0.2.0.dev0 up to commit 6e1ce18 (the buffer
-#: ``hyperparameters``; 0.1's lacks the last two slots), by the names of :class:`sb3_tripleqa.core.Rule`'s fields.
+#: The layout of the float-coded hyperparameter vector (the buffer ``hyperparameters``) of files saved by release 0.1
+#: and by 0.2.0.dev0 up to commit 6e1ce18 (0.1's lacks the last two slots), by :class:`sb3_tripleqa.core.Rule`'s names.
 #: Only read, when such a file is loaded (``TabularPolicy.legacy_hyperparameters``).
 LEGACY_HYPERPARAMETERS = (
     "horizon", "gamma", "chi", "iota", "bonus_scale", "eta", "frame_length", "tightness", "exploration",

@@ -111,7 +111,8 @@ class ConstraintViolationWarning(UserWarning):
 
 
 #: Step counts (``total_timesteps``, ``total_steps``, ``frame_length``) stay below 2**53, the range in which
-#: float64 (the frame length in the hyperparameter vector, the sums of the figures) counts every step exactly.
+#: float64 (the sums of the figures, the frame lengths of files saved with a hyperparameter vector) counts every
+#: step exactly.
 MAX_STEPS = 2**53
 
 #: Settings that ``load(path, name=value)`` applies after the file is checked as saved (``_apply_settings``
@@ -735,9 +736,8 @@ class TripleQA(BaseAlgorithm):
             for name, setting in _FIXED_BY_FIRST_LEARN.items()
             if getattr(rule, name) != fixed[name] and not (name == "payback_steps" and 0 in (getattr(rule, name), fixed[name]))
         ]  # fmt: skip
-        if (
-            self.schedule != fixed["schedule"]
-        ):  # its values are the explicit horizon, eta, chi, iota and frame_length now
+        # a schedule's values are the explicit horizon, eta, chi, iota and frame_length once the first learn() ran
+        if self.schedule != fixed["schedule"]:
             changed.append(f"schedule (fixed at {fixed['schedule']!r})")
         if changed:
             raise ValueError(
@@ -748,7 +748,7 @@ class TripleQA(BaseAlgorithm):
         self.policy.eta.fill_(rule.eta)
 
     def _legacy_fixed_schedule(self, rule: core.Rule) -> dict[str, Any]:
-        """What the first ``learn()`` of a file of release 0.1 or of 0.2.0.dev0 before the records fixed: its hyperparameter vector says it."""
+        """What the first ``learn()`` of a file of 0.1 or of 0.2.0.dev0 before the records fixed (its vector says it)."""
         legacy = self.policy.legacy_hyperparameters or {}
         fixed: dict[str, Any] = {"schedule": self.__dict__.pop("_schedule_used", None) or self.schedule}
         for name in _FIXED_BY_FIRST_LEARN:
@@ -1073,9 +1073,8 @@ class TripleQA(BaseAlgorithm):
         if self.schedule_fixed and float(tables["eta"]) != float(self.eta):
             raise refuse(f"the policy's eta {float(tables['eta'])!r} contradicts the model's setting eta {self.eta!r}")
         legacy = self.policy.legacy_hyperparameters
-        if (
-            self.schedule_fixed and legacy is not None
-        ):  # a file of 0.1 or of 0.2.0.dev0 before the records: its vector against its settings
+        # a file of 0.1 or of 0.2.0.dev0 before the records: its hyperparameter vector against its settings
+        if self.schedule_fixed and legacy is not None:
             expected = self.rule()._asdict()
             differ = [
                 f"{name} {value!r} (settings: {float(expected[name])!r})"
