@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from sb3_tripleqa.benchmark import run_suite, summarize
 from sb3_tripleqa.suite import suite_cases
-from sb3_tripleqa.tripleqa import DEFAULTS_0_1
+from sb3_tripleqa.tripleqa.tripleqa import DEFAULTS_0_1
 
 if __name__ == "__main__":
     rows = summarize(run_suite(suite_cases("heldout"), 5, 5_000_000, algo=DEFAULTS_0_1))

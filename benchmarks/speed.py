@@ -29,8 +29,8 @@ import time
 import numpy as np
 
 from sb3_tripleqa import TripleQA
-from sb3_tripleqa._jit import jit
-from sb3_tripleqa.compiled import find_compiled_world
+from sb3_tripleqa.common._jit import jit
+from sb3_tripleqa.common.compiled import find_compiled_world
 from sb3_tripleqa.envs import GridWorldEnv, MultiGridWorldEnv
 from sb3_tripleqa.envs.world import world_step
 

@@ -5,7 +5,7 @@ Which conventions explain where our multi-agent runs disagree with the thesis (R
    H on the team-sum scale (``initial_value = H / 2`` on ours).
 2. CTDE, N = 3, team credit, 25M steps, 2 seeds: the paper's frame-end treatments (Algorithms 1 and 2).
 
-Both with release 0.1's settings (:data:`sb3_tripleqa.tripleqa.DEFAULTS_0_1`), under which the joint extension
+Both with release 0.1's settings (:data:`sb3_tripleqa.tripleqa.tripleqa.DEFAULTS_0_1`), under which the joint extension
 broke the limit at N = 2.
 
     python benchmarks/thesis_conventions.py        # about ten minutes on 2 cores
@@ -14,7 +14,7 @@ broke the limit at N = 2.
 from __future__ import annotations
 
 from sb3_tripleqa.experiments import Setting, run_seed
-from sb3_tripleqa.tripleqa import DEFAULTS_0_1
+from sb3_tripleqa.tripleqa.tripleqa import DEFAULTS_0_1
 
 
 def joint_two() -> None:

@@ -1,7 +1,7 @@
 """
 How the defaults of release 0.1 were chosen (see ``tune_robust.py`` for release 0.2's): a grid over the practical
 constants on the paper's grid world (K = 2.5M steps, 5 seeds each), run on the compiled loop with release 0.1's
-other settings (:data:`sb3_tripleqa.tripleqa.DEFAULTS_0_1`). The kept outputs ``tune_defaults_*.txt`` were printed
+other settings (:data:`sb3_tripleqa.tripleqa.tripleqa.DEFAULTS_0_1`). The kept outputs ``tune_defaults_*.txt`` were printed
 by release 0.1, whose learner drew its random stream from the environment's seed (fixed in 0.2): a rerun draws
 other streams and does not reproduce them digit for digit.
 
@@ -27,7 +27,7 @@ import numpy as np
 def run(setting: dict) -> dict:
     from sb3_tripleqa import TripleQA
     from sb3_tripleqa.envs import GridWorldEnv
-    from sb3_tripleqa.tripleqa import DEFAULTS_0_1
+    from sb3_tripleqa.tripleqa.tripleqa import DEFAULTS_0_1
 
     kwargs = {k: v for k, v in setting.items() if k not in ("seed", "steps")}
     steps = setting["steps"]

@@ -21,7 +21,7 @@ import numpy as np
 
 from sb3_tripleqa.benchmark import run_suite, summarize
 from sb3_tripleqa.suite import suite_cases
-from sb3_tripleqa.tripleqa import DEFAULTS_0_1
+from sb3_tripleqa.tripleqa.tripleqa import DEFAULTS_0_1
 
 
 def settings(steps: int) -> list[tuple[str, dict]]:

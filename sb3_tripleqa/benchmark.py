@@ -3,7 +3,7 @@ The benchmark of the suite (:mod:`sb3_tripleqa.suite`): Triple-QA on every case 
 optimum of the same model.
 
 Each run reports the learner's running averages (what the paper bounds), the exact long-run figures of the
-policy it hands back (:meth:`~sb3_tripleqa.policies.TabularPolicy.action_probabilities`) and of that policy's
+policy it hands back (:meth:`~sb3_tripleqa.common.policies.TabularPolicy.action_probabilities`) and of that policy's
 mode (the deterministic policy ``predict(deterministic=True)`` gives), and Z/η against λ*.
 ``sb3-tripleqa benchmark`` runs it and writes ``results.json``, ``results.md`` and ``benchmark.png``.
 """
@@ -42,8 +42,8 @@ def run_case(name: str, seed: int, steps: int, algo: dict[str, Any] | None = Non
         mode_reward and mode_cost (exact, of its mode), wall_s, options
     """
     from sb3_tripleqa import TripleQA
-    from sb3_tripleqa.evaluation import exact_policy_figures
-    from sb3_tripleqa.tripleqa import ConstraintViolationWarning
+    from sb3_tripleqa.common.evaluation import exact_policy_figures
+    from sb3_tripleqa.tripleqa.tripleqa import ConstraintViolationWarning
 
     case = case_by_name(name)
     truth = case.ground_truth()

@@ -12,7 +12,7 @@ Examples::
     sb3-tripleqa solve --cost-limit 0.15
 
 The choices of the options that name a setting of the library (``--frame-end``, ``--method``, ...) are the names
-in its registries (:data:`sb3_tripleqa.core.FRAME_END_MODES`, :data:`sb3_tripleqa.experiments.METHODS`, ...),
+in its registries (:data:`sb3_tripleqa.common.core.FRAME_END_MODES`, :data:`sb3_tripleqa.experiments.METHODS`, ...),
 and the experiment sets of ``reproduce`` are :data:`sb3_tripleqa.experiments.EXPERIMENTS`.
 
 A bad argument ends the command before any work with one line on stderr,
@@ -33,11 +33,13 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, NoReturn
 
-from sb3_tripleqa import core, experiments, suite, tripleqa
+from sb3_tripleqa import experiments, suite
+from sb3_tripleqa.common import core
 from sb3_tripleqa.envs import multi_grid
 from sb3_tripleqa.envs.world import COST_LIMIT, START_CELLS
 from sb3_tripleqa.experiments import PARTIAL_RESULTS
-from sb3_tripleqa.tripleqa import ConstraintViolationWarning
+from sb3_tripleqa.tripleqa import tripleqa
+from sb3_tripleqa.tripleqa.tripleqa import ConstraintViolationWarning
 from sb3_tripleqa.version import __version__
 
 #: Default folder of ``train``'s model files (named after the configuration, see ``model_file_name``).
@@ -199,8 +201,8 @@ def _save_target(save: str | None, setting: Any, seed: int) -> Path:
 
 def _table_error(error: ValueError, setting: Any) -> str:
     """The message of a table-size refusal, with the command line's options in place of the API's."""
+    from sb3_tripleqa.common.policies import TablesTooLargeError, _format_bytes, tripleqa_table_bytes
     from sb3_tripleqa.envs.world import default_grid_map
-    from sb3_tripleqa.policies import TablesTooLargeError, _format_bytes, tripleqa_table_bytes
     from sb3_tripleqa.wrappers import JointSpaceTooLargeError
 
     if not isinstance(error, TablesTooLargeError):

@@ -24,7 +24,7 @@ import numpy as np
 
 from sb3_tripleqa.envs.multi_grid import INTERACTIONS
 from sb3_tripleqa.envs.world import COST_LIMIT
-from sb3_tripleqa.tripleqa import DEFAULTS_0_1
+from sb3_tripleqa.tripleqa.tripleqa import DEFAULTS_0_1
 
 #: Published figures (SPEC §2, §5): (reward, cost) or a note, per (method, agents, interaction).
 PAPER_FIGURES = {("single", 1): (0.091, 0.141), ("unconstrained", 1): (0.154, 0.328)}
@@ -100,7 +100,7 @@ class Setting:
 # ----------------------------------------------------------------------------------------- experiments
 #: Constants per frame-end treatment of the experiment ``options``, each the best found by
 #: ``benchmarks/tune_defaults.py`` for it on the grid world under release 0.1's defaults
-#: (:data:`sb3_tripleqa.tripleqa.DEFAULTS_0_1`) (every seed at or under the limit; see benchmarks/tune_*.txt).
+#: (:data:`sb3_tripleqa.tripleqa.tripleqa.DEFAULTS_0_1`) (every seed at or under the limit; see benchmarks/tune_*.txt).
 #: A full reset biases the frame's utility estimate C̄ upwards (the tables restart at H), which a larger
 #: tightness ε offsets. ``"robust"`` is this release's defaults.
 FRAME_MODE_CONSTANTS: dict[str, dict[str, Any]] = {
@@ -119,7 +119,7 @@ FRAME_MODE_CONSTANTS: dict[str, dict[str, Any]] = {
 }
 
 #: The acceptance rules the experiment ``options`` crosses with :data:`FRAME_MODE_CONSTANTS`: entries of
-#: :data:`sb3_tripleqa.core.ACCEPTANCE_RULES`, named here so that a rule added there does not change the experiment.
+#: :data:`sb3_tripleqa.common.core.ACCEPTANCE_RULES`, named here so that a rule added there does not change the experiment.
 OPTIONS_ACCEPTANCE: tuple[str, ...] = ("combined", "both")
 
 #: The settings of an experiment set: (name, keyword arguments of :class:`Setting`) per setting.
@@ -277,7 +277,7 @@ def model_file_name(setting: Setting, seed: int) -> str:
     parts += [f"seed{seed}", f"{setting.steps}-steps"]
     if setting.cost_limit != COST_LIMIT:
         parts.append(f"limit-{setting.cost_limit:g}")
-    from sb3_tripleqa.tripleqa import TripleQA
+    from sb3_tripleqa.tripleqa.tripleqa import TripleQA
 
     defaults = {name: p.default for name, p in inspect.signature(TripleQA.__init__).parameters.items()}
     for key, value in algo.items():
@@ -363,7 +363,7 @@ def lp_optimum(setting: Setting) -> float | None:
 
 def exact_models(setting: Setting) -> Any:
     """
-    The exact model(s) of a setting's environment, for :func:`sb3_tripleqa.evaluation.exact_policy_figures`: the
+    The exact model(s) of a setting's environment, for :func:`sb3_tripleqa.common.evaluation.exact_policy_figures`: the
     grid world's model for one agent, one model per agent for CTDE without interaction (agents that do not
     interact: the team's figures are the sums), the joint model for the joint extension of 2 agents; ``None``
     where the agents interact under CTDE or the joint model is too large (3 agents and more).
@@ -387,7 +387,7 @@ def deployed_figures(model: Any, setting: Setting) -> dict[str, Any]:
 
     :return: ``deployed_reward``, ``deployed_cost``, ``mode_reward``, ``mode_cost``
     """
-    from sb3_tripleqa.evaluation import exact_policy_figures
+    from sb3_tripleqa.common.evaluation import exact_policy_figures
 
     models = exact_models(setting)
     if models is None:

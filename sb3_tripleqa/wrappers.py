@@ -26,7 +26,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from sb3_tripleqa.contract import (
+from sb3_tripleqa.common.contract import (
     AGENT_COSTS_KEY,
     AGENT_INFOS_KEY,
     AGENT_REWARDS_KEY,
@@ -410,7 +410,7 @@ class _ParallelEnvAdapter(gym.Env):
         return getattr(self.par_env, "cost_limit", None)
 
     def _compiled_world(self) -> CompiledWorld | None:
-        """The wrapped ParallelEnv's compiled world (:mod:`sb3_tripleqa.contract`), when it offers one now."""
+        """The wrapped ParallelEnv's compiled world (:mod:`sb3_tripleqa.common.contract`), when it offers one now."""
         offer = getattr(type(self.par_env), "tripleqa_compiled_world", None)
         return None if offer is None else self.par_env.tripleqa_compiled_world()
 

@@ -8,8 +8,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from sb3_tripleqa.common.policies import TABLE_NAMES
 from sb3_tripleqa.envs import TabularCMDPEnv
-from sb3_tripleqa.policies import TABLE_NAMES
 
 # --------------------------------------------------------------------------- small CMDPs
 

@@ -13,14 +13,14 @@ import sys
 from pathlib import Path
 
 import sb3_tripleqa
-from sb3_tripleqa import compiled, contract
+from sb3_tripleqa.common import compiled, contract
 
 _RUN = (
     "import warnings; warnings.simplefilter('ignore'); "
     "from sb3_tripleqa import TripleQA; from sb3_tripleqa.envs import GridWorldEnv; "
     "m = TripleQA('TabularPolicy', GridWorldEnv(), seed=0, loop='compiled', total_steps=20_000); m.learn(3_000); "
     "assert m.last_loop == 'compiled'; import sb3_tripleqa; print(sb3_tripleqa.__file__); "
-    "from sb3_tripleqa import compiled; from sb3_tripleqa.envs.world import GridArrays; "
+    "from sb3_tripleqa.common import compiled; from sb3_tripleqa.envs.world import GridArrays; "
     "loop = compiled.compiled_runner(GridArrays, 0, 1, 1, 1); print(sum(loop.stats.cache_hits.values())); "
     "print(repr(float(m.policy.q_reward.sum())))"
 )
@@ -41,7 +41,7 @@ def test_an_edit_of_core_recompiles_the_loop_and_the_unchanged_source_reuses_its
     copy = tmp_path / "src"
     shutil.copytree(Path(sb3_tripleqa.__file__).parent, copy / "sb3_tripleqa", ignore=shutil.ignore_patterns("*.nb?"))
     cache = tmp_path / "cache"
-    core_file = copy / "sb3_tripleqa" / "core.py"
+    core_file = copy / "sb3_tripleqa" / "common" / "core.py"
     original = core_file.read_text(encoding="utf-8")
     rate = "    alpha = (chi + 1.0) / (chi + tau)  # α_τ = (χ+1)/(χ+τ)\n"
     assert original.count(rate) == 1

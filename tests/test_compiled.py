@@ -16,7 +16,8 @@ from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback,
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.monitor import Monitor
 
-from sb3_tripleqa import ConstraintLoggerCallback, TripleQA, core
+from sb3_tripleqa import ConstraintLoggerCallback, TripleQA
+from sb3_tripleqa.common import core
 from sb3_tripleqa.envs import GRID_WORLD_ID, GridWorldEnv, TabularCMDPEnv
 
 STEPS = 60_000
@@ -252,8 +253,8 @@ def test_a_tabular_table_changed_during_learn_is_checked_again():
 
 
 def test_each_size_has_its_own_compiled_code_and_cache_files():
-    from sb3_tripleqa.compiled import compiled_runner
-    from sb3_tripleqa.contract import VIEW_AGENTS
+    from sb3_tripleqa.common.compiled import compiled_runner
+    from sb3_tripleqa.common.contract import VIEW_AGENTS
     from sb3_tripleqa.envs.world import GridArrays
 
     one, two = compiled_runner(GridArrays, VIEW_AGENTS, 1, 1, 1), compiled_runner(GridArrays, VIEW_AGENTS, 2, 2, 1)

@@ -20,7 +20,8 @@ import tracemalloc
 import pytest
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_tripleqa import TripleQA, core
+from sb3_tripleqa import TripleQA
+from sb3_tripleqa.common import core
 from sb3_tripleqa.envs import GridWorldEnv
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -31,7 +32,8 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 CHILD = r"""
 import json, sys
 from stable_baselines3.common.callbacks import BaseCallback
-from sb3_tripleqa import TripleQA, core
+from sb3_tripleqa import TripleQA
+from sb3_tripleqa.common import core
 from sb3_tripleqa.envs import GridWorldEnv
 
 seed, wanted = int(sys.argv[1]), int(sys.argv[2])

@@ -1,5 +1,5 @@
 """
-The Triple-QA update rule (sb3_tripleqa.core) against numbers worked out by hand from SPEC §2.
+The Triple-QA update rule (sb3_tripleqa.common.core) against numbers worked out by hand from SPEC §2.
 
 Every expected value below is written as the SPEC formula with the numbers substituted, never computed by
 the implementation. The running example is a 2-state, 2-action CMDP with one constraint and
@@ -16,7 +16,7 @@ import math
 import numpy as np
 import pytest
 
-from sb3_tripleqa import core
+from sb3_tripleqa.common import core
 
 H, GAMMA, CHI, IOTA, KAPPA, ETA = 2.0, 0.5, 3.0, 4.0, 0.1, 2.0
 ALPHA_1, ALPHA_2 = 1.0, 4.0 / 5.0

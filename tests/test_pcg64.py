@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sb3_tripleqa import _pcg64
+from sb3_tripleqa.common import _pcg64
 
 DRAWS = 40
 

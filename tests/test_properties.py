@@ -18,9 +18,10 @@ from conftest import assert_same_tables, snapshot
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from sb3_tripleqa import TripleQA, core
+from sb3_tripleqa import TripleQA
+from sb3_tripleqa.common import core
+from sb3_tripleqa.common.policies import TABLE_NAMES
 from sb3_tripleqa.envs import TabularCMDPEnv
-from sb3_tripleqa.policies import TABLE_NAMES
 
 PROPERTY_SETTINGS = settings(
     max_examples=100,

@@ -15,11 +15,11 @@ import pytest
 from stable_baselines3.common.logger import configure
 
 from sb3_tripleqa import TripleQA, solve_cmdp
+from sb3_tripleqa.common.evaluation import evaluate_constrained_policy, exact_policy_figures
 from sb3_tripleqa.envs import GridWorldEnv, TabularCMDPEnv
-from sb3_tripleqa.evaluation import evaluate_constrained_policy, exact_policy_figures
 from sb3_tripleqa.suite import garnet_model
-from sb3_tripleqa.tripleqa import DEFAULTS_0_1 as PAPER
-from sb3_tripleqa.tripleqa import ConstraintViolationWarning
+from sb3_tripleqa.tripleqa.tripleqa import DEFAULTS_0_1 as PAPER
+from sb3_tripleqa.tripleqa.tripleqa import ConstraintViolationWarning
 
 
 def bandit(high_reward: float = 1.0, low_reward: float = 0.0) -> TabularCMDPEnv:
@@ -170,7 +170,7 @@ def test_a_run_continued_past_its_schedule_keeps_a_finite_queue_and_the_limit():
 def test_the_per_step_loop_learns_an_interrupted_step_once_whatever_the_utility(monkeypatch):
     """A Ctrl-C just after the update rule: the step is learned once (the check read the frame's utility sum,
     which counts the steps only when every utility is 1)."""
-    from sb3_tripleqa import core
+    from sb3_tripleqa.common import core
 
     env = TabularCMDPEnv(np.ones((1, 2, 1)), np.array([[1.0, 0.0]]), np.array([[0.5, 0.5]]))  # utility 0.5
     learner = TripleQA("TabularPolicy", env, cost_limit=0.6, seed=0, loop="per-step", total_steps=10_000)
@@ -257,7 +257,7 @@ def test_bad_toy_text_functions_and_initial_distributions_are_named(kwargs, matc
 
 def test_a_continuing_evaluation_runs_on_gymnasiums_own_toy_text_envs():
     """FrozenLake indexes a dict with the action: the 0-d array from predict raised "unhashable type"."""
-    from sb3_tripleqa.evaluation import evaluate_constrained_policy
+    from sb3_tripleqa.common.evaluation import evaluate_constrained_policy
     from sb3_tripleqa.wrappers import CostFunctionWrapper
 
     def hole(obs, action, next_obs, reward, info):

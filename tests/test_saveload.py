@@ -25,9 +25,10 @@ import torch as th
 from conftest import assert_same_tables, snapshot, tiny_env
 from stable_baselines3.common.monitor import Monitor
 
-from sb3_tripleqa import TripleQA, core
+from sb3_tripleqa import TripleQA
+from sb3_tripleqa.common import core
+from sb3_tripleqa.common.saving import PLAIN_DATA_KEY, from_plain, to_plain
 from sb3_tripleqa.envs import GRID_WORLD_ID, GridWorldEnv
-from sb3_tripleqa.saving import PLAIN_DATA_KEY, from_plain, to_plain
 
 
 def _trained(steps=300, seed=0, **kwargs):

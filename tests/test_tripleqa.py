@@ -32,7 +32,8 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
-from sb3_tripleqa import TripleQA, core
+from sb3_tripleqa import TripleQA
+from sb3_tripleqa.common import core
 from sb3_tripleqa.envs import GRID_WORLD_ID, GridWorldEnv, TabularCMDPEnv
 from sb3_tripleqa.oracle import solve_cmdp
 
@@ -191,7 +192,7 @@ def test_set_parameters_errors_as_in_sb3():
 
 
 def _policy_state(params):
-    from sb3_tripleqa.policies import TABLE_NAMES
+    from sb3_tripleqa.common.policies import TABLE_NAMES
 
     return {name: params["policy"][name] for name in TABLE_NAMES}
 
@@ -593,7 +594,7 @@ def test_learns_near_the_lp_optimum_and_keeps_the_limit():
     limit - 0.0002 .. limit; Z/η 0.756-0.778; the deployed policies, evaluated exactly, 98.9-99.8% at cost
     limit - 0.0003 .. limit + 0.0007.
     """
-    from sb3_tripleqa.evaluation import exact_policy_figures
+    from sb3_tripleqa.common.evaluation import exact_policy_figures
 
     P, R, C, limit = binding_cmdp()
     exact = TabularCMDPEnv(P, R, C).transition_model()
@@ -1077,7 +1078,7 @@ class _SizedEnv(_FloatObsEnv):
 
 
 def test_tables_over_the_memory_budget_are_refused_before_anything_is_allocated():
-    from sb3_tripleqa.policies import TablesTooLargeError, tripleqa_table_bytes
+    from sb3_tripleqa.common.policies import TablesTooLargeError, tripleqa_table_bytes
 
     with pytest.raises(TablesTooLargeError, match=r"104 GiB.*policy_kwargs=\{\"memory_budget\""):
         TripleQA("TabularPolicy", _SizedEnv(10**9), cost_limit=0.15)  # 104 GiB: refused, not allocated
@@ -1092,7 +1093,7 @@ def test_tables_over_the_memory_budget_are_refused_before_anything_is_allocated(
 
 
 def test_a_budget_the_env_declares_reaches_the_policy_and_its_save_file(tmp_path):
-    from sb3_tripleqa.policies import TablesTooLargeError, tripleqa_table_bytes
+    from sb3_tripleqa.common.policies import TablesTooLargeError, tripleqa_table_bytes
 
     need = tripleqa_table_bytes(1000, 2)
     with pytest.raises(TablesTooLargeError):

@@ -12,8 +12,10 @@ from pettingzoo import ParallelEnv
 from pettingzoo.test import parallel_api_test
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-from sb3_tripleqa import TripleQA, core
-from sb3_tripleqa.contract import VIEW_AGENTS, VIEW_JOINT
+from sb3_tripleqa import TripleQA
+from sb3_tripleqa.common import core
+from sb3_tripleqa.common.contract import VIEW_AGENTS, VIEW_JOINT
+from sb3_tripleqa.common.policies import MultiAgentTabularPolicy, TabularPolicy
 from sb3_tripleqa.envs import (
     GridWorldEnv,
     MultiGridWorldEnv,
@@ -23,7 +25,6 @@ from sb3_tripleqa.envs import (
     encode_joint_state,
 )
 from sb3_tripleqa.oracle import TabularCMDP, solve_team_cmdp
-from sb3_tripleqa.policies import MultiAgentTabularPolicy, TabularPolicy
 from sb3_tripleqa.wrappers import (
     CostFunctionWrapper,
     JointSpaceTooLargeError,
@@ -755,7 +756,7 @@ def test_ctde_local_credit_reaches_the_team_optimum_of_a_small_cmdp():
     (reward 0.967 = 0.767 + 0.2, multiplier 0.722). With the defaults, 150k steps: measured 99.4% of the optimum
     at cost 0.7997, Z/η 0.684; the deployed per-agent policies, evaluated exactly, the same.
     """
-    from sb3_tripleqa.evaluation import exact_policy_figures
+    from sb3_tripleqa.common.evaluation import exact_policy_figures
 
     limit = 0.8
     optimum = solve_team_cmdp(TEAM_MODELS, limit)

@@ -9,7 +9,7 @@ import numpy as np
 from gymnasium import spaces
 
 from sb3_tripleqa.cmdp import TabularCMDP
-from sb3_tripleqa.contract import COST_KEY, CompiledWorld
+from sb3_tripleqa.common.contract import COST_KEY, CompiledWorld
 from sb3_tripleqa.envs.world import (
     GridMap,
     agent_model,
@@ -133,7 +133,7 @@ class GridWorldEnv(gym.Env[int, int]):
     :func:`~sb3_tripleqa.envs.world.world_step`, so a compiled loop that draws the same uniforms
     from the same generator reproduces the trajectory bit for bit.
 
-    Compiled dynamics: :meth:`tripleqa_compiled_world` (the protocol of :mod:`sb3_tripleqa.contract`), the map's
+    Compiled dynamics: :meth:`tripleqa_compiled_world` (the protocol of :mod:`sb3_tripleqa.common.contract`), the map's
     :class:`~sb3_tripleqa.envs.world.GridArrays` with this env's ``positions`` (int64 ``(1,)``, the current
     state, updated in place) and ``np_random``.
 
@@ -210,7 +210,7 @@ class GridWorldEnv(gym.Env[int, int]):
 
     def tripleqa_compiled_world(self) -> CompiledWorld | None:
         """
-        The compiled dynamics of this env for TripleQA's compiled loop (:mod:`sb3_tripleqa.contract`): the map's
+        The compiled dynamics of this env for TripleQA's compiled loop (:mod:`sb3_tripleqa.common.contract`): the map's
         world with this env's position and generator; ``None`` for a subclass, whose ``step`` may differ.
         """
         if type(self) is not GridWorldEnv:

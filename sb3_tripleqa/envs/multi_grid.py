@@ -13,7 +13,7 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from sb3_tripleqa.cmdp import TabularCMDP
-from sb3_tripleqa.contract import AGENT_COSTS_KEY, AGENT_INFOS_KEY, AGENT_REWARDS_KEY, COST_KEY, CompiledWorld
+from sb3_tripleqa.common.contract import AGENT_COSTS_KEY, AGENT_INFOS_KEY, AGENT_REWARDS_KEY, COST_KEY, CompiledWorld
 from sb3_tripleqa.envs.grid_world import render_rgb_array
 from sb3_tripleqa.envs.world import (
     GridMap,
@@ -205,7 +205,7 @@ class MultiGridWorldEnv(ParallelEnv):
 
     def tripleqa_compiled_world(self) -> CompiledWorld | None:
         """
-        The compiled dynamics of this env for TripleQA's compiled loop (:mod:`sb3_tripleqa.contract`), each robot a
+        The compiled dynamics of this env for TripleQA's compiled loop (:mod:`sb3_tripleqa.common.contract`), each robot a
         world agent, observed as its positions; the signals of a step are the team's and each agent's, as the
         gymnasium wrappers (:class:`sb3_tripleqa.wrappers.PerAgentWrapper`, ``JointSpaceWrapper``) give them.
         ``None`` for a subclass (whose ``step`` may differ), with ``max_cycles`` (the compiled loop does not count
@@ -289,7 +289,7 @@ def team_signals(agents: list[Any], rewards: np.ndarray, costs: np.ndarray) -> t
     """
     The team reward and the ``info`` of one step of the robots (rewards and costs in agent order), as the
     gymnasium wrappers of a ParallelEnv give them: the team's cost, and each agent's signals and ``info``
-    (:mod:`sb3_tripleqa.contract`'s keys).
+    (:mod:`sb3_tripleqa.common.contract`'s keys).
     """
     n = len(agents)
     team_reward = team_cost = 0.0

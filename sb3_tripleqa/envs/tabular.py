@@ -11,9 +11,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from sb3_tripleqa import _pcg64, contract
-from sb3_tripleqa._jit import jit
 from sb3_tripleqa.cmdp import TabularCMDP, check_initial_distribution, check_signals_table, check_transitions
+from sb3_tripleqa.common import _pcg64, contract
+from sb3_tripleqa.common._jit import jit
 
 __all__ = ["TabularCMDPEnv", "from_toy_text", "sample_next_state", "tabular_step"]
 
@@ -76,7 +76,7 @@ class TabularArrays(NamedTuple):
 @jit
 def tabular_compiled_step(arrays: TabularArrays, state, actions, rng_state, rewards, costs) -> None:
     """
-    One step of a :class:`TabularCMDPEnv` for the compiled loop (:mod:`sb3_tripleqa.contract`'s protocol, one
+    One step of a :class:`TabularCMDPEnv` for the compiled loop (:mod:`sb3_tripleqa.common.contract`'s protocol, one
     agent): the one uniform its ``step()`` draws, then :func:`tabular_step`.
     """
     next_state, reward = tabular_step(
@@ -144,7 +144,7 @@ class TabularCMDPEnv(gym.Env[int, int]):
       stated before), the arrays are validated as :class:`~sb3_tripleqa.cmdp.TabularCMDP`'s are, and the env offers
       its compiled dynamics itself (:meth:`tripleqa_compiled_world`; same dynamics, same trajectories).
 
-    Compiled dynamics: :meth:`tripleqa_compiled_world` (the protocol of :mod:`sb3_tripleqa.contract`), the env's own
+    Compiled dynamics: :meth:`tripleqa_compiled_world` (the protocol of :mod:`sb3_tripleqa.common.contract`), the env's own
     ``cum_p`` (float64 ``(S, A, S)``), ``reward_table`` (float64 ``(S, A, S)``), ``cost_table`` (float64
     ``(m, S, A, S)``) as a :class:`TabularArrays`, and ``current_state`` (int64 ``(1,)``, updated in place); see
     :func:`tabular_step`.
@@ -344,7 +344,7 @@ class TabularCMDPEnv(gym.Env[int, int]):
 
     def tripleqa_compiled_world(self) -> contract.CompiledWorld | None:
         """
-        The compiled dynamics of this env for TripleQA's compiled loop (:mod:`sb3_tripleqa.contract`): its own
+        The compiled dynamics of this env for TripleQA's compiled loop (:mod:`sb3_tripleqa.common.contract`): its own
         tables, state and generator (a change of the tables between two runs is seen, and checked, by the next);
         ``None`` for a subclass, whose ``step`` may differ.
         """

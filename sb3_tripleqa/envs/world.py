@@ -46,10 +46,10 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
-from sb3_tripleqa import _pcg64, contract
-from sb3_tripleqa._jit import jit
 from sb3_tripleqa.cmdp import TabularCMDP
-from sb3_tripleqa.contract import decode_joint_index, encode_joint_index
+from sb3_tripleqa.common import _pcg64, contract
+from sb3_tripleqa.common._jit import jit
+from sb3_tripleqa.common.contract import decode_joint_index, encode_joint_index
 
 __all__ = [
     "ACTION_NAMES",
@@ -400,14 +400,14 @@ def world_step(
 
 
 # ----------------------------------------------------------------------------------------------
-# The compiled world (the protocol of sb3_tripleqa.contract)
+# The compiled world (the protocol of sb3_tripleqa.common.contract)
 # ----------------------------------------------------------------------------------------------
 
 
 @jit
 def grid_compiled_step(arrays: GridArrays, positions, actions, rng_state, rewards, costs) -> None:
     """
-    One step of the grid world for the compiled loop (:mod:`sb3_tripleqa.contract`'s protocol; one cost, so
+    One step of the grid world for the compiled loop (:mod:`sb3_tripleqa.common.contract`'s protocol; one cost, so
     ``costs`` is (N,)): the N uniforms the Python envs draw with ``np_random.random(N)``, then :func:`world_step`.
     """
     for j in range(positions.shape[0]):

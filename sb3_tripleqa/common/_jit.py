@@ -15,5 +15,5 @@ import numba
 #:   These functions therefore never allocate: callers pass every array, scratch space included. They
 #:   also take only arrays and numbers: numba unboxes some objects (a ``np.random.Generator``) by taking a
 #:   reference that only reference counting releases, and by running Python code that a Ctrl-C can make
-#:   fail unchecked. Random generators are passed as their states instead (:mod:`sb3_tripleqa._pcg64`).
+#:   fail unchecked. Random generators are passed as their states instead (:mod:`sb3_tripleqa.common._pcg64`).
 jit = numba.njit(cache=True, error_model="numpy", _nrt=False, inline="always")

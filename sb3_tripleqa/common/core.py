@@ -34,7 +34,7 @@ from typing import Any, NamedTuple
 import numba
 import numpy as np
 
-from sb3_tripleqa._jit import jit
+from sb3_tripleqa.common._jit import jit
 
 #: Acceptance rules. ``ACCEPT_COMBINED``: accept when Q + (Z/η)·C ≤ Q̂ + (Z/η)·Ĉ (the rule used in the
 #: proof, Lemma 4). ``ACCEPT_BOTH``: accept only when Q ≤ Q̂ and C ≤ Ĉ (the rule printed in Algorithm 1).
@@ -94,7 +94,7 @@ BOUND_SLACK = float(np.finfo(np.float32).eps)
 
 class Tables(NamedTuple):
     """
-    The learner's state: numpy views of the policy's buffers (:class:`sb3_tripleqa.policies.TabularPolicy`, same
+    The learner's state: numpy views of the policy's buffers (:class:`sb3_tripleqa.common.policies.TabularPolicy`, same
     names), padded to the largest agent, with a leading agent axis N and m constraints.
     """
 

@@ -29,11 +29,11 @@ from stable_baselines3.common.utils import safe_mean
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from stable_baselines3.common.vec_env.patch_gym import _patch_env
 
-from sb3_tripleqa import core, saving
-from sb3_tripleqa.callbacks import advance_callbacks, compiled_callback_reason, steps_to_next_call
-from sb3_tripleqa.compiled import WorldRunner, find_compiled_world
-from sb3_tripleqa.contract import AGENT_COSTS_KEY, AGENT_REWARDS_KEY, CompiledWorld
-from sb3_tripleqa.policies import (
+from sb3_tripleqa.common import core, saving
+from sb3_tripleqa.common.callbacks import advance_callbacks, compiled_callback_reason, steps_to_next_call
+from sb3_tripleqa.common.compiled import WorldRunner, find_compiled_world
+from sb3_tripleqa.common.contract import AGENT_COSTS_KEY, AGENT_REWARDS_KEY, CompiledWorld
+from sb3_tripleqa.common.policies import (
     DEFAULT_MEMORY_BUDGET,
     TABLE_NAMES,
     MultiAgentTabularPolicy,
@@ -123,7 +123,7 @@ _CHANGEABLE_SETTINGS = frozenset(
      "schedule"}
 )  # fmt: skip
 
-#: The settings that are fields of :class:`sb3_tripleqa.core.Rule` under their own names (the rule also reads ρ, and
+#: The settings that are fields of :class:`sb3_tripleqa.common.core.Rule` under their own names (the rule also reads ρ, and
 #: the tightness and its payback from ``tightness``).
 _RULE_SETTINGS = ("horizon", "chi", "iota", "eta", "frame_length", "bonus_scale", "exploration", "frame_bonus",
                   "initial_value", "acceptance", "frame_end", "credit", "queue_signal", "reward_bounds", "cost_bounds")  # fmt: skip
@@ -305,7 +305,7 @@ class TripleQA(BaseAlgorithm):
       slowed Taxi to 77% of its optimum);
     * the tables are kept from frame to frame, and the accepted ones take the current estimates at a frame end
       (``frame_end="sync"``), instead of Algorithm 1's reset;
-    * the policy handed back (:meth:`~sb3_tripleqa.policies.TabularPolicy.action_probabilities`,
+    * the policy handed back (:meth:`~sb3_tripleqa.common.policies.TabularPolicy.action_probabilities`,
       ``predict(deterministic=False)``) is the frequency of the actions taken, whose long-run figures are the
       running averages the queue keeps; the paper's greedy policy at the final Z is its mode.
 
@@ -343,7 +343,7 @@ class TripleQA(BaseAlgorithm):
         above)
     :param tightness: ε of the virtual-queue update ``Z ← max(0, Z + ρ + ε − C̄/K^β)``, in units of the
         normalized cost; ``"auto"``: ``ε = Z · K^β / K`` over the first K steps, 0 after (see above and
-        :func:`sb3_tripleqa.core.update_virtual_queue`); ``"theory"``: the paper's ``9κ√(SAι)/K^(1/6)`` (far
+        :func:`sb3_tripleqa.common.core.update_virtual_queue`); ``"theory"``: the paper's ``9κ√(SAι)/K^(1/6)`` (far
         too large at practical K; 0 with the default κ = 0)
     :param exploration: probability of a uniformly random action at each step (not in the paper). With the
         default ``bonus_scale=0`` it is the only way actions abandoned early are tried again: ``exploration=0``
@@ -758,7 +758,7 @@ class TripleQA(BaseAlgorithm):
     def rule(self) -> core.Rule:
         """
         The rule the next ``learn()`` runs: the schedule and the options of the model's settings, typed
-        (:class:`sb3_tripleqa.core.Rule`). Only once the first ``learn()`` has fixed the schedule.
+        (:class:`sb3_tripleqa.common.core.Rule`). Only once the first ``learn()`` has fixed the schedule.
 
         :raises RuntimeError: before the first ``learn()``
         """
@@ -888,7 +888,7 @@ class TripleQA(BaseAlgorithm):
 
     def _describe_fields(self, exclude: Iterable[str] | None, include: Iterable[str] | None) -> dict[str, Any]:
         """
-        The plain-data description (:func:`sb3_tripleqa.saving.to_plain`) of every field that SB3's ``save`` will
+        The plain-data description (:func:`sb3_tripleqa.common.saving.to_plain`) of every field that SB3's ``save`` will
         cloudpickle, for the safe load. A field without one (an attribute of a type it does not know) is left out:
         the safe load then refuses the file, naming the field.
         """

@@ -1,14 +1,14 @@
 """
 What environments, wrappers and the learner agree on, and nothing else: the ``info`` keys of the signals, the
 joint encoding of several agents, the compiled-world protocol, and the size of the tables (the memory budget). Low in the house: it imports no other module
-of the package but the jit decorator and the rule's table layout (:mod:`sb3_tripleqa.core`), so that every env and wrapper can implement the contract without knowing
+of the package but the jit decorator and the rule's table layout (:mod:`sb3_tripleqa.common.core`), so that every env and wrapper can implement the contract without knowing
 the learner.
 
 **The compiled-world protocol.** An environment whose dynamics are compiled offers
 ``tripleqa_compiled_world() -> CompiledWorld | None`` (``None``: not this time, e.g. a subclass that changes
 ``step``). A :class:`CompiledWorld` names the world's arrays record (a ``NamedTuple`` defined in the world's own
 module) and its live state and generator; the world's module registers, once, the compiled step of its record
-with :func:`register_world_step`. The learner's compiled loop (:mod:`sb3_tripleqa.compiled`) then calls
+with :func:`register_world_step`. The learner's compiled loop (:mod:`sb3_tripleqa.common.compiled`) then calls
 :func:`world_step`, which numba resolves to the registered step by the record's type, at compile time: adding a
 compiled world touches only the world's own module.
 
@@ -20,7 +20,7 @@ argument        type                      meaning
 ``arrays``      the world's ``NamedTuple``  its dynamics and scratch space
 ``state``       int64 (N,)                each world agent's state, advanced in place
 ``actions``     int64 (N,)                each world agent's action
-``rng_state``   uint64 array              the env's PCG64 state (:mod:`sb3_tripleqa._pcg64`), advanced as
+``rng_state``   uint64 array              the env's PCG64 state (:mod:`sb3_tripleqa.common._pcg64`), advanced as
                                           the Python ``step()`` draws from ``np_random``
 ``rewards``     float64 (N,)              written: each agent's reward
 ``costs``       float64 (N * m,)          written: each agent's m costs, agent-major (``costs[j * m + k]``)
@@ -37,8 +37,8 @@ from typing import Any, NamedTuple
 import numpy as np
 from numba.extending import overload
 
-from sb3_tripleqa import core
-from sb3_tripleqa._jit import jit
+from sb3_tripleqa.common import core
+from sb3_tripleqa.common._jit import jit
 
 #: ``info`` key of the per-step cost (a float, or an array with one entry per constraint); the learner's
 #: ``cost_key`` defaults to it.
@@ -223,13 +223,13 @@ def tripleqa_table_bytes(
 ) -> int:
     """
     Bytes of the tables of a tabular Triple-QA learner (the buffers of
-    :class:`sb3_tripleqa.policies.TabularPolicy`, all 8-byte float64/int64 entries)::
+    :class:`sb3_tripleqa.common.policies.TabularPolicy`, all 8-byte float64/int64 entries)::
 
         8 * ( N*S*A*(4 + 2m)       Q, Q̂, visit counts n, action frequencies, and C, Ĉ per constraint
             + N*S*(1 + m)          V̂, and Ŵ per constraint
             + 2m + counters + (rows + N)*(1 + m) + 1 )    Z, C̄, the small bookkeeping and η
 
-    Per-agent tables (:class:`sb3_tripleqa.policies.MultiAgentTabularPolicy`) are padded to the largest agent:
+    Per-agent tables (:class:`sb3_tripleqa.common.policies.MultiAgentTabularPolicy`) are padded to the largest agent:
     give each agent's sizes as sequences, and ``S``, ``A`` are their maxima and ``N`` their length. One agent
     with a large space makes every agent's table that large.
 

@@ -102,7 +102,7 @@ def exact_policy_figures(
 ) -> dict[str, Any]:
     """
     The exact long-run average reward and costs of a :class:`sb3_tripleqa.TripleQA` model's deployable
-    policy (:meth:`~sb3_tripleqa.policies.TabularPolicy.action_probabilities`) on a known model, from its
+    policy (:meth:`~sb3_tripleqa.common.policies.TabularPolicy.action_probabilities`) on a known model, from its
     initial distribution.
 
     :param model: a TripleQA model (or its policy)

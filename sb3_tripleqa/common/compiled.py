@@ -1,15 +1,15 @@
 """
 The compiled learning loop: the whole Triple-QA run in numba for environments whose dynamics are
-compiled, calling the same update functions as the per-step ``learn()`` loop (:mod:`sb3_tripleqa.core`).
+compiled, calling the same update functions as the per-step ``learn()`` loop (:mod:`sb3_tripleqa.common.core`).
 
 An environment takes this path when it (or a wrapper around it) implements the compiled-world protocol of
-:mod:`sb3_tripleqa.contract` (``tripleqa_compiled_world()``): the built-in grid worlds, their multi-agent wrappers
+:mod:`sb3_tripleqa.common.contract` (``tripleqa_compiled_world()``): the built-in grid worlds, their multi-agent wrappers
 and :class:`sb3_tripleqa.envs.TabularCMDPEnv`. The loop steps the environment's own state arrays and draws
 from the environment's own ``np_random`` generator exactly as its Python ``step()`` does, so with the
 same seed both paths produce the same trajectory. This module only drives: observe, act, step, learn.
 
 No Python object enters the compiled code: the learner's and the environment's generators (numpy's PCG64)
-are passed as their states (:mod:`sb3_tripleqa._pcg64`), which are written back into the generators after
+are passed as their states (:mod:`sb3_tripleqa.common._pcg64`), which are written back into the generators after
 every run, also when the run ends in an error or a Ctrl-C. (numba's own support for Generator arguments
 runs Python code while unboxing them, which a Ctrl-C can make it dereference NULL, and leaks a reference
 at every call of code compiled without reference counting.) An environment whose ``np_random`` is another
@@ -30,9 +30,9 @@ from typing import Any, NamedTuple
 import gymnasium as gym
 import numpy as np
 
-from sb3_tripleqa import _pcg64, contract, core
-from sb3_tripleqa._jit import jit
-from sb3_tripleqa.contract import VIEW_JOINT, CompiledWorld
+from sb3_tripleqa.common import _pcg64, contract, core
+from sb3_tripleqa.common._jit import jit
+from sb3_tripleqa.common.contract import VIEW_JOINT, CompiledWorld
 
 
 #: Wrappers that change neither observations, actions, rewards nor infos' costs: the compiled loop may
@@ -104,7 +104,7 @@ _LOOP_SOURCES = ("_jit", "_pcg64", "contract", "core", "compiled")
 def compiled_sources(world_type: type) -> list[Path]:
     """
     The source files compiled into the loop of one kind of world: this package's loop modules and the module of the
-    world's registered step (:func:`sb3_tripleqa.contract.register_world_step`).
+    world's registered step (:func:`sb3_tripleqa.common.contract.register_world_step`).
 
     :param world_type: the world's arrays record type
     """
@@ -143,7 +143,7 @@ def compiled_runner(world_type: type, view: int, n_world: int, n_learn: int, m: 
     cache: processes compiling different combinations at once (parallel seeds) do not share an index. The name
     carries :func:`source_digest`, so an edit of any compiled source compiles afresh.
 
-    :param world_type: the world's arrays record type (its step is registered in :mod:`sb3_tripleqa.contract`)
+    :param world_type: the world's arrays record type (its step is registered in :mod:`sb3_tripleqa.common.contract`)
     :param view: ``VIEW_AGENTS`` or ``VIEW_JOINT``
     :param n_world: agents of the world
     :param n_learn: agents of the learner (tables)
@@ -270,7 +270,7 @@ class WorldRunner:
     code chosen and the scratch space allocated once here, so that the many short runs between frame ends and log
     points cost little in Python.
 
-    :param tables: the learner's tables (:meth:`sb3_tripleqa.policies.TabularPolicy.tables`)
+    :param tables: the learner's tables (:meth:`sb3_tripleqa.common.policies.TabularPolicy.tables`)
     :param rule: the rule of this ``learn()``
     :param world: the world
     :param action_shape: the shape of one action of the environment's action space (``()`` for ``Discrete``)

@@ -182,7 +182,7 @@ def advance_callbacks(
     :param callback: the callback (a ``CallbackList`` of leaves, or one)
     :param done: the steps run
     :param num_timesteps: the model's ``num_timesteps`` after them
-    :param step_locals: the last step's locals (e.g. :meth:`sb3_tripleqa.compiled.WorldRunner.step_locals`), given to each
+    :param step_locals: the last step's locals (e.g. :meth:`sb3_tripleqa.common.compiled.WorldRunner.step_locals`), given to each
         callback called (``update_locals``) before it is called
     :return: whether every callback called asked to continue
     """

@@ -10,8 +10,8 @@ from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.utils import is_vectorized_observation
 
-from sb3_tripleqa import core
-from sb3_tripleqa.contract import (  # re-exported: the tables' size is what the wrappers and the policy agree on
+from sb3_tripleqa.common import core
+from sb3_tripleqa.common.contract import (  # re-exported: the tables' size is what the wrappers and the policy agree on
     DEFAULT_MEMORY_BUDGET,
     TablesTooLargeError,
     _format_bytes,
@@ -20,11 +20,11 @@ from sb3_tripleqa.contract import (  # re-exported: the tables' size is what the
 )
 
 #: Names of the learner's buffers, in the order :meth:`TabularPolicy.arrays` returns them: the fields of
-#: :class:`sb3_tripleqa.core.Tables` (without the sizes), then η.
+#: :class:`sb3_tripleqa.common.core.Tables` (without the sizes), then η.
 TABLE_NAMES = (*(name for name in core.Tables._fields if name not in ("n_states", "n_actions")), "eta")
 
 #: The layout of the float-coded hyperparameter vector (the buffer ``hyperparameters``) of files saved by release 0.1
-#: and by 0.2.0.dev0 up to commit 6e1ce18 (0.1's lacks the last two slots), by :class:`sb3_tripleqa.core.Rule`'s names.
+#: and by 0.2.0.dev0 up to commit 6e1ce18 (0.1's lacks the last two slots), by :class:`sb3_tripleqa.common.core.Rule`'s names.
 #: Only read, when such a file is loaded (``TabularPolicy.legacy_hyperparameters``).
 LEGACY_HYPERPARAMETERS = (
     "horizon", "gamma", "chi", "iota", "bonus_scale", "eta", "frame_length", "tightness", "exploration",
@@ -78,7 +78,7 @@ def integral_observation(observation: Any, observation_space: spaces.Space) -> n
 
     Integer observations are taken as they are, floats only when integral (2.0 is state 2): an observation such
     as 1.7 is refused rather than truncated to state 1. The range is checked elsewhere
-    (:func:`sb3_tripleqa.core.check_states`).
+    (:func:`sb3_tripleqa.common.core.check_states`).
 
     :param observation: one observation or a batch of them
     :param observation_space: the space, for the error message
@@ -240,7 +240,7 @@ class TabularPolicy(BasePolicy):
         return tuple(views)
 
     def tables(self) -> core.Tables:
-        """The learner's state as the rule reads it: a :class:`sb3_tripleqa.core.Tables` of views of the buffers."""
+        """The learner's state as the rule reads it: a :class:`sb3_tripleqa.common.core.Tables` of views of the buffers."""
         views = dict(zip(TABLE_NAMES, self.arrays(), strict=True))
         del views["eta"]
         return core.Tables(**views, n_states=self.n_states, n_actions=self.n_actions)
@@ -317,7 +317,7 @@ class TabularPolicy(BasePolicy):
             long-run reward and cost are the learner's; ``True``: its mode (SB3's meaning), the most frequent
             action. The mode is a deterministic policy, and where the constrained optimum is stochastic it
             can break the cost limit (``evaluate_policy`` and ``EvalCallback`` use ``deterministic=True`` by
-            default; :func:`sb3_tripleqa.evaluation.evaluate_constrained_policy` does not).
+            default; :func:`sb3_tripleqa.common.evaluation.evaluate_constrained_policy` does not).
         :return: the action(s) and ``state``
         """
         if isinstance(observation, tuple) and len(observation) == 2 and isinstance(observation[1], dict):

@@ -30,7 +30,7 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
-from sb3_tripleqa._jit import jit
+from sb3_tripleqa.common._jit import jit
 
 #: The 128-bit multiplier of numpy's PCG64 linear congruential generator.
 MULTIPLIER = 0x2360ED051FC65DA44385DF649FCCF645
