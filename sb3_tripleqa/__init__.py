@@ -13,6 +13,7 @@ from sb3_tripleqa.common.callbacks import ConstraintLoggerCallback
 from sb3_tripleqa.common.evaluation import evaluate_constrained_policy, exact_policy_figures
 from sb3_tripleqa.common.policies import MultiAgentTabularPolicy, TablesTooLargeError, TabularPolicy
 from sb3_tripleqa.envs import GridWorldEnv, MultiGridWorldEnv, TabularCMDPEnv
+from sb3_tripleqa.optimistic_q import OptimisticQ
 from sb3_tripleqa.oracle import CMDPSolution, InfeasibleCostLimitError, solve_cmdp, solve_team_cmdp
 from sb3_tripleqa.tripleqa.tripleqa import ConstraintViolationWarning, TripleQA
 from sb3_tripleqa.version import __version__
@@ -47,6 +48,7 @@ __all__ = [
     "JointSpaceWrapper",
     "MultiAgentTabularPolicy",
     "MultiGridWorldEnv",
+    "OptimisticQ",
     "PerAgentWrapper",
     "SafetyGymnasiumAdapter",
     "TabularCMDP",

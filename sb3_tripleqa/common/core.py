@@ -58,9 +58,13 @@ FRAME_END_MODES = {"reset": FRAME_RESET, "bonus": FRAME_BONUS, "none": FRAME_NON
 #: that Z is the frame-by-frame record of the actual cost against the limit (not in the paper: the estimate is
 #: optimistic, biased by the bonus and the discount, and a queue that reads it can settle while the actual cost
 #: stays above the limit).
+#: ``QUEUE_OFF``: the queue reads nothing and Z stays 0, so that the rule ignores the constraint: with the combined
+#: acceptance and no frame-end treatment this is Optimistic Q-learning (Wei et al., ICML 2020), the paper's
+#: unconstrained baseline (:class:`sb3_tripleqa.OptimisticQ`).
 QUEUE_ESTIMATE = 0
 QUEUE_OBSERVED = 1
-QUEUE_SIGNALS = {"estimate": QUEUE_ESTIMATE, "observed": QUEUE_OBSERVED}
+QUEUE_OFF = 2
+QUEUE_SIGNALS = {"estimate": QUEUE_ESTIMATE, "observed": QUEUE_OBSERVED, "off": QUEUE_OFF}
 
 #: Credit settings of the per-agent learner: each agent learns from its own signals, or from the
 #: team's mean.
@@ -420,6 +424,9 @@ def update_virtual_queue(virtual_queue, frame_acc, rule: Rule, steps: int = 0) -
     :param rule: the rule (ρ, ε, K^β, K)
     :param steps: the transitions learned so far (for the adaptive tightness past K)
     """
+    if rule.queue_signal == QUEUE_OFF:  # unconstrained: Z stays where it is (0)
+        frame_acc[:] = 0.0
+        return
     frame_length = rule.frame_length
     payback_steps = rule.payback_steps
     payback = frame_length / payback_steps if 0 < payback_steps and steps <= payback_steps else 0.0

@@ -389,6 +389,9 @@ class TripleQA(BaseAlgorithm):
         "MultiAgentTabularPolicy": MultiAgentTabularPolicy,
     }
     policy: TabularPolicy
+    #: Whether every step must carry its cost (``info[cost_key]``); an unconstrained learner
+    #: (:class:`sb3_tripleqa.OptimisticQ`) reads a missing cost as 0.
+    requires_cost: ClassVar[bool] = True
 
     def __init__(
         self,
@@ -789,6 +792,9 @@ class TripleQA(BaseAlgorithm):
                 agent_rewards[e, 0] = rewards[e]
                 cost = info.get(key)
                 if cost is None:
+                    if key not in info and not self.requires_cost:
+                        agent_costs[e, 0, :] = 0.0
+                        continue
                     if key not in info:
                         raise KeyError(self._missing_cost_message(key, info))
                     raise ValueError(
