@@ -1,0 +1,8 @@
+"""``python -m sb3_tripleqa.zoo train|enjoy [rl-zoo3's arguments]`` (:func:`sb3_tripleqa.zoo.main`)."""
+
+import sys
+
+from sb3_tripleqa.zoo import main
+
+if __name__ == "__main__":
+    sys.exit(main())
