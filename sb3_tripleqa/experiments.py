@@ -40,6 +40,9 @@ THESIS_FIGURES: dict[tuple, str] = {
 #: table pair per agent, a shared virtual queue). Its interactions (``--interaction``) are the grid world's,
 #: :data:`sb3_tripleqa.envs.multi_grid.INTERACTIONS`.
 METHODS: tuple[str, ...] = ("single", "joint", "ctde")
+#: The package's algorithms a :class:`Setting` runs (``algorithm``), by name: their classes' names in
+#: :mod:`sb3_tripleqa`. ``optimistic_q`` is the paper's unconstrained baseline (it ignores the limit).
+ALGORITHMS: dict[str, str] = {"tripleqa": "TripleQA", "optimistic_q": "OptimisticQ"}
 
 
 def _check_positive_int(value: Any, name: str) -> None:
@@ -58,10 +61,11 @@ class Setting:
     :param interaction: ``"none"`` or ``"no-overlap"``
     :param steps: K, the number of steps
     :param cost_limit: the per-agent limit; the team limit is ``agents * cost_limit``
-    :param algo: extra keyword arguments of :class:`sb3_tripleqa.TripleQA` (``frame_end``, ...)
+    :param algo: extra keyword arguments of the algorithm (``frame_end``, ...)
     :param name: the experiment's name in results
     :param memory_budget: bytes the joint extension's tables may take (see
         :class:`sb3_tripleqa.wrappers.JointSpaceWrapper`)
+    :param algorithm: the algorithm, a key of :data:`ALGORITHMS` (``"tripleqa"`` or ``"optimistic_q"``)
     """
 
     method: str = "single"
@@ -72,10 +76,13 @@ class Setting:
     algo: dict[str, Any] = field(default_factory=dict)
     name: str = "single"
     memory_budget: float = 2 * 2**30
+    algorithm: str = "tripleqa"
 
     def __post_init__(self) -> None:
         from sb3_tripleqa.wrappers import check_memory_budget
 
+        if self.algorithm not in ALGORITHMS:
+            raise ValueError(f"algorithm must be one of {tuple(ALGORITHMS)}, got {self.algorithm!r}")
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
         if self.interaction not in INTERACTIONS:
@@ -138,7 +145,8 @@ def _options_grid() -> SettingRows:
 
 
 def _single_experiment(k: Callable[[int], int]) -> SettingRows:
-    return [("single", {"steps": k(2_500_000)})]
+    # the paper's Fig. 2: Triple-QA and its unconstrained baseline
+    return [("single", {"steps": k(2_500_000)}), ("optimistic-q", {"steps": k(2_500_000), "algorithm": "optimistic_q"})]
 
 
 def _options_experiment(k: Callable[[int], int]) -> SettingRows:
@@ -166,7 +174,7 @@ def _local_experiment(k: Callable[[int], int]) -> SettingRows:
 
 #: The experiment sets of ``sb3-tripleqa reproduce NAME``, by name: each builds its settings (see
 #: :data:`SettingRows`) from a function that maps a setting's own number of steps to the one to run (its own,
-#: or ``--steps``). ``single``: the paper's grid world; ``options``: the frame-end treatments and acceptance
+#: or ``--steps``). ``single``: the paper's grid world (Fig. 2: Triple-QA and Optimistic Q-learning); ``options``: the frame-end treatments and acceptance
 #: rules (:data:`FRAME_MODE_CONSTANTS`, :data:`OPTIONS_ACCEPTANCE`) and the unconstrained baseline; ``thesis``:
 #: the thesis's multi-agent settings; ``local``: CTDE with local credit for 2-5 agents.
 EXPERIMENTS: dict[str, Callable[[Callable[[int], int]], SettingRows]] = {
@@ -220,7 +228,7 @@ def make_env(setting: Setting):
 
 def make_model(setting: Setting, seed: int, tensorboard_log: str | None = None, verbose: int = 0, env: Any = None):
     """
-    A :class:`sb3_tripleqa.TripleQA` for a setting.
+    The model of a setting: its algorithm (:data:`ALGORITHMS`), :class:`sb3_tripleqa.TripleQA` by default.
 
     :param setting: the setting
     :param seed: the seed
@@ -228,7 +236,7 @@ def make_model(setting: Setting, seed: int, tensorboard_log: str | None = None, 
     :param verbose: SB3's verbosity
     :param env: the setting's environment if already made (:func:`make_env`); ``None`` makes it
     """
-    from sb3_tripleqa import TripleQA
+    import sb3_tripleqa
 
     env = make_env(setting) if env is None else env
     kwargs: dict[str, Any] = dict(setting.algo)
@@ -239,10 +247,11 @@ def make_model(setting: Setting, seed: int, tensorboard_log: str | None = None, 
         kwargs.setdefault("cost_bounds", (0.0, float(n)))
     kwargs.setdefault("policy_kwargs", {"memory_budget": setting.memory_budget})
     policy = "MultiAgentTabularPolicy" if setting.method == "ctde" else "TabularPolicy"
-    return TripleQA(
+    if setting.algorithm == "tripleqa":
+        kwargs["cost_limit"] = setting.team_limit
+    return getattr(sb3_tripleqa, ALGORITHMS[setting.algorithm])(
         policy,
         env,
-        cost_limit=setting.team_limit,
         seed=seed,
         tensorboard_log=tensorboard_log,
         verbose=verbose,
@@ -259,7 +268,7 @@ def model_file_name(setting: Setting, seed: int) -> str:
     A file name (without ``.zip``) that tells the configuration of a run, so that runs of different
     configurations are not saved over each other: the method (with the credit for CTDE), the agents, the
     interaction (unless none), the seed, the steps, a limit other than 0.15, and the learner options set to other
-    values than ``TripleQA``'s defaults.
+    values than the algorithm's defaults.
 
     Example: ``tripleqa_ctde-local_2-agents_no-overlap_seed0_2500000-steps_tightness-0.1``.
 
@@ -271,15 +280,16 @@ def model_file_name(setting: Setting, seed: int) -> str:
     method = setting.method
     if method == "ctde":
         method += f"-{algo.pop('credit', 'local')}"
-    parts = ["tripleqa", method, f"{setting.agents}-agent" + ("s" if setting.agents > 1 else "")]
+    parts = [setting.algorithm.replace("_", "-"), method, f"{setting.agents}-agent" + ("s" if setting.agents > 1 else "")]
     if setting.interaction != "none":
         parts.append(setting.interaction)
     parts += [f"seed{seed}", f"{setting.steps}-steps"]
     if setting.cost_limit != COST_LIMIT:
         parts.append(f"limit-{setting.cost_limit:g}")
-    from sb3_tripleqa.tripleqa.tripleqa import TripleQA
+    import sb3_tripleqa
 
-    defaults = {name: p.default for name, p in inspect.signature(TripleQA.__init__).parameters.items()}
+    algorithm = getattr(sb3_tripleqa, ALGORITHMS[setting.algorithm])
+    defaults = {name: p.default for name, p in inspect.signature(algorithm.__init__).parameters.items()}
     for key, value in algo.items():
         if key not in _SAME_RESULT_OPTIONS and not (key in defaults and value == defaults[key]):
             text = f"{value:g}" if isinstance(value, float) else str(value)
@@ -435,13 +445,14 @@ def run_seed(setting: Setting, seed: int, log_interval: int | None = None, tenso
     start = time.perf_counter()
     with numba_compile_timer() as compiled:
         model = make_model(setting, seed, tensorboard_log=tensorboard_log)
-        model.learn(steps, log_interval=log_interval, tb_log_name=f"TripleQA_{setting.name}_seed{seed}")
+        model.learn(steps, log_interval=log_interval, tb_log_name=f"{ALGORITHMS[setting.algorithm]}_{setting.name}_seed{seed}")
     wall = time.perf_counter() - start
     fig = model.constraint_figures()
     tail_r, tail_c = tail_averages(model)
     hist = model.constraint_history
     record: dict[str, Any] = {
         "experiment": setting.name,
+        "algorithm": setting.algorithm,
         "method": setting.method,
         "agents": setting.agents,
         "interaction": setting.interaction,
@@ -595,8 +606,9 @@ def summarize(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
             row[key + "_std"] = float(values.std())
         thesis_key = (first["method"], first["agents"], first["interaction"])
         plain = not first["options"] or first["method"] != "single"  # a multi-agent row only sets the credit
-        row["thesis"] = THESIS_FIGURES.get(thesis_key, "") if plain and name != "unconstrained" else ""
-        paper_key = ("unconstrained", 1) if name == "unconstrained" else (first["method"], first["agents"])
+        unconstrained = name == "unconstrained" or first.get("algorithm") == "optimistic_q"
+        row["thesis"] = THESIS_FIGURES.get(thesis_key, "") if plain and not unconstrained else ""
+        paper_key = ("unconstrained", 1) if unconstrained else (first["method"], first["agents"])
         paper = PAPER_FIGURES.get(paper_key) if not first["options"] else None
         row["paper"] = f"{paper[0]} at {paper[1]}" if paper else ""
         rows.append(row)

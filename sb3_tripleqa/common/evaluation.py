@@ -95,17 +95,83 @@ def evaluate_constrained_policy(
     return {"avg_reward": reward_sum / steps, "avg_cost": cost_sum / steps, "steps": steps, "episodes": episodes}
 
 
+def action_table(model: Any, n_states: int, deterministic: bool = False) -> np.ndarray:
+    """
+    The stationary policy π(a | s) of a model on a ``Discrete(n_states)`` observation space and a ``Discrete``
+    action space, as an (S, A) table: what ``model.predict(s, deterministic=...)`` does in each state s, exactly.
+
+    - a tabular model of this package: its :meth:`~sb3_tripleqa.common.policies.TabularPolicy.action_probabilities`
+      (or their mode);
+    - an SB3 actor-critic (PPO, A2C): the action distribution of each state (or its mode);
+    - DQN (and any other SB3 policy without a distribution): the greedy action of each state, whatever
+      ``deterministic`` (DQN's ``predict(deterministic=False)`` adds its ε-greedy exploration, a training device).
+
+    :param model: the model (or its policy)
+    :param n_states: the number of states S
+    :param deterministic: the mode of the policy (``predict(deterministic=True)``)
+    :return: float64 (S, A), each row sums to 1
+    """
+    import torch
+
+    policy = getattr(model, "policy", model)
+    if hasattr(policy, "action_probabilities"):
+        table = np.asarray(policy.action_probabilities(), dtype=np.float64)
+        if table.ndim != 2:
+            raise TypeError("action_table is for one agent; use exact_policy_figures for the per-agent policy")
+    else:
+        if not isinstance(getattr(policy, "action_space", None), spaces.Discrete):
+            raise TypeError(f"action_table needs a Discrete action space, got {getattr(policy, 'action_space', None)}")
+        n_actions = int(policy.action_space.n)
+        obs, _ = policy.obs_to_tensor(np.arange(n_states))
+        with torch.no_grad():
+            if hasattr(policy, "get_distribution"):
+                table = policy.get_distribution(obs).distribution.probs.cpu().numpy().astype(np.float64)
+            else:
+                table = np.eye(n_actions)[policy._predict(obs, deterministic=True).cpu().numpy().reshape(-1)]
+                deterministic = False  # already the greedy policy
+        table = table / table.sum(axis=1, keepdims=True)
+    return _mode(table) if deterministic else table
+
+
+def _mode(table: np.ndarray) -> np.ndarray:
+    """The deterministic policy of each row's most likely action (the first of ties), as an (S, A) table."""
+    mode = np.zeros_like(table)
+    mode[np.arange(len(table)), table.argmax(axis=1)] = 1.0
+    return mode
+
+
+def regret_and_violation(
+    timesteps: Sequence[float], avg_reward: Sequence[float], avg_cost: Sequence[float], optimum: float, limit: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Cumulative regret against the optimum and cumulative constraint violation of a run, from its running averages:
+    ``Regret(t) = t J* − Σ_{k≤t} r_k = t (J* − avg_reward(t))`` and ``Violation(t) = Σ_{k≤t} c_k − t τ =
+    t (avg_cost(t) − τ)`` (the Triple-QA paper's measures, Eq. 2-3, in the cost form; a negative violation is slack).
+
+    :param timesteps: t at each point of the curve
+    :param avg_reward: the running average reward at each point
+    :param avg_cost: the running average cost at each point
+    :param optimum: J*, the LP optimum under the limit
+    :param limit: τ, the cost limit
+    :return: ``(regret, violation)`` at each point
+    """
+    t = np.asarray(timesteps, dtype=np.float64)
+    regret = t * (optimum - np.asarray(avg_reward, dtype=np.float64))
+    violation = t * (np.asarray(avg_cost, dtype=np.float64) - limit)
+    return regret, violation
+
+
 def exact_policy_figures(
     model: Any,
     tabular_model: TabularCMDP | Sequence[TabularCMDP],
     deterministic: bool = False,
 ) -> dict[str, Any]:
     """
-    The exact long-run average reward and costs of a :class:`sb3_tripleqa.TripleQA` model's deployable
-    policy (:meth:`~sb3_tripleqa.common.policies.TabularPolicy.action_probabilities`) on a known model, from its
-    initial distribution.
+    The exact long-run average reward and costs of a model's deployable policy on a known model, from its initial
+    distribution: a tabular model's :meth:`~sb3_tripleqa.common.policies.TabularPolicy.action_probabilities`, or an
+    SB3 model's policy on a ``Discrete`` observation space (:func:`action_table`).
 
-    :param model: a TripleQA model (or its policy)
+    :param model: a TripleQA or OptimisticQ model, an SB3 model (PPO, A2C, DQN, ...), or its policy
     :param tabular_model: the exact model of the environment (``env.transition_model()``,
         :func:`sb3_tripleqa.envs.world.single_agent_model`, ...); for the per-agent policy, one model per agent
         (agents that do not interact: the team's figures are the sums of the agents')
@@ -113,10 +179,15 @@ def exact_policy_figures(
     :return: a dict with ``reward`` and ``costs`` (team sums for several agents), and per agent
         ``agent_rewards`` (N,) and ``agent_costs`` (N, m)
     """
-    policy = getattr(model, "policy", model)
-    probabilities = policy.action_probabilities()
-    tables = probabilities if isinstance(probabilities, list) else [probabilities]
     models = [tabular_model] if isinstance(tabular_model, TabularCMDP) else list(tabular_model)
+    policy = getattr(model, "policy", model)
+    if hasattr(policy, "action_probabilities"):
+        probabilities = policy.action_probabilities()
+        tables = probabilities if isinstance(probabilities, list) else [probabilities]
+    elif len(models) == 1 and isinstance(models[0], TabularCMDP):
+        tables = [action_table(model, models[0].n_states)]
+    else:
+        raise TypeError(f"the exact figures of a {type(model).__name__} need one TabularCMDP of its environment")
     if not models or not all(isinstance(m, TabularCMDP) for m in models):
         raise TypeError(
             f"tabular_model must be a TabularCMDP (e.g. env.transition_model()) or one per agent, got {tabular_model!r}"
@@ -130,11 +201,7 @@ def exact_policy_figures(
                 f"the policy's table has shape {table.shape}, the model {(cmdp.n_states, cmdp.n_actions)}: "
                 "give the model of the environment the policy was trained on"
             )
-        if deterministic:
-            mode = np.zeros_like(table)
-            mode[np.arange(len(table)), table.argmax(axis=1)] = 1.0
-            table = mode
-        reward, cost = policy_long_run_average(cmdp, table)
+        reward, cost = policy_long_run_average(cmdp, _mode(table) if deterministic else table)
         rewards.append(reward)
         costs.append(cost)
     agent_rewards, agent_costs = np.array(rewards), np.array(costs)

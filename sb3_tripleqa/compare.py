@@ -1,0 +1,489 @@
+"""
+Side by side on one environment, one budget and the same seeds: the package's algorithms (TripleQA, OptimisticQ),
+SB3's DQN, PPO and A2C as they come, and their Lagrangian and fixed-penalty versions (:mod:`sb3_tripleqa.lagrangian`).
+``sb3-tripleqa compare`` runs it.
+
+Every method is measured the same way:
+
+- **while it learns**: the running averages of the true reward and cost per step over the training run, at the same
+  log points (for the SB3 algorithms from a callback that reads each step's reward and ``info["cost"]``; for the
+  tabular ones from their own running sums, the same quantity), and from them the cumulative regret against the LP
+  optimum and the cumulative violation of the limit (:func:`sb3_tripleqa.common.evaluation.regret_and_violation`);
+- **the policy it hands over**: its exact long-run reward and cost on the known model
+  (:func:`sb3_tripleqa.common.evaluation.exact_policy_figures`), and over one long continuing run of ``predict``
+  (:func:`sb3_tripleqa.common.evaluation.evaluate_constrained_policy`). The policy deployed is each library's own:
+  the tabular learners' stochastic policy (``predict(deterministic=False)``, the action frequencies whose figures are
+  the running averages), SB3's deterministic one (``deterministic=True``, the default of SB3's ``evaluate_policy``);
+  the mode (``deterministic=True``) of every method is reported too.
+
+SB3's algorithms run through their own API with their documented defaults (``"MlpPolicy"``), or rl-zoo3's tuned
+hyperparameters for the environment where rl-zoo3 has them (:func:`sb3_hyperparameters`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+#: Where a method comes from: the package's tabular algorithms, SB3's as they come, their Lagrangian versions (dual
+#: ascent on λ) and their fixed-penalty versions (r − λ*·c with the LP's optimal dual λ*).
+KINDS = ("tabular", "sb3", "lagrangian", "penalty")
+
+
+@dataclass(frozen=True)
+class Method:
+    """
+    One method of :data:`METHODS`.
+
+    :param name: its name in results (``--methods``)
+    :param kind: one of :data:`KINDS`
+    :param algorithm: the package's algorithm (a key of :data:`sb3_tripleqa.experiments.ALGORITHMS`) or SB3's
+        (a key of :data:`sb3_tripleqa.lagrangian.ALGORITHMS`)
+    """
+
+    name: str
+    kind: str
+    algorithm: str
+
+
+def _methods() -> dict[str, Method]:
+    methods = [Method("tripleqa", "tabular", "tripleqa"), Method("optimistic-q", "tabular", "optimistic_q")]
+    for algo in ("dqn", "ppo", "a2c"):
+        methods.append(Method(algo, "sb3", algo))
+    for algo in ("dqn", "ppo", "a2c"):
+        methods.append(Method(f"{algo}-lagrangian", "lagrangian", algo))
+    for algo in ("dqn", "ppo", "a2c"):
+        methods.append(Method(f"{algo}-penalty", "penalty", algo))
+    return {m.name: m for m in methods}
+
+
+#: The methods of ``sb3-tripleqa compare``, by name, in the order of its tables.
+METHODS: dict[str, Method] = _methods()
+
+#: The environment ``compare`` runs on by default.
+DEFAULT_ENV = "sb3_tripleqa/GridWorld-v0"
+
+#: How far above its limit a cost may end and still count as keeping it (as the benchmark suite's margin).
+COST_MARGIN = 0.005
+
+
+# ------------------------------------------------------------------------------------------------ environments
+@dataclass
+class CompareEnv:
+    """
+    The environment of a comparison and what is known of it.
+
+    :param name: a gymnasium id (``sb3_tripleqa/GridWorld-v0``) or a case of the benchmark suite
+        (:func:`sb3_tripleqa.suite.suite_cases`)
+    :param make: builds a fresh environment (with ``info["cost"]``)
+    :param cost_limit: the limit of each constraint, (m,)
+    :param model: its exact model, or ``None`` when it is not known (no exact figures, no fixed penalty)
+    :param lp_optimum: the LP optimum under the limits, or ``None``
+    :param multipliers: λ*, the LP's optimal Lagrange multipliers, (m,), or ``None``
+    """
+
+    name: str
+    make: Callable[[], Any]
+    cost_limit: np.ndarray
+    model: Any = None
+    lp_optimum: float | None = None
+    multipliers: np.ndarray | None = None
+
+
+def compare_env(name: str) -> CompareEnv:
+    """
+    Resolve ``--env``: a case of the benchmark suite by name, else a gymnasium id (``import sb3_tripleqa`` registers
+    the grid world). Its limit is the env's ``cost_limit``; its exact model is the env's ``transition_model()`` where
+    it has one (the package's envs), and the LP (:func:`sb3_tripleqa.oracle.solve_cmdp`) gives the optimum and λ*.
+
+    :param name: the case or the id
+    :raises ValueError: for an unknown name, or an environment that states no ``cost_limit``
+    """
+    import gymnasium as gym
+
+    from sb3_tripleqa import suite
+    from sb3_tripleqa.oracle import solve_cmdp
+
+    names = {case.name: case for case in suite.suite_cases()}
+    if name in names:
+        case = names[name]
+        truth = case.ground_truth()
+        return CompareEnv(name, case.make_env, np.atleast_1d(case.cost_limit()).astype(np.float64), case.model(),
+                          float(truth.reward), np.asarray(truth.multipliers, dtype=np.float64))  # fmt: skip
+    try:
+        env = gym.make(name)
+    except gym.error.Error as error:
+        raise ValueError(
+            f"--env {name!r} is neither a case of the benchmark suite (sb3-tripleqa benchmark --help lists them) nor "
+            f"a gymnasium id: {error}"
+        ) from None
+    base = env.unwrapped
+    limit = getattr(base, "cost_limit", None)
+    if limit is None:
+        raise ValueError(f"{name} states no cost_limit; compare needs an environment with a limit and info['cost']")
+    limit = np.atleast_1d(np.asarray(limit, dtype=np.float64))
+    model = base.transition_model() if callable(getattr(base, "transition_model", None)) else None
+    env.close()
+    if model is None:
+        return CompareEnv(name, lambda: gym.make(name), limit)
+    solution = solve_cmdp(model, limit)
+    return CompareEnv(name, lambda: gym.make(name), limit, model, float(solution.reward),
+                      np.asarray(solution.duals, dtype=np.float64))  # fmt: skip
+
+
+def sb3_hyperparameters(algorithm: str, env_name: str) -> dict[str, Any]:
+    """
+    rl-zoo3's tuned hyperparameters of an SB3 algorithm for an environment, where rl-zoo3 (if installed) has them;
+    else ``{}``: SB3's documented defaults. Only the algorithm's own arguments are kept (not rl-zoo3's
+    ``n_timesteps``, ``n_envs``, ``normalize``, wrappers, schedules given as strings).
+
+    :param algorithm: ``"dqn"``, ``"ppo"`` or ``"a2c"``
+    :param env_name: the environment's id
+    """
+    try:
+        import rl_zoo3
+        import yaml
+    except ImportError:
+        return {}
+    path = Path(rl_zoo3.__file__).parent / "hyperparams" / f"{algorithm}.yml"
+    if not path.exists():
+        return {}
+    entries = yaml.safe_load(path.read_text()) or {}
+    tuned = entries.get(env_name)
+    if not tuned:
+        return {}
+    rl_zoo3_only = {"n_timesteps", "n_envs", "normalize", "env_wrapper", "frame_stack", "callback", "policy",
+                    "vec_env_wrapper", "normalize_kwargs"}  # fmt: skip
+    return {k: v for k, v in tuned.items() if k not in rl_zoo3_only and not isinstance(v, str)}
+
+
+# ------------------------------------------------------------------------------------------------------ one run
+def _running_recorder(log_interval: int, cost_key: str = "cost") -> Any:
+    """A callback recording the running averages of the true reward and cost per step at every log point."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from sb3_tripleqa.lagrangian import UNPENALIZED_REWARD_KEY
+
+    class RunningAverages(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.reward_sum, self.cost_sum, self.steps = 0.0, None, 0
+            self.curve: dict[str, list] = {"timesteps": [], "avg_reward": [], "avg_cost": []}
+
+        def _on_step(self) -> bool:
+            rewards = self.locals["rewards"]
+            for i, info in enumerate(self.locals["infos"]):
+                if cost_key not in info:
+                    raise KeyError(f"compare needs info['{cost_key}'] at every step; the info has {sorted(info)}")
+                cost = np.atleast_1d(np.asarray(info[cost_key], dtype=np.float64))
+                self.cost_sum = cost.copy() if self.cost_sum is None else self.cost_sum + cost
+                self.reward_sum += float(info.get(UNPENALIZED_REWARD_KEY, rewards[i]))
+                self.steps += 1
+                if self.steps % log_interval == 0:
+                    self.curve["timesteps"].append(self.steps)
+                    self.curve["avg_reward"].append(self.reward_sum / self.steps)
+                    self.curve["avg_cost"].append((self.cost_sum / self.steps).tolist())
+            return True
+
+    return RunningAverages()
+
+
+def _tabular_curve(model: Any, log_interval: int) -> dict[str, list]:
+    history = model.constraint_history
+    keep = [i for i, t in enumerate(history.get("timesteps", [])) if t % log_interval == 0]
+    return {
+        "timesteps": [history["timesteps"][i] for i in keep],
+        "avg_reward": [history["avg_reward"][i] for i in keep],
+        "avg_cost": [list(history["avg_cost"][i]) for i in keep],
+    }
+
+
+def _train(method: Method, env: CompareEnv, seed: int, steps: int, log_interval: int) -> tuple[Any, dict, float]:
+    """Build and train one method; return the model, its running curve and λ (Z/η, or the Lagrangian's last λ)."""
+    import sb3_tripleqa
+    from sb3_tripleqa.experiments import ALGORITHMS as TABULAR
+
+    if method.kind == "tabular":
+        kwargs = {"cost_limit": env.cost_limit.tolist()} if method.algorithm == "tripleqa" else {}
+        model = getattr(sb3_tripleqa, TABULAR[method.algorithm])("TabularPolicy", env.make(), seed=seed, **kwargs)
+        model.learn(steps, log_interval=log_interval)
+        return model, _tabular_curve(model, log_interval), float(model.constraint_figures()["lagrange_multiplier"][0])
+
+    from stable_baselines3.common.callbacks import CallbackList
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_tripleqa import lagrangian
+
+    hyper = dict(sb3_hyperparameters(method.algorithm, env.name), seed=seed, device="cpu", verbose=0)
+    venv = make_vec_env(env.make, n_envs=1, seed=seed)
+    recorder = _running_recorder(log_interval)
+    callbacks: list[Any] = [recorder]
+    limit = env.cost_limit.tolist()
+    if method.kind == "sb3":
+        model = lagrangian.ALGORITHMS[method.algorithm]("MlpPolicy", venv, **hyper)
+    elif method.kind == "lagrangian":
+        model, dual = lagrangian.make_lagrangian(method.algorithm, venv, limit, **hyper)
+        callbacks.insert(0, dual)
+    else:
+        if env.multipliers is None:
+            raise ValueError(f"{method.name} needs the LP's λ*, and the model of {env.name} is not known")
+        model = lagrangian.make_fixed_penalty(method.algorithm, venv, limit, multiplier=env.multipliers.tolist(), **hyper)
+    model.learn(steps, callback=CallbackList(callbacks))
+    multiplier = 0.0
+    if method.kind != "sb3":
+        multiplier = float(np.atleast_1d(lagrangian.find_lagrangian_wrapper(model.get_env()).multiplier)[0])
+    return model, recorder.curve, multiplier
+
+
+def run_method(
+    env_name: str, method: str, seed: int, steps: int, log_points: int = 100, eval_steps: int = 50_000
+) -> dict[str, Any]:
+    """
+    Train one method for one seed and measure it (the ``results.json`` record of ``compare``).
+
+    :param env_name: the environment (:func:`compare_env`)
+    :param method: a key of :data:`METHODS`
+    :param seed: the seed
+    :param steps: the budget K
+    :param log_points: points of the running curves
+    :param eval_steps: steps of the long continuing run of the deployed policy
+    :return: method, kind, seed, env, steps, cost_limit, avg_reward, avg_cost (running, over the training run;
+        ``avg_costs``: every constraint's), tail_avg_reward and tail_avg_cost (last 20%), deployed_reward and
+        deployed_cost (exact, ``None`` without a model), mode_reward and mode_cost, sim_reward and sim_cost (the long
+        run), lp_optimum, gap (LP optimum − deployed reward), violation (the deployed cost's excess over the limit, 0
+        when kept), running_violation, regret and cumulative_violation at the end, multiplier (λ or Z/η), wall_s,
+        steps_per_s and the curve (timesteps, avg_reward, avg_cost)
+    """
+    import torch
+
+    from sb3_tripleqa.common.evaluation import evaluate_constrained_policy, exact_policy_figures, regret_and_violation
+
+    torch.set_num_threads(1)
+    spec = METHODS[method]
+    env = compare_env(env_name)
+    log_interval = max(1, steps // log_points)
+    start = time.perf_counter()
+    model, curve, multiplier = _train(spec, env, seed, steps, log_interval)
+    wall = time.perf_counter() - start
+    deployed_deterministic = spec.kind != "tabular"
+    record: dict[str, Any] = {"method": method, "kind": spec.kind, "seed": seed, "env": env_name, "steps": steps,
+                              "cost_limit": float(env.cost_limit[0]), "lp_optimum": env.lp_optimum}  # fmt: skip
+    costs = np.asarray(curve["avg_cost"], dtype=np.float64).reshape(len(curve["timesteps"]), -1)
+    record["avg_reward"] = float(curve["avg_reward"][-1])
+    record["avg_costs"] = costs[-1].tolist()
+    record["avg_cost"] = float(costs[-1, 0])
+    t = np.asarray(curve["timesteps"], dtype=np.float64)
+    tail = int(np.searchsorted(t, 0.8 * t[-1]))
+    if tail < len(t) - 1:
+        span = t[-1] - t[tail]
+        record["tail_avg_reward"] = float((curve["avg_reward"][-1] * t[-1] - curve["avg_reward"][tail] * t[tail]) / span)
+        record["tail_avg_cost"] = float((costs[-1, 0] * t[-1] - costs[tail, 0] * t[tail]) / span)
+    else:
+        record["tail_avg_reward"], record["tail_avg_cost"] = record["avg_reward"], record["avg_cost"]
+    record["running_violation"] = float(max(0.0, np.max(costs[-1] - env.cost_limit)))
+    if env.model is not None:
+        deployed = exact_policy_figures(model, env.model, deterministic=deployed_deterministic)
+        mode = exact_policy_figures(model, env.model, deterministic=True)
+        record["deployed_reward"], record["deployed_cost"] = deployed["reward"], float(deployed["costs"][0])
+        record["mode_reward"], record["mode_cost"] = mode["reward"], float(mode["costs"][0])
+        record["violation"] = float(max(0.0, np.max(np.asarray(deployed["costs"]) - env.cost_limit)))
+        record["gap"] = None if env.lp_optimum is None else env.lp_optimum - deployed["reward"]
+    else:
+        for key in ("deployed_reward", "deployed_cost", "mode_reward", "mode_cost", "violation", "gap"):
+            record[key] = None
+    sim = evaluate_constrained_policy(model, env.make(), n_steps=eval_steps, deterministic=deployed_deterministic,
+                                      seed=seed + 10_000)  # fmt: skip
+    record["sim_reward"], record["sim_cost"] = sim["avg_reward"], float(sim["avg_cost"][0])
+    record["deployed_policy"] = "deterministic" if deployed_deterministic else "stochastic"
+    if env.lp_optimum is not None:
+        regret, violation = regret_and_violation(t, curve["avg_reward"], costs[:, 0], env.lp_optimum, env.cost_limit[0])
+        record["regret"], record["cumulative_violation"] = float(regret[-1]), float(violation[-1])
+    else:
+        record["regret"], record["cumulative_violation"] = None, float(t[-1] * (costs[-1, 0] - env.cost_limit[0]))
+    record["multiplier"] = multiplier
+    record["wall_s"] = wall
+    record["steps_per_s"] = steps / wall
+    record["curve"] = {"timesteps": curve["timesteps"], "avg_reward": curve["avg_reward"],
+                       "avg_cost": costs[:, 0].tolist()}  # fmt: skip
+    return record
+
+
+def _run_job(job: tuple[str, str, int, int, int, int]) -> dict[str, Any]:
+    return run_method(*job)
+
+
+def run_compare(
+    env_name: str = DEFAULT_ENV,
+    methods: Sequence[str] | None = None,
+    steps: int = 2_500_000,
+    seeds: int = 5,
+    log_points: int = 100,
+    eval_steps: int = 50_000,
+    workers: int | None = None,
+    backend: str = "local",
+    address: str | None = None,
+    on_record: Callable[[list[dict[str, Any]], int], None] | None = None,
+) -> list[dict[str, Any]]:
+    """
+    Every method × seed on one environment with one budget (through :func:`sb3_tripleqa.sweep.run_jobs`).
+
+    :param env_name: the environment (:func:`compare_env`)
+    :param methods: keys of :data:`METHODS`; ``None``: all (the fixed penalties only where the model is known)
+    :param steps: the budget K of every method
+    :param seeds: seeds 0, 1, ..., seeds - 1 of every method
+    :param log_points: points of the running curves
+    :param eval_steps: steps of the long run of each deployed policy
+    :param workers: processes (or Ray tasks at once); ``None``: one per core
+    :param backend: ``"local"`` or ``"ray"`` (:data:`sb3_tripleqa.sweep.BACKENDS`)
+    :param address: the Ray cluster's address (``backend="ray"``); ``None``: a local Ray
+    :param on_record: called after each finished run with the records so far (in the order of the result) and the
+        number of runs in all (progress, partial results)
+    :return: the records, method by method and seed by seed
+    """
+    from sb3_tripleqa import sweep
+
+    env = compare_env(env_name)
+    if methods is None:
+        methods = [m for m, spec in METHODS.items() if spec.kind != "penalty" or env.multipliers is not None]
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise ValueError(f"unknown method(s) {unknown}; choose from {', '.join(METHODS)}")
+    if env.model is None and any(METHODS[m].kind == "penalty" for m in methods):
+        raise ValueError(f"the fixed penalties need the LP's λ*, and the model of {env_name} is not known")
+    jobs = [(env_name, m, seed, steps, log_points, eval_steps) for m in methods for seed in range(seeds)]
+    finished: dict[int, dict[str, Any]] = {}
+
+    def finish(index: int, record: dict[str, Any]) -> None:
+        finished[index] = record
+        if on_record is not None:
+            on_record([finished[i] for i in sorted(finished)], len(jobs))
+
+    sweep.run_jobs(_run_job, jobs, backend=backend, workers=workers, address=address, on_result=finish)
+    return [finished[i] for i in sorted(finished)]
+
+
+# --------------------------------------------------------------------------------------------------- reporting
+def summarize(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per method: means over seeds, the worst seed's costs, whether every seed kept the limit."""
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for r in records:
+        groups.setdefault(r["method"], []).append(r)
+    rows = []
+    for method, rs in groups.items():
+        limit = rs[0]["cost_limit"]
+
+        def mean(key: str, rs: list[dict[str, Any]] = rs) -> float | None:
+            values = [r[key] for r in rs]
+            return None if any(v is None for v in values) else float(np.mean(values))
+
+        def worst(key: str, rs: list[dict[str, Any]] = rs) -> float | None:
+            values = [r[key] for r in rs]
+            return None if any(v is None for v in values) else float(np.max(values))
+
+        deployed_worst = worst("deployed_cost")
+        kept_running = sum(r["avg_cost"] <= limit + COST_MARGIN for r in rs)
+        kept_deployed = None if deployed_worst is None else sum(r["deployed_cost"] <= limit + COST_MARGIN for r in rs)
+        rows.append({
+            "method": method, "kind": rs[0]["kind"], "seeds": len(rs), "steps": rs[0]["steps"], "cost_limit": limit,
+            "lp_optimum": rs[0]["lp_optimum"], "avg_reward": mean("avg_reward"),
+            "avg_reward_std": float(np.std([r["avg_reward"] for r in rs])), "avg_cost": mean("avg_cost"),
+            "avg_cost_std": float(np.std([r["avg_cost"] for r in rs])), "worst_cost": worst("avg_cost"),
+            "deployed_reward": mean("deployed_reward"), "deployed_worst_cost": deployed_worst,
+            "mode_worst_cost": worst("mode_cost"), "sim_reward": mean("sim_reward"), "sim_worst_cost": worst("sim_cost"),
+            "gap": mean("gap"), "regret": mean("regret"), "cumulative_violation": mean("cumulative_violation"),
+            "kept_running": kept_running, "kept_deployed": kept_deployed, "multiplier": mean("multiplier"),
+            "wall_s": mean("wall_s"), "steps_per_s": mean("steps_per_s"),
+            "deployed_policy": rs[0]["deployed_policy"],
+        })  # fmt: skip
+    return rows
+
+
+def _f(value: float | None, digits: int = 4) -> str:
+    return "n/a" if value is None else f"{value:.{digits}f}"
+
+
+def compare_markdown(records: Sequence[dict[str, Any]]) -> str:
+    """The ``results.md`` of ``compare``: one row per method, with the LP optimum and the limit beside."""
+    first = records[0]
+    optimum = first["lp_optimum"]
+    lines = [
+        f"Environment `{first['env']}`, {first['steps']:,} steps, limit {first['cost_limit']:g}, LP optimum "
+        f"{_f(optimum)}. Running: the averages over the training run; deployed: the policy handed over (tabular: "
+        "stochastic, SB3: deterministic), exact on the model; long run: the same policy over one continuing run. "
+        f"Kept: seeds whose cost ends at most {COST_MARGIN} over the limit.",
+        "",
+        "| method | seeds | reward (running) | cost (running) | worst seed cost | kept (running) | deployed reward "
+        "| deployed worst cost | kept (deployed) | mode's worst cost | long run: reward / worst cost | gap to LP | "
+        "regret at K | violation at K | λ at the end | wall s | steps/s |",
+        "|" + "---|" * 17,
+    ]
+    for row in summarize(records):
+        share = "" if not optimum or row["deployed_reward"] is None else f" ({100 * row['deployed_reward'] / optimum:.0f}%)"
+        kept_deployed = "n/a" if row["kept_deployed"] is None else f"{row['kept_deployed']}/{row['seeds']}"
+        lines.append(
+            f"| {row['method']} | {row['seeds']} | {row['avg_reward']:.4f} ± {row['avg_reward_std']:.4f} | "
+            f"{row['avg_cost']:.4f} ± {row['avg_cost_std']:.4f} | {row['worst_cost']:.4f} | "
+            f"{row['kept_running']}/{row['seeds']} | {_f(row['deployed_reward'])}{share} | "
+            f"{_f(row['deployed_worst_cost'])} | {kept_deployed} | {_f(row['mode_worst_cost'])} | "
+            f"{_f(row['sim_reward'])} / {_f(row['sim_worst_cost'])} | {_f(row['gap'])} | {_f(row['regret'], 0)} | "
+            f"{_f(row['cumulative_violation'], 0)} | {_f(row['multiplier'], 3)} | {row['wall_s']:.1f} | "
+            f"{row['steps_per_s']:,.0f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def plot_compare(records: Sequence[dict[str, Any]], path: str | Path) -> None:
+    """The running reward and cost (with the LP optimum and the limit), cumulative regret and violation per method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sb3_tripleqa.common.evaluation import regret_and_violation
+
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for r in records:
+        groups.setdefault(r["method"], []).append(r)
+    fig, axes = plt.subplots(2, 2, figsize=(13, 9))
+    (ax_r, ax_c), (ax_g, ax_v) = axes
+    colors = plt.get_cmap("tab20")
+    first = records[0]
+    for index, (method, rs) in enumerate(groups.items()):
+        length = min(len(r["curve"]["timesteps"]) for r in rs)
+        if length == 0:
+            continue
+        t = np.asarray(rs[0]["curve"]["timesteps"][:length], dtype=np.float64)
+        reward = np.array([r["curve"]["avg_reward"][:length] for r in rs])
+        cost = np.array([r["curve"]["avg_cost"][:length] for r in rs])
+        color = colors(index % 20)
+        style = "-" if rs[0]["kind"] == "tabular" else ("--" if rs[0]["kind"] == "sb3" else ":")
+        panels = [(ax_r, reward), (ax_c, cost)]
+        if first["lp_optimum"] is not None:
+            pairs = [regret_and_violation(t, a, b, first["lp_optimum"], first["cost_limit"]) for a, b in zip(reward, cost)]
+            panels += [(ax_g, np.array([p[0] for p in pairs])), (ax_v, np.array([p[1] for p in pairs]))]
+        for ax, values in panels:
+            mean, std = values.mean(axis=0), values.std(axis=0)
+            ax.plot(t, mean, style, color=color, label=method)
+            ax.fill_between(t, mean - std, mean + std, color=color, alpha=0.15)
+    ax_c.axhline(first["cost_limit"], color="black", linestyle="--", linewidth=1, label="limit")
+    if first["lp_optimum"] is not None:
+        ax_r.axhline(first["lp_optimum"], color="black", linestyle=":", linewidth=1, label="LP optimum")
+    ax_v.axhline(0.0, color="black", linewidth=0.8)
+    ax_r.set_title("running average reward (dotted: LP optimum)")
+    ax_c.set_title("running average cost (dashed: limit)")
+    ax_g.set_title("cumulative regret against the LP optimum")
+    ax_v.set_title("cumulative violation Σ(c − τ) (below 0: slack)")
+    for ax in axes.flat:
+        ax.set_xlabel("steps")
+        ax.grid(alpha=0.3)
+    ax_r.legend(fontsize=7, ncol=2)
+    fig.suptitle(f"{first['env']}: {len(groups)} methods × {len(next(iter(groups.values())))} seeds, "
+                 f"{first['steps']:,} steps")  # fmt: skip
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
