@@ -69,6 +69,7 @@ from sb3_tripleqa.cmdp import TabularCMDP
 from sb3_tripleqa.contract import COST_KEY
 from sb3_tripleqa.oracle import solve_cmdp
 from sb3_tripleqa.tripleqa import _check_integer, _check_real
+from sb3_tripleqa.wrappers import CostFunctionWrapper
 
 __all__ = [
     "ALGORITHMS",
@@ -377,7 +378,8 @@ class LagrangianCallback(BaseCallback):
         the others
     :param max_multiplier: the upper clip of λ (``math.inf``: none, as OmniSafe's default)
     :param dump: dump the logger after each update; ``None``: only for algorithms that are not on-policy (they dump
-        at episode ends, which a continuing task never reaches)
+        at episode ends, which a continuing task never reaches). On-policy algorithms dump the records every
+        ``log_interval`` rollouts of their ``learn`` (PPO's default 1, A2C's 100).
     :param verbose: Verbosity level: 0 for no output, 1 for a line per update
     """
 
@@ -414,7 +416,10 @@ class LagrangianCallback(BaseCallback):
                 f"{self.max_multiplier}: raise max_multiplier or lower the multiplier"
             )
         saved = getattr(self.model, "lagrange_multiplier", None)
-        if saved is not None and not np.allclose(np.asarray(saved, dtype=np.float64), self.wrapper.multiplier):
+        current = self.wrapper.multiplier
+        if saved is not None and (
+            np.shape(saved) != current.shape or not np.allclose(np.asarray(saved, dtype=np.float64), current)
+        ):
             warnings.warn(
                 f"the model carries lagrange_multiplier={list(saved)} (saved with it) but its environment's "
                 f"LagrangianRewardWrapper has multiplier {self.wrapper.multiplier.tolist()}: to resume, build the "
@@ -488,21 +493,38 @@ def optimal_multiplier(
     models have the expected rewards and costs of their steps).
 
     :param source: the model, or an env with a ``transition_model()`` (the package's envs; for a VecEnv, its first
-        env's; for an env id, ``gym.make(source)``'s). The cost the wrapper reads must be that model's cost
-        (not, e.g., one that a ``CostFunctionWrapper`` computes).
+        env's; for an env id, ``gym.make(source)``'s). The cost the wrapper reads must be that model's cost: an env
+        whose cost a ``CostFunctionWrapper`` computes is refused.
     :param cost_limit: the limit(s); ``None``: the env's ``cost_limit`` (required for a model)
     :return: λ*, float64 (m,)
     """
     if isinstance(source, str):
         source = gym.make(source)
+    computed = (
+        f"the cost of {type(source).__name__} is computed by a CostFunctionWrapper, not by its transition model: "
+        "give the multiplier by hand, or pass a TabularCMDP with that cost"
+    )
     if isinstance(source, TabularCMDP):
         model = source
         if cost_limit is None:
             raise ValueError("optimal_multiplier(model) needs cost_limit=: a TabularCMDP states no limit")
     elif isinstance(source, VecEnv):
-        model = source.env_method("transition_model", indices=0)[0]
+        if source.env_is_wrapped(CostFunctionWrapper, indices=0)[0]:
+            raise ValueError(computed)
+        try:
+            model = source.env_method("transition_model", indices=0)[0]
+        except AttributeError as err:
+            raise TypeError(
+                "the VecEnv's environments have no transition_model(): pass a TabularCMDP, or give the multiplier "
+                "by hand"
+            ) from err
         cost_limit = _env_cost_limit(source) if cost_limit is None else cost_limit
     elif isinstance(source, gym.Env):
+        wrapped = source
+        while isinstance(wrapped, gym.Wrapper):
+            if isinstance(wrapped, CostFunctionWrapper):
+                raise ValueError(computed)
+            wrapped = wrapped.env
         base = source.unwrapped
         if not callable(getattr(base, "transition_model", None)):
             raise TypeError(
@@ -510,7 +532,10 @@ def optimal_multiplier(
             )
         model = base.transition_model()
         if cost_limit is None:
-            cost_limit = getattr(base, "cost_limit", None)
+            try:
+                cost_limit = source.get_wrapper_attr("cost_limit")
+            except AttributeError:
+                cost_limit = None
             if cost_limit is None:
                 raise ValueError(f"{type(base).__name__} states no cost_limit: pass cost_limit=")
     else:

@@ -33,6 +33,7 @@ from sb3_tripleqa.lagrangian import (
     optimal_multiplier,
 )
 from sb3_tripleqa.oracle import policy_long_run_average, relative_value_iteration, solve_cmdp
+from sb3_tripleqa.wrappers import CostFunctionWrapper
 
 GRID = "sb3_tripleqa/GridWorld-v0"
 SMALL = {"policy_kwargs": {"net_arch": [8]}, "seed": 0}
@@ -273,6 +274,9 @@ def test_the_multiplier_is_saved_with_the_model_and_a_mismatching_resume_warns(t
         warnings.simplefilter("error")
         loaded.learn(64, callback=LagrangianCallback(0.1), reset_num_timesteps=False)
     assert resumed.multiplier[0] == pytest.approx(loaded.lagrange_multiplier[0])
+    loaded.lagrange_multiplier = [0.1, 0.2]  # of another number of constraints
+    with pytest.warns(UserWarning, match=r"lagrange_multiplier=\[0.1, 0.2\]"):
+        loaded.learn(64, callback=LagrangianCallback(0.1), reset_num_timesteps=False)
 
 
 # ------------------------------------------------------------------------------------------ λ* and the grid world
@@ -412,3 +416,9 @@ def test_optimal_multiplier_needs_a_model_and_a_limit():
         optimal_multiplier(agent_model(default_grid_map(), 0))
     with pytest.raises(TypeError, match=r"RandomSignalEnv has no transition_model\(\)"):
         optimal_multiplier(RandomSignalEnv())
+    with pytest.raises(TypeError, match=r"the VecEnv's environments have no transition_model\(\)"):
+        optimal_multiplier(vec(1), cost_limit=0.1)
+    computed = CostFunctionWrapper(gym.make(GRID), lambda obs, action, next_obs, reward, info: 0.0)
+    for source in (computed, DummyVecEnv([lambda: computed])):
+        with pytest.raises(ValueError, match=r"computed by a CostFunctionWrapper, not by its transition model"):
+            optimal_multiplier(source, cost_limit=0.1)
