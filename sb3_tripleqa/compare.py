@@ -232,7 +232,9 @@ def _train(method: Method, env: CompareEnv, seed: int, steps: int, log_interval:
     else:
         if env.multipliers is None:
             raise ValueError(f"{method.name} needs the LP's λ*, and the model of {env.name} is not known")
-        model = lagrangian.make_fixed_penalty(method.algorithm, venv, limit, multiplier=env.multipliers.tolist(), **hyper)
+        model = lagrangian.make_fixed_penalty(
+            method.algorithm, venv, limit, multiplier=env.multipliers.tolist(), **hyper
+        )
     model.learn(steps, callback=CallbackList(callbacks))
     multiplier = 0.0
     if method.kind != "sb3":
@@ -281,7 +283,9 @@ def run_method(
     tail = int(np.searchsorted(t, 0.8 * t[-1]))
     if tail < len(t) - 1:
         span = t[-1] - t[tail]
-        record["tail_avg_reward"] = float((curve["avg_reward"][-1] * t[-1] - curve["avg_reward"][tail] * t[tail]) / span)
+        record["tail_avg_reward"] = float(
+            (curve["avg_reward"][-1] * t[-1] - curve["avg_reward"][tail] * t[tail]) / span
+        )
         record["tail_avg_cost"] = float((costs[-1, 0] * t[-1] - costs[tail, 0] * t[tail]) / span)
     else:
         record["tail_avg_reward"], record["tail_avg_cost"] = record["avg_reward"], record["avg_cost"]
@@ -423,7 +427,9 @@ def compare_markdown(records: Sequence[dict[str, Any]]) -> str:
         "|" + "---|" * 17,
     ]
     for row in summarize(records):
-        share = "" if not optimum or row["deployed_reward"] is None else f" ({100 * row['deployed_reward'] / optimum:.0f}%)"
+        share = (
+            "" if not optimum or row["deployed_reward"] is None else f" ({100 * row['deployed_reward'] / optimum:.0f}%)"
+        )
         kept_deployed = "n/a" if row["kept_deployed"] is None else f"{row['kept_deployed']}/{row['seeds']}"
         lines.append(
             f"| {row['method']} | {row['seeds']} | {row['avg_reward']:.4f} ± {row['avg_reward_std']:.4f} | "
@@ -464,8 +470,8 @@ def plot_compare(records: Sequence[dict[str, Any]], path: str | Path) -> None:
         style = "-" if rs[0]["kind"] == "tabular" else ("--" if rs[0]["kind"] == "sb3" else ":")
         panels = [(ax_r, reward), (ax_c, cost)]
         if first["lp_optimum"] is not None:
-            pairs = [regret_and_violation(t, a, b, first["lp_optimum"], first["cost_limit"]) for a, b in zip(reward, cost)]
-            panels += [(ax_g, np.array([p[0] for p in pairs])), (ax_v, np.array([p[1] for p in pairs]))]
+            regret, violation = regret_and_violation(t, reward, cost, first["lp_optimum"], first["cost_limit"])
+            panels += [(ax_g, regret), (ax_v, violation)]
         for ax, values in panels:
             mean, std = values.mean(axis=0), values.std(axis=0)
             ax.plot(t, mean, style, color=color, label=method)

@@ -280,7 +280,11 @@ def model_file_name(setting: Setting, seed: int) -> str:
     method = setting.method
     if method == "ctde":
         method += f"-{algo.pop('credit', 'local')}"
-    parts = [setting.algorithm.replace("_", "-"), method, f"{setting.agents}-agent" + ("s" if setting.agents > 1 else "")]
+    parts = [
+        setting.algorithm.replace("_", "-"),
+        method,
+        f"{setting.agents}-agent" + ("s" if setting.agents > 1 else ""),
+    ]
     if setting.interaction != "none":
         parts.append(setting.interaction)
     parts += [f"seed{seed}", f"{setting.steps}-steps"]
@@ -445,7 +449,9 @@ def run_seed(setting: Setting, seed: int, log_interval: int | None = None, tenso
     start = time.perf_counter()
     with numba_compile_timer() as compiled:
         model = make_model(setting, seed, tensorboard_log=tensorboard_log)
-        model.learn(steps, log_interval=log_interval, tb_log_name=f"{ALGORITHMS[setting.algorithm]}_{setting.name}_seed{seed}")
+        model.learn(
+            steps, log_interval=log_interval, tb_log_name=f"{ALGORITHMS[setting.algorithm]}_{setting.name}_seed{seed}"
+        )
     wall = time.perf_counter() - start
     fig = model.constraint_figures()
     tail_r, tail_c = tail_averages(model)

@@ -66,9 +66,9 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, unwrap_vec_w
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
 from sb3_tripleqa.cmdp import TabularCMDP
-from sb3_tripleqa.contract import COST_KEY
+from sb3_tripleqa.common.contract import COST_KEY
 from sb3_tripleqa.oracle import solve_cmdp
-from sb3_tripleqa.tripleqa import _check_integer, _check_real
+from sb3_tripleqa.tripleqa.tripleqa import _check_integer, _check_real
 from sb3_tripleqa.wrappers import CostFunctionWrapper
 
 __all__ = [

@@ -10,9 +10,9 @@ import json
 import numpy as np
 import pytest
 import torch
+from conftest import binding_cmdp
 from stable_baselines3 import DQN, PPO
 
-from conftest import binding_cmdp
 from sb3_tripleqa import TripleQA, compare
 from sb3_tripleqa.cmdp import TabularCMDP
 from sb3_tripleqa.common.evaluation import (
