@@ -91,20 +91,27 @@ def run_suite(
     algo: dict[str, Any] | None = None,
     workers: int | None = None,
     on_record: Callable[[list[dict[str, Any]]], None] | None = None,
+    backend: str = "local",
+    address: str | None = None,
 ) -> list[dict[str, Any]]:
     """
-    Run every case for seeds ``0 .. seeds - 1``, in parallel over ``workers`` processes.
+    Run every case for seeds ``0 .. seeds - 1``, in parallel over ``workers`` processes of this machine or as
+    tasks of a Ray cluster (:func:`sb3_tripleqa.sweep.run_jobs`).
 
     :param cases: the cases (default: the whole suite)
     :param seeds: number of seeds per case
     :param steps: K of every run
     :param algo: keyword arguments of :class:`sb3_tripleqa.TripleQA`
-    :param workers: processes (default: one per core)
+    :param workers: processes (Ray: CPUs, see ``run_jobs``; default: one per core)
     :param on_record: called after each finished run with the records finished so far (e.g. to save them)
+    :param backend: ``"local"`` or ``"ray"`` (:data:`sb3_tripleqa.sweep.BACKENDS`)
+    :param address: the Ray cluster's address (``backend="ray"`` only); ``None``: Ray on this machine
     :return: the records, case by case and seed by seed
+    :raises sb3_tripleqa.sweep.JobError: when a run fails (it names the case and the seed)
     """
-    from sb3_tripleqa.experiments import run_parallel
+    from sb3_tripleqa.sweep import check_backend, run_jobs
 
+    check_backend(backend, address)
     cases = list(suite_cases() if cases is None else cases)
     for case in cases:  # exact optima once, here, before the workers start
         case.ground_truth()
@@ -116,7 +123,7 @@ def run_suite(
         if on_record is not None:
             on_record([finished[i] for i in sorted(finished)])
 
-    return run_parallel(_run_job, jobs, workers, on_result=finish)
+    return run_jobs(_run_job, jobs, backend=backend, workers=workers, address=address, on_result=finish)
 
 
 def summarize(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:

@@ -9,6 +9,7 @@ Examples::
     sb3-tripleqa train --agents 3 --method joint --memory-budget 3GiB
     sb3-tripleqa reproduce single --seeds 5 --steps 2500000 --out results/single
     sb3-tripleqa benchmark --split heldout --steps 5000000 --seeds 5 --out results/benchmark
+    sb3-tripleqa reproduce options --backend ray --address auto --out results/options   # on a Ray cluster
     sb3-tripleqa solve --cost-limit 0.15
 
 The choices of the options that name a setting of the library (``--frame-end``, ``--method``, ...) are the names
@@ -33,7 +34,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, NoReturn
 
-from sb3_tripleqa import core, experiments, suite, tripleqa
+from sb3_tripleqa import core, experiments, suite, sweep, tripleqa
 from sb3_tripleqa.envs import multi_grid
 from sb3_tripleqa.envs.world import COST_LIMIT, START_CELLS
 from sb3_tripleqa.experiments import PARTIAL_RESULTS
@@ -347,6 +348,32 @@ def _keeping_finished(
         return None
 
 
+def _backend(args: argparse.Namespace) -> str:
+    """
+    Check ``--backend`` and ``--address`` before any work (an address only with Ray, Ray installed for Ray).
+
+    :return: where the runs go, for the first line of the output
+    """
+    if args.address is not None:
+        if args.backend != "ray":
+            raise UsageError(
+                f"--address is a Ray cluster's address: it needs --backend ray, got --backend {args.backend}"
+            )
+        if not args.address.strip():
+            raise UsageError(
+                "--address needs a Ray cluster's address (auto, HOST:PORT, ray://HOST:10001), got an empty one"
+            )
+    try:
+        sweep.check_backend(args.backend, args.address)
+    except ImportError as error:
+        raise UsageError(f"--backend ray: {error}") from None
+    if args.backend == "local":
+        return f"{args.workers or os.cpu_count()} worker(s)"
+    if args.address is None:
+        return f"Ray on this machine, {args.workers or os.cpu_count()} CPU(s)"
+    return f"the Ray cluster at {args.address}" + (f", {args.workers} run(s) at a time" if args.workers else "")
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     """
     ``sb3-tripleqa reproduce``: run an experiment set (:data:`sb3_tripleqa.experiments.EXPERIMENTS`) over seeds
@@ -362,6 +389,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         write_results,
     )
 
+    where = _backend(args)
     rows = experiments.experiment_settings(args.experiment, args.steps)
     settings = [Setting(name=name, **kwargs) for name, kwargs in rows]
     if args.only:
@@ -375,10 +403,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         settings = [s for s in settings if s.name in args.only]
     out = _directory(args.out, "--out")
     runs = len(settings) * args.seeds
-    print(f"reproduce {args.experiment}: {len(settings)} setting(s) × {args.seeds} seed(s), "
-          f"{args.workers or os.cpu_count()} worker(s)", flush=True)  # fmt: skip
+    print(f"reproduce {args.experiment}: {len(settings)} setting(s) × {args.seeds} seed(s), {where}", flush=True)
     start = time.perf_counter()
-    records = _keeping_finished(lambda keep: run_seeds(settings, args.seeds, workers=args.workers, on_record=keep),
+    records = _keeping_finished(lambda keep: run_seeds(settings, args.seeds, workers=args.workers, on_record=keep,
+                                                       backend=args.backend, address=args.address),
                                 out, runs)  # fmt: skip
     if records is None:
         return 130
@@ -399,6 +427,7 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     from sb3_tripleqa.benchmark import benchmark_markdown, run_suite, summarize, write_benchmark
     from sb3_tripleqa.suite import suite_cases
 
+    where = _backend(args)
     try:
         cases = suite_cases(None if args.split == "all" else args.split, args.cases)
     except ValueError as error:
@@ -407,12 +436,14 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
         raise UsageError(f"no case of the suite in the split {args.split!r} is named {args.cases}")
     out = _directory(args.out, "--out")
     runs = len(cases) * args.seeds
-    print(f"benchmark ({args.split}): {len(cases)} case(s) × {args.seeds} seed(s) × {args.steps:,} steps, "
-          f"{args.workers or os.cpu_count()} worker(s)", flush=True)  # fmt: skip
+    print(f"benchmark ({args.split}): {len(cases)} case(s) × {args.seeds} seed(s) × {args.steps:,} steps, {where}",
+          flush=True)  # fmt: skip
     start = time.perf_counter()
     records = _keeping_finished(
-        lambda keep: run_suite(cases, args.seeds, args.steps, workers=args.workers, on_record=keep), out, runs
-    )
+        lambda keep: run_suite(cases, args.seeds, args.steps, workers=args.workers, on_record=keep,
+                               backend=args.backend, address=args.address),
+        out, runs,
+    )  # fmt: skip
     if records is None:
         return 130
     paths = write_benchmark(records, out)
@@ -541,6 +572,16 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--loop", choices=_choices(tripleqa.LOOPS), default=None,
                        help=f"default: {_learner_default('loop')}")  # fmt: skip
 
+    def sweep_options(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--workers", type=_positive_int, default=None,
+                       help="processes (--backend ray: Ray's CPUs; on a cluster, runs at a time); default: one per core")  # fmt: skip
+        p.add_argument("--backend", choices=_choices(sweep.BACKENDS), default="local",
+                       help=f"where the runs go: processes of this machine (local, the default) or Ray tasks (ray: "
+                            f"{sweep.RAY_INSTALL})")  # fmt: skip
+        p.add_argument("--address", default=None,
+                       help="--backend ray: the Ray cluster's address (auto, HOST:PORT, ray://HOST:10001; every node "
+                            "needs sb3-tripleqa installed); default: start Ray on this machine")  # fmt: skip
+
     train = sub.add_parser("train", help="train Triple-QA on the grid world and print its figures")
     train.add_argument("--steps", type=_steps, default=2_500_000)
     train.add_argument("--seed", type=_seed, default=0)
@@ -576,7 +617,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", default="results",
                      help=f"directory of results.json, results.md, curves.png (the runs finished so far are kept in "
                           f"{PARTIAL_RESULTS} until all are done)")  # fmt: skip
-    rep.add_argument("--workers", type=_positive_int, default=None, help="processes (default: one per core)")
+    sweep_options(rep)
     rep.add_argument("--only", nargs="+", default=None, metavar="SETTING", help="run only these settings of the set")
     rep.set_defaults(func=cmd_reproduce)
 
@@ -597,7 +638,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="directory of results.json, results.md, benchmark.png (finished runs are kept in "
         f"{PARTIAL_RESULTS} until all are done)",
     )
-    bench.add_argument("--workers", type=_positive_int, default=None, help="processes (default: one per core)")
+    sweep_options(bench)
     bench.add_argument(
         "--strict", action="store_true", help="exit with status 1 when a tune or held-out case does not pass"
     )

@@ -476,17 +476,6 @@ def _run_job(job: tuple[dict, int, dict]) -> dict[str, Any]:
     return run_seed(Setting(**setting_dict), seed, **kwargs)
 
 
-def _ignore_interrupts() -> None:
-    # in the workers: Ctrl-C is the parent's to handle (it stops the pool); a worker stopped by it would
-    # take its job with it
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-def _indexed_call(function: Callable[[Any], Any], item: tuple[int, Any]) -> tuple[int, Any]:
-    index, job = item
-    return index, function(job)
-
-
 def run_parallel(
     function: Callable[[Any], Any],
     jobs: list[Any],
@@ -494,8 +483,8 @@ def run_parallel(
     on_result: Callable[[int, Any], None] | None = None,
 ) -> list[Any]:
     """
-    ``function(job)`` for every job, in ``workers`` processes of this machine (started with ``spawn``; in this
-    process when one worker is enough). Ctrl-C is left to this process, which stops the pool.
+    ``function(job)`` for every job, in ``workers`` processes of this machine: :func:`sb3_tripleqa.sweep.run_jobs`
+    with the local backend (kept for earlier callers; ``run_jobs`` also runs the jobs on Ray).
 
     :param function: a module-level function (the workers import it)
     :param jobs: its arguments, one per call (picklable)
@@ -503,28 +492,9 @@ def run_parallel(
     :param on_result: called in this process with ``(index, result)`` as each call finishes (in any order)
     :return: the results, in the order of ``jobs``
     """
-    import functools
-    import multiprocessing as mp
+    from sb3_tripleqa.sweep import run_jobs
 
-    if workers is not None:
-        _check_positive_int(workers, "workers")
-    workers = min(workers or os.cpu_count() or 1, max(len(jobs), 1))
-    results: dict[int, Any] = {}
-
-    def finish(index: int, result: Any) -> None:
-        results[index] = result
-        if on_result is not None:
-            on_result(index, result)
-
-    if workers == 1:
-        for index, job in enumerate(jobs):
-            finish(index, function(job))
-    else:
-        call = functools.partial(_indexed_call, function)
-        with mp.get_context("spawn").Pool(workers, initializer=_ignore_interrupts) as pool:
-            for index, result in pool.imap_unordered(call, list(enumerate(jobs)), chunksize=1):
-                finish(index, result)
-    return [results[i] for i in range(len(jobs))]
+    return run_jobs(function, jobs, workers=workers, on_result=on_result)
 
 
 def run_seeds(
@@ -532,22 +502,31 @@ def run_seeds(
     seeds: int,
     workers: int | None = None,
     on_record: Callable[[list[dict[str, Any]]], None] | None = None,
+    backend: str = "local",
+    address: str | None = None,
     **kwargs: Any,
 ) -> list[dict[str, Any]]:
     """
-    Run every setting for ``seeds`` seeds, in parallel over ``workers`` processes.
+    Run every setting for ``seeds`` seeds, in parallel over ``workers`` processes of this machine or as tasks of a
+    Ray cluster (:func:`sb3_tripleqa.sweep.run_jobs`).
 
     :param settings: the settings
     :param seeds: seeds per setting (0, 1, ..., seeds - 1)
-    :param workers: processes; ``None``: one per core
+    :param workers: processes (Ray: CPUs, see ``run_jobs``); ``None``: one per core
     :param on_record: called after each finished run with the records finished so far (in the order of the
         result), e.g. to write them as they come: an interrupted run keeps them
+    :param backend: ``"local"`` or ``"ray"`` (:data:`sb3_tripleqa.sweep.BACKENDS`)
+    :param address: the Ray cluster's address (``backend="ray"`` only); ``None``: Ray on this machine
     :param kwargs: further arguments of :func:`run_seed`
     :return: the records, setting by setting and seed by seed
+    :raises sb3_tripleqa.sweep.JobError: when a run fails (it names the setting and the seed)
     """
+    from sb3_tripleqa.sweep import check_backend, run_jobs
+
     if not settings:
         raise ValueError("no setting to run")
     _check_positive_int(seeds, "seeds")
+    check_backend(backend, address)
     runs = [(s, seed) for s in settings for seed in range(seeds)]
     # exact optima once, in this process, before the workers start; the workers do not compute them
     for s in settings:
@@ -561,7 +540,7 @@ def run_seeds(
         if on_record is not None:
             on_record([finished[i] for i in sorted(finished)])
 
-    run_parallel(_run_job, jobs, workers, on_result=finish)
+    run_jobs(_run_job, jobs, backend=backend, workers=workers, address=address, on_result=finish)
     return [finished[i] for i in sorted(finished)]
 
 
