@@ -11,6 +11,7 @@ reward among those whose every seed keeps the running average cost at or under t
 
     python benchmarks/tune_defaults.py --out tune.json          # the first, coarse grid
     python benchmarks/tune_defaults.py --frames none --kappas 0.01,0.0125,0.015,0.02 --epsilons 0.02,0.04,0.06,0.08,0.1
+    python benchmarks/tune_defaults.py --backend ray --address auto       # on a Ray cluster (sb3_tripleqa.sweep)
 """
 
 from __future__ import annotations
@@ -18,10 +19,10 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
-import multiprocessing as mp
-import os
 
 import numpy as np
+
+from sb3_tripleqa.sweep import BACKENDS, run_jobs
 
 
 def run(setting: dict) -> dict:
@@ -50,7 +51,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=2_500_000)
     parser.add_argument("--seeds", type=int, default=5)
-    parser.add_argument("--workers", type=int, default=os.cpu_count())
+    parser.add_argument("--workers", type=int, default=None, help="processes (Ray: CPUs); default: one per core")
+    parser.add_argument("--backend", choices=BACKENDS, default="local", help="local processes or Ray tasks")
+    parser.add_argument("--address", default=None, help="--backend ray: the cluster's address (default: this machine)")
     parser.add_argument("--out", default=None, help="write every run as JSON")
     parser.add_argument(
         "--frames",
@@ -70,8 +73,7 @@ def main() -> None:
     for frame, kappa, eps in itertools.product(frames, kappas, epsilons):
         for seed in range(args.seeds):
             grid.append(dict(frame, bonus_scale=kappa, tightness=eps, seed=seed, steps=args.steps))
-    with mp.get_context("spawn").Pool(args.workers) as pool:
-        runs = pool.map(run, grid, chunksize=4)
+    runs = run_jobs(run, grid, backend=args.backend, workers=args.workers, address=args.address)
     if args.out:
         with open(args.out, "w") as f:
             json.dump(runs, f, indent=1)
