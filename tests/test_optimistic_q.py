@@ -16,7 +16,7 @@ from conftest import assert_same_tables, binding_cmdp, snapshot
 from sb3_tripleqa import OptimisticQ, TripleQA, solve_cmdp
 from sb3_tripleqa.cmdp import TabularCMDP
 from sb3_tripleqa.envs import TabularCMDPEnv
-from sb3_tripleqa.tripleqa import ConstraintViolationWarning
+from sb3_tripleqa.tripleqa.tripleqa import ConstraintViolationWarning
 
 
 def _binding_env() -> TabularCMDPEnv:
