@@ -27,7 +27,7 @@ from sb3_tripleqa.wrappers import (
 
 #: Modules that moved to :mod:`sb3_tripleqa.common` in 0.2 (SB3's one-package-per-algorithm layout), by their old
 #: names: the old import paths stay the same module objects, so user code and the files saved by earlier releases
-#: (which name ``sb3_tripleqa.common.policies.TabularPolicy``) keep working.
+#: (which name ``sb3_tripleqa.policies.TabularPolicy``) keep working.
 MOVED_MODULES: dict[str, str] = {
     name: f"sb3_tripleqa.common.{name}"
     for name in ("_jit", "_pcg64", "callbacks", "compiled", "contract", "core", "evaluation", "policies", "saving")

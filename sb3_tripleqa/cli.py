@@ -39,7 +39,8 @@ from sb3_tripleqa.common import core
 from sb3_tripleqa.envs import multi_grid
 from sb3_tripleqa.envs.world import COST_LIMIT, START_CELLS
 from sb3_tripleqa.experiments import PARTIAL_RESULTS
-from sb3_tripleqa.tripleqa.tripleqa import ConstraintViolationWarning, tripleqa
+from sb3_tripleqa.tripleqa import tripleqa
+from sb3_tripleqa.tripleqa.tripleqa import ConstraintViolationWarning
 from sb3_tripleqa.version import __version__
 
 #: Default folder of ``train``'s model files (named after the configuration, see ``model_file_name``).

@@ -10,7 +10,7 @@ import pytest
 from sb3_tripleqa import cli, experiments, suite
 from sb3_tripleqa.common import core
 from sb3_tripleqa.envs import multi_grid
-from sb3_tripleqa.tripleqa.tripleqa import tripleqa
+from sb3_tripleqa.tripleqa import tripleqa
 
 #: (command, the option's dest, the module of its registry, the registry's name, choices the CLI adds itself).
 REGISTRIES = [

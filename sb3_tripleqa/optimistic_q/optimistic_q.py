@@ -42,7 +42,7 @@ class OptimisticQ(TripleQA):
     :param initial_value: the optimistic initial value of the tables; ``None``: from the schedule
     :param bonus_scale: κ, the scale of the bonus ``b_τ = κ √((χ+1) ι / (χ+τ))``; 0 by default
     :param exploration: probability of a uniformly random action at each step (not in the paper)
-    :param schedule: ``"robust"`` or ``"paper"`` (:data:`sb3_tripleqa.tripleqa.tripleqa.SCHEDULES`)
+    :param schedule: ``"robust"`` or ``"paper"`` (:data:`sb3_tripleqa.tripleqa.SCHEDULES`)
     :param credit: per-agent policy only: ``"local"`` or ``"team"`` (see :class:`sb3_tripleqa.TripleQA`)
     :param reward_bounds: (low, high) of the per-step reward (per agent), mapped to [0, 1]
     :param cost_bounds: (low, high) of the per-step cost, for measuring it
