@@ -43,6 +43,9 @@ from sb3_tripleqa.tripleqa import tripleqa
 from sb3_tripleqa.tripleqa.tripleqa import ConstraintViolationWarning
 from sb3_tripleqa.version import __version__
 
+#: Steps of each run of ``benchmark`` (and of ``reproduce``'s benchmark part) by default.
+BENCHMARK_STEPS = 5_000_000
+
 #: Default folder of ``train``'s model files (named after the configuration, see ``model_file_name``).
 DEFAULT_SAVE_DIR = "runs"
 
@@ -378,12 +381,31 @@ def _backend(args: argparse.Namespace) -> str:
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     """
-    ``sb3-tripleqa reproduce``: run an experiment set (:data:`sb3_tripleqa.experiments.EXPERIMENTS`) over seeds
-    and write its results.
+    ``sb3-tripleqa reproduce [NAME]``: run an experiment set (:data:`sb3_tripleqa.experiments.EXPERIMENTS`) over seeds
+    and write its results; without a name, every set (each into ``--out``/its name) and then the benchmark suite
+    (``--out``/benchmark, as ``sb3-tripleqa benchmark``): everything the README reports.
 
     :param args: the parsed command line
     :return: the exit status (130 when interrupted)
     """
+    if args.experiment is not None:
+        return _reproduce_set(args, args.experiment, args.out)
+    if args.only:
+        raise UsageError("--only picks settings of one experiment set: name the set (reproduce NAME --only ...)")
+    _backend(args)
+    root = _directory(args.out, "--out")
+    for name in experiments.EXPERIMENTS:
+        status = _reproduce_set(args, name, root / name)
+        if status:
+            return status
+    bench = argparse.Namespace(**vars(args))
+    bench.split, bench.cases, bench.strict, bench.out = "all", None, False, str(root / "benchmark")
+    bench.steps = args.steps or BENCHMARK_STEPS
+    return cmd_benchmark(bench)
+
+
+def _reproduce_set(args: argparse.Namespace, experiment: str, out_dir: str | Path) -> int:
+    """One experiment set of ``reproduce``, into ``out_dir``."""
     from sb3_tripleqa.experiments import (
         Setting,
         results_markdown,
@@ -391,6 +413,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         write_results,
     )
 
+    args = argparse.Namespace(**dict(vars(args), experiment=experiment, out=out_dir))
     where = _backend(args)
     rows = experiments.experiment_settings(args.experiment, args.steps)
     settings = [Setting(name=name, **kwargs) for name, kwargs in rows]
@@ -456,6 +479,60 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     if failed:
         print(f"cases that do not pass: {', '.join(failed)}")
     return 1 if failed and args.strict else 0
+
+
+# --------------------------------------------------------------------------------------------- compare
+def cmd_compare(args: argparse.Namespace) -> int:
+    """
+    ``sb3-tripleqa compare``: every method of :data:`sb3_tripleqa.compare.METHODS` on one environment with one budget
+    and the same seeds, measured the same way (:mod:`sb3_tripleqa.compare`); writes results.json, results.md and
+    compare.png.
+
+    :param args: the parsed command line
+    :return: the exit status (130 when interrupted)
+    """
+    from sb3_tripleqa import compare
+    from sb3_tripleqa.experiments import write_results
+
+    where = _backend(args)
+    try:
+        env = compare.compare_env(args.env)
+    except ValueError as error:
+        raise UsageError(f"--env: {error}") from None
+    methods = args.methods
+    if methods is None:
+        methods = [m for m, spec in compare.METHODS.items() if spec.kind != "penalty" or env.multipliers is not None]
+    elif env.multipliers is None and any(compare.METHODS[m].kind == "penalty" for m in methods):
+        raise UsageError(f"--methods: the fixed penalties need the LP's λ*, and the model of {args.env} is not known")
+    out = _directory(args.out, "--out")
+    runs = len(methods) * args.seeds
+    print(f"compare on {args.env}: {len(methods)} method(s) × {args.seeds} seed(s) × {args.steps:,} steps, {where}; "
+          f"limit {env.cost_limit.tolist()}, LP optimum {env.lp_optimum}", flush=True)  # fmt: skip
+    start = time.perf_counter()
+
+    def progress(keep: Callable[[list[dict[str, Any]]], None]) -> Callable[[list[dict[str, Any]], int, dict], None]:
+        def on_record(records: list[dict[str, Any]], total: int, last: dict[str, Any]) -> None:
+            keep(records)
+            done = len(records)
+            print(f"[{done}/{total} done, {total - done} left, {time.perf_counter() - start:.0f} s] "
+                  f"{last['method']} seed {last['seed']}: reward {last['avg_reward']:.4f}, cost {last['avg_cost']:.4f} "
+                  f"({last['wall_s']:.0f} s)", flush=True)  # fmt: skip
+
+        return on_record
+
+    records = _keeping_finished(
+        lambda keep: compare.run_compare(args.env, methods, args.steps, args.seeds, eval_steps=args.eval_steps,
+                                         workers=args.workers, backend=args.backend, address=args.address,
+                                         on_record=progress(keep)),
+        out, runs,
+    )  # fmt: skip
+    if records is None:
+        return 130
+    paths = write_results(records, out, markdown=compare.compare_markdown, plot=compare.plot_compare,
+                          plot_name="compare.png")  # fmt: skip
+    print(compare.compare_markdown(records))
+    print(f"wrote {paths['json']}, {paths['md']}, {paths['png']} in {time.perf_counter() - start:.1f} s")
+    return 0
 
 
 # ----------------------------------------------------------------------------------------------- solve
@@ -612,8 +689,9 @@ def build_parser() -> argparse.ArgumentParser:
     train.set_defaults(func=cmd_train)
 
     rep = sub.add_parser("reproduce", help="run an experiment set over seeds and write results")
-    rep.add_argument("experiment", choices=_choices(experiments.EXPERIMENTS),
-                     help="the experiment set (sb3_tripleqa.experiments.EXPERIMENTS)")  # fmt: skip
+    rep.add_argument("experiment", nargs="?", default=None, choices=_choices(experiments.EXPERIMENTS),
+                     help="the experiment set (sb3_tripleqa.experiments.EXPERIMENTS); none: every set, each into "
+                          "--out/NAME, then the benchmark suite into --out/benchmark")  # fmt: skip
     rep.add_argument("--seeds", type=_positive_int, default=5)
     rep.add_argument("--steps", type=_steps, default=None, help="default: the experiment's own")
     rep.add_argument("--out", default="results",
@@ -631,7 +709,7 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"which part of the suite: all (the default) or one of {', '.join(suite.SPLITS)} (constants may be "
         "chosen on tune; heldout is only reported)",
     )
-    bench.add_argument("--steps", type=_steps, default=5_000_000)
+    bench.add_argument("--steps", type=_steps, default=BENCHMARK_STEPS)
     bench.add_argument("--seeds", type=_positive_int, default=5)
     bench.add_argument("--cases", nargs="+", default=None, metavar="CASE", help="only these cases")
     bench.add_argument(
@@ -645,6 +723,25 @@ def build_parser() -> argparse.ArgumentParser:
         "--strict", action="store_true", help="exit with status 1 when a tune or held-out case does not pass"
     )
     bench.set_defaults(func=cmd_benchmark)
+
+    from sb3_tripleqa import compare
+
+    comp = sub.add_parser("compare", help="TripleQA beside OptimisticQ and SB3's DQN, PPO, A2C (plain, Lagrangian, "
+                                          "fixed penalty) on one env, budget and seeds")  # fmt: skip
+    comp.add_argument("--env", default=compare.DEFAULT_ENV,
+                      help="a gymnasium id with info['cost'] and a cost_limit, or a case of the benchmark suite "
+                           "(default: %(default)s)")  # fmt: skip
+    comp.add_argument("--steps", type=_steps, default=2_500_000, help="every method's budget (default: %(default)s)")
+    comp.add_argument("--seeds", type=_positive_int, default=5)
+    comp.add_argument("--methods", nargs="+", choices=_choices(compare.METHODS), default=None,
+                      help="default: all (the fixed penalties where the env's model is known)")  # fmt: skip
+    comp.add_argument("--eval-steps", dest="eval_steps", type=_positive_int, default=50_000,
+                      help="steps of the long continuing run of each deployed policy (default: %(default)s)")  # fmt: skip
+    comp.add_argument("--out", default="results/compare",
+                      help=f"directory of results.json, results.md, compare.png (finished runs are kept in "
+                           f"{PARTIAL_RESULTS} until all are done)")  # fmt: skip
+    sweep_options(comp)
+    comp.set_defaults(func=cmd_compare)
 
     solve = sub.add_parser("solve", help="the exact LP optimum of the grid world")
     solve.add_argument("--cost-limit", dest="cost_limit", type=_finite_float, default=COST_LIMIT, help="per agent")

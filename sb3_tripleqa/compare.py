@@ -331,7 +331,7 @@ def run_compare(
     workers: int | None = None,
     backend: str = "local",
     address: str | None = None,
-    on_record: Callable[[list[dict[str, Any]], int], None] | None = None,
+    on_record: Callable[[list[dict[str, Any]], int, dict[str, Any]], None] | None = None,
 ) -> list[dict[str, Any]]:
     """
     Every method × seed on one environment with one budget (through :func:`sb3_tripleqa.sweep.run_jobs`).
@@ -345,8 +345,8 @@ def run_compare(
     :param workers: processes (or Ray tasks at once); ``None``: one per core
     :param backend: ``"local"`` or ``"ray"`` (:data:`sb3_tripleqa.sweep.BACKENDS`)
     :param address: the Ray cluster's address (``backend="ray"``); ``None``: a local Ray
-    :param on_record: called after each finished run with the records so far (in the order of the result) and the
-        number of runs in all (progress, partial results)
+    :param on_record: called after each finished run with the records so far (in the order of the result), the
+        number of runs in all and the record just finished (progress, partial results)
     :return: the records, method by method and seed by seed
     """
     from sb3_tripleqa import sweep
@@ -365,7 +365,7 @@ def run_compare(
     def finish(index: int, record: dict[str, Any]) -> None:
         finished[index] = record
         if on_record is not None:
-            on_record([finished[i] for i in sorted(finished)], len(jobs))
+            on_record([finished[i] for i in sorted(finished)], len(jobs), record)
 
     sweep.run_jobs(_run_job, jobs, backend=backend, workers=workers, address=address, on_result=finish)
     return [finished[i] for i in sorted(finished)]
