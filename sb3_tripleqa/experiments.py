@@ -639,34 +639,48 @@ def results_markdown(records: list[dict[str, Any]]) -> str:
 
 
 def plot_curves(records: list[dict[str, Any]], path: str | Path) -> None:
-    """Running average reward and cost (mean ± std over seeds) per experiment, with the limit line."""
+    """
+    Running average reward and cost (mean ± std over seeds) per experiment, with the limit line, and the cumulative
+    regret against the LP optimum and the cumulative violation of the limit
+    (:func:`sb3_tripleqa.common.evaluation.regret_and_violation`) where the optimum is known.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from sb3_tripleqa.common.evaluation import regret_and_violation
+
     groups: dict[str, list[dict]] = {}
     for r in records:
         groups.setdefault(r["experiment"], []).append(r)
-    fig, (ax_r, ax_c) = plt.subplots(1, 2, figsize=(12, 4.5))
+    fig, axes = plt.subplots(2, 2, figsize=(12, 9))
+    (ax_r, ax_c), (ax_g, ax_v) = axes
     for name, rs in groups.items():
         length = min(len(r["curve"]["timesteps"]) for r in rs)
         if length == 0:
             continue
         t = np.array(rs[0]["curve"]["timesteps"][:length])
-        for ax, key in ((ax_r, "avg_reward"), (ax_c, "avg_cost")):
-            values = np.array([r["curve"][key][:length] for r in rs])
+        rewards = np.array([r["curve"]["avg_reward"][:length] for r in rs])
+        costs = np.array([r["curve"]["avg_cost"][:length] for r in rs])
+        panels = [(ax_r, rewards), (ax_c, costs)]
+        if rs[0]["lp_optimum"]:
+            regret, violation = regret_and_violation(t, rewards, costs, rs[0]["lp_optimum"], rs[0]["cost_limit"])
+            panels += [(ax_g, regret), (ax_v, violation)]
+        for ax, values in panels:
             mean, std = values.mean(axis=0), values.std(axis=0)
             (line,) = ax.plot(t, mean, label=name)
             ax.fill_between(t, mean - std, mean + std, color=line.get_color(), alpha=0.2)
-        costs = np.array([r["curve"]["avg_cost"][:length] for r in rs])
         if rs[0]["cost_limit"] <= 2 * costs.max():  # a limit that never binds would only squash the axis
             ax_c.axhline(rs[0]["cost_limit"], color=ax_c.lines[-1].get_color(), linestyle="--", linewidth=1)
         if rs[0]["lp_optimum"]:
             ax_r.axhline(rs[0]["lp_optimum"], color=ax_r.lines[-1].get_color(), linestyle=":", linewidth=1)
     ax_r.set_title("running average reward (dotted: LP optimum)")
     ax_c.set_title("running average cost (dashed: limit)")
-    for ax in (ax_r, ax_c):
+    ax_g.set_title("cumulative regret against the LP optimum")
+    ax_v.set_title("cumulative violation Σ(c − τ) (below 0: slack)")
+    ax_v.axhline(0.0, color="black", linewidth=0.8)
+    for ax in axes.flat:
         ax.set_xlabel("steps")
         ax.grid(alpha=0.3)
     ax_r.legend(fontsize=7)
