@@ -47,8 +47,8 @@ BACKENDS: tuple[str, ...] = ("local", "ray")
 #: How to install the Ray backend's dependency.
 RAY_INSTALL = 'pip install "sb3-tripleqa[ray]"'
 
-#: Characters of a job's ``repr`` that :class:`JobError` quotes.
-_JOB_TEXT = 300
+#: Characters of a job's ``repr`` that :class:`JobError` quotes (a longer one loses its middle, not its end).
+_JOB_TEXT = 600
 
 
 class JobError(RuntimeError):
@@ -70,7 +70,7 @@ class JobError(RuntimeError):
 def _job_error(index: int, jobs: Sequence[Any], error: BaseException, hint: str = "") -> JobError:
     text = repr(jobs[index])
     if len(text) > _JOB_TEXT:
-        text = text[: _JOB_TEXT - 3] + "..."
+        text = f"{text[: _JOB_TEXT * 2 // 3]} ... {text[-(_JOB_TEXT // 3) :]}"
     name = type(error).__name__
     return JobError(
         f"job {index} of {len(jobs)} failed with {name}: {error}{hint}; the job: {text}", index, jobs[index]
@@ -249,15 +249,15 @@ def _run_local(
 
 # ------------------------------------------------------------------------------------------------- ray
 def _ray_task(function: Callable[[Any], Any], job: Any, version: str) -> Any:
-    """A job in a Ray worker: one PyTorch thread, the driver's version of the package, then ``function(job)``."""
-    torch = sys.modules.get("torch")  # imported with Stable-Baselines3; numba's code here has no threads
-    if torch is not None and torch.get_num_threads() != 1:
-        torch.set_num_threads(1)
+    """A job in a Ray worker: the driver's version of the package, one PyTorch thread, then ``function(job)``."""
     if version != __version__:
         raise RuntimeError(
             f"this Ray worker runs sb3-tripleqa {__version__}, the driver {version}: install the same version on "
             "every node of the cluster"
         )
+    torch = sys.modules.get("torch")  # imported with Stable-Baselines3; numba's code here has no threads
+    if torch is not None and torch.get_num_threads() != 1:
+        torch.set_num_threads(1)
     return function(job)
 
 

@@ -18,8 +18,9 @@ import numpy as np
 import pytest
 from test_cli import assert_one_line_error, run
 
-from sb3_tripleqa import sweep
+from sb3_tripleqa import experiments, sweep
 from sb3_tripleqa.sweep import JobError, run_jobs
+from sb3_tripleqa.version import __version__
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -37,6 +38,10 @@ def failing_job(job: int) -> int:
     if job == 2:
         raise ValueError(f"job value {job} is bad")
     return job * 10
+
+
+def always_fails(job: tuple) -> None:
+    raise KeyError(job[-1])
 
 
 def slow_unless_first(job: int) -> int:
@@ -103,6 +108,24 @@ def test_a_failing_job_is_reported_with_the_job_and_its_traceback(backend, worke
     assert "in failing_job" in chain and 'raise ValueError(f"job value {job} is bad")' in chain, chain
 
 
+def test_a_long_job_is_quoted_with_its_end():
+    with pytest.raises(JobError) as caught:
+        run_jobs(always_fails, [("x" * 2000, 7)], backend="local")
+    message = str(caught.value)
+    assert message.startswith("job 0 of 1 failed with KeyError: 7; the job: ('xxx") and message.endswith("xxx', 7)")
+    assert " ... " in message and len(message) < 700
+
+
+def test_a_failed_run_of_run_seeds_names_its_setting_and_seed():
+    with pytest.raises(JobError) as caught:
+        experiments.run_seeds(
+            [experiments.Setting(steps=20_000, name="broken", algo={"bonus_scale": -1.0})], 2, workers=1
+        )
+    message = str(caught.value)
+    assert message.startswith("job 0 of 2 failed with ValueError: bonus_scale must be a finite number >= 0, got -1.0")
+    assert "'name': 'broken'" in message and message.endswith(", 0, {'optimum': False})")  # the seed: 0
+
+
 def test_ctrl_c_cancels_the_unfinished_ray_tasks(ray_instance, monkeypatch):
     cancelled = []
     cancel = ray_instance.cancel
@@ -131,9 +154,43 @@ def test_workers_bounds_the_ray_tasks_at_a_time(ray_instance):
     assert all(end <= next_start for (_, end), (next_start, _) in zip(spans, spans[1:], strict=False)), spans
 
 
+def test_a_ray_worker_with_another_version_of_the_package_refuses_the_job(ray_instance, monkeypatch):
+    monkeypatch.setattr(sweep, "__version__", "0.0.1")  # this process sends another version than the workers run
+    with pytest.raises(JobError) as caught:
+        run_jobs(failing_job, [0], backend="ray", workers=1)
+    assert str(caught.value).startswith(
+        f"job 0 of 1 failed with RuntimeError: this Ray worker runs sb3-tripleqa {__version__}, the driver 0.0.1: "
+        "install the same version on every node"
+    )
+
+
 def test_a_ray_task_runs_pytorch_on_one_thread(ray_instance):
     """Even where the environment asks for more (OMP_NUM_THREADS=2 in the fixture's workers): one CPU per task."""
     assert run_jobs(torch_threads, [0, 1], backend="ray") == [1, 1]
+
+
+def test_ray_is_started_or_connected_once_and_only_what_was_started_is_shut_down(ray_instance, monkeypatch):
+    """ray.init and ray.shutdown recorded (the tasks still run on the module's instance)."""
+    calls: list[tuple] = []
+    connected = {"now": False}
+    monkeypatch.setattr(ray_instance, "is_initialized", lambda: connected["now"])
+    monkeypatch.setattr(
+        ray_instance, "init", lambda **kwargs: (calls.append(("init", kwargs)), connected.update(now=True))
+    )
+    monkeypatch.setattr(ray_instance, "shutdown", lambda: (calls.append(("shutdown",)), connected.update(now=False)))
+    quiet = {"log_to_driver": False, "logging_level": logging.ERROR}
+    assert run_jobs(failing_job, [0, 1], backend="ray", workers=1) == [0, 10]
+    assert calls == [("init", {"address": "local", "num_cpus": 1, "include_dashboard": False, **quiet}), ("shutdown",)]
+    calls.clear()
+    with sweep.session("ray", address="10.0.0.1:6379"):  # once for both calls; no CPUs asked of a cluster
+        assert run_jobs(failing_job, [0], backend="ray", address="10.0.0.1:6379") == [0]
+        assert run_jobs(failing_job, [1], backend="ray") == [10]
+        assert calls == [("init", {"address": "10.0.0.1:6379", **quiet})]
+    assert calls[1:] == [("shutdown",)]
+    calls.clear()
+    connected["now"] = True  # a connection of the caller's: used, kept
+    assert run_jobs(failing_job, [1], backend="ray") == [10]
+    assert calls == []
 
 
 @pytest.mark.parametrize(
