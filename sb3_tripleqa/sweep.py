@@ -9,7 +9,7 @@ Ray is an optional extra: ``pip install "sb3-tripleqa[ray]"``. It is imported on
 - **One machine** (``address=None``): a Ray instance is started for the call with ``workers`` CPUs (one per core by
   default) and shut down at its end. Its workers are processes of this machine started with this process's
   environment, so they import the same code (``PYTHONPATH`` and the installed packages); nothing is shipped.
-  Starting Ray takes about 5-10 s: for a few short jobs the local backend is faster.
+  Starting Ray and its workers takes about 10 s (2 cores): for a few short jobs the local backend is faster.
 - **A cluster** (``address="auto"``, ``"HOST:PORT"`` or ``"ray://HOST:10001"``, as ``ray.init(address=...)``): the
   jobs run where the cluster puts them. Every node needs the same version of sb3-tripleqa (and of its dependencies)
   installed, e.g. in the cluster's image or setup commands, and the module of the job's function importable there
@@ -19,8 +19,9 @@ Ray is an optional extra: ``pip install "sb3-tripleqa[ray]"``. It is imported on
   and keeps it.
 
 Each job is one Ray task of one CPU, with PyTorch held to one thread (numba's code in this package is
-single-threaded; Ray sets ``OMP_NUM_THREADS`` to the task's CPUs), so that ``workers`` tasks share ``workers``
-cores without oversubscribing them. The workers' output is not forwarded and Ray's own log is kept to errors.
+single-threaded; Ray sets ``OMP_NUM_THREADS`` to the task's CPUs where the environment does not), so that
+``workers`` tasks share ``workers`` cores without oversubscribing them. The workers' output (their prints and
+warnings) is not forwarded and Ray's own log is kept to errors; a job's exception comes back as :class:`JobError`.
 """
 
 from __future__ import annotations
