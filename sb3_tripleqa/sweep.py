@@ -9,7 +9,7 @@ Ray is an optional extra: ``pip install "sb3-tripleqa[ray]"``. It is imported on
 - **One machine** (``address=None``): a Ray instance is started for the call with ``workers`` CPUs (one per core by
   default) and shut down at its end. Its workers are processes of this machine started with this process's
   environment, so they import the same code (``PYTHONPATH`` and the installed packages); nothing is shipped.
-  Starting Ray takes about 5-10 s: for a few short jobs the local backend is faster.
+  Starting Ray and its workers takes about 10 s (2 cores): for a few short jobs the local backend is faster.
 - **A cluster** (``address="auto"``, ``"HOST:PORT"`` or ``"ray://HOST:10001"``, as ``ray.init(address=...)``): the
   jobs run where the cluster puts them. Every node needs the same version of sb3-tripleqa (and of its dependencies)
   installed, e.g. in the cluster's image or setup commands, and the module of the job's function importable there
@@ -19,8 +19,9 @@ Ray is an optional extra: ``pip install "sb3-tripleqa[ray]"``. It is imported on
   and keeps it.
 
 Each job is one Ray task of one CPU, with PyTorch held to one thread (numba's code in this package is
-single-threaded; Ray sets ``OMP_NUM_THREADS`` to the task's CPUs), so that ``workers`` tasks share ``workers``
-cores without oversubscribing them. The workers' output is not forwarded and Ray's own log is kept to errors.
+single-threaded; Ray sets ``OMP_NUM_THREADS`` to the task's CPUs where the environment does not), so that
+``workers`` tasks share ``workers`` cores without oversubscribing them. The workers' output (their prints and
+warnings) is not forwarded and Ray's own log is kept to errors; a job's exception comes back as :class:`JobError`.
 """
 
 from __future__ import annotations
@@ -47,8 +48,8 @@ BACKENDS: tuple[str, ...] = ("local", "ray")
 #: How to install the Ray backend's dependency.
 RAY_INSTALL = 'pip install "sb3-tripleqa[ray]"'
 
-#: Characters of a job's ``repr`` that :class:`JobError` quotes.
-_JOB_TEXT = 300
+#: Characters of a job's ``repr`` that :class:`JobError` quotes (a longer one loses its middle, not its end).
+_JOB_TEXT = 600
 
 
 class JobError(RuntimeError):
@@ -70,7 +71,7 @@ class JobError(RuntimeError):
 def _job_error(index: int, jobs: Sequence[Any], error: BaseException, hint: str = "") -> JobError:
     text = repr(jobs[index])
     if len(text) > _JOB_TEXT:
-        text = text[: _JOB_TEXT - 3] + "..."
+        text = f"{text[: _JOB_TEXT * 2 // 3]} ... {text[-(_JOB_TEXT // 3) :]}"
     name = type(error).__name__
     return JobError(
         f"job {index} of {len(jobs)} failed with {name}: {error}{hint}; the job: {text}", index, jobs[index]
@@ -249,15 +250,15 @@ def _run_local(
 
 # ------------------------------------------------------------------------------------------------- ray
 def _ray_task(function: Callable[[Any], Any], job: Any, version: str) -> Any:
-    """A job in a Ray worker: one PyTorch thread, the driver's version of the package, then ``function(job)``."""
-    torch = sys.modules.get("torch")  # imported with Stable-Baselines3; numba's code here has no threads
-    if torch is not None and torch.get_num_threads() != 1:
-        torch.set_num_threads(1)
+    """A job in a Ray worker: the driver's version of the package, one PyTorch thread, then ``function(job)``."""
     if version != __version__:
         raise RuntimeError(
             f"this Ray worker runs sb3-tripleqa {__version__}, the driver {version}: install the same version on "
             "every node of the cluster"
         )
+    torch = sys.modules.get("torch")  # imported with Stable-Baselines3; numba's code here has no threads
+    if torch is not None and torch.get_num_threads() != 1:
+        torch.set_num_threads(1)
     return function(job)
 
 
