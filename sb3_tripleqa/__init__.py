@@ -25,6 +25,10 @@ from sb3_tripleqa.wrappers import (
     SafetyGymnasiumAdapter,
 )
 
+#: The package's algorithms by name (``reproduce``'s settings, ``compare``, rl-zoo3's ``--algo``): the names of their
+#: classes in this package. An algorithm added here appears in each.
+ALGORITHMS: dict[str, str] = {"tripleqa": "TripleQA", "optimistic_q": "OptimisticQ"}
+
 #: Modules that moved to :mod:`sb3_tripleqa.common` in 0.2 (SB3's one-package-per-algorithm layout), by their old
 #: names: the old import paths stay the same module objects, so user code and the files saved by earlier releases
 #: (which name ``sb3_tripleqa.policies.TabularPolicy``) keep working.
@@ -38,6 +42,7 @@ for _old, _new in MOVED_MODULES.items():
 del _old, _new
 
 __all__ = [
+    "ALGORITHMS",
     "CMDPSolution",
     "ConstraintLoggerCallback",
     "ConstraintViolationWarning",

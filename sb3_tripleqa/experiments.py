@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+import sb3_tripleqa
 from sb3_tripleqa.envs.multi_grid import INTERACTIONS
 from sb3_tripleqa.envs.world import COST_LIMIT
 from sb3_tripleqa.tripleqa.tripleqa import DEFAULTS_0_1
@@ -40,9 +41,9 @@ THESIS_FIGURES: dict[tuple, str] = {
 #: table pair per agent, a shared virtual queue). Its interactions (``--interaction``) are the grid world's,
 #: :data:`sb3_tripleqa.envs.multi_grid.INTERACTIONS`.
 METHODS: tuple[str, ...] = ("single", "joint", "ctde")
-#: The package's algorithms a :class:`Setting` runs (``algorithm``), by name: their classes' names in
-#: :mod:`sb3_tripleqa`. ``optimistic_q`` is the paper's unconstrained baseline (it ignores the limit).
-ALGORITHMS: dict[str, str] = {"tripleqa": "TripleQA", "optimistic_q": "OptimisticQ"}
+#: The package's algorithms a :class:`Setting` runs (``algorithm``): :data:`sb3_tripleqa.ALGORITHMS`.
+#: ``optimistic_q`` is the paper's unconstrained baseline (it ignores the limit).
+ALGORITHMS = sb3_tripleqa.ALGORITHMS
 
 
 def _check_positive_int(value: Any, name: str) -> None:

@@ -36,11 +36,9 @@ import sb3_tripleqa
 from sb3_tripleqa.cli import _ArgumentParser
 
 #: The package's algorithms for rl-zoo3: the name given to ``--algo``, and the name of the class in
-#: :mod:`sb3_tripleqa`. An entry whose class the installed package does not define is left out.
-ZOO_ALGORITHMS: dict[str, str] = {
-    "tripleqa": "TripleQA",
-    "optimistic_q": "OptimisticQ",
-}
+#: :mod:`sb3_tripleqa` (the package's registry, :data:`sb3_tripleqa.ALGORITHMS`). An entry whose class the installed
+#: package does not define is left out.
+ZOO_ALGORITHMS: dict[str, str] = sb3_tripleqa.ALGORITHMS
 
 #: Steps of one episode of the evaluation environment (``train``) and of ``enjoy``'s, on the package's continuing
 #: environments. rl-zoo3 evaluates 5 episodes (``--eval-episodes``): the mean episode reward it reports is then
