@@ -142,3 +142,41 @@ def test_compare_writes_its_table_and_plot(tmp_path):
 def test_bad_methods_are_refused():
     with pytest.raises(ValueError, match="unknown method"):
         compare.run_compare(CASE, methods=["sac"], steps=100, seeds=1)
+
+
+def test_the_command_prints_runs_done_and_left_and_writes_the_files(tmp_path, capsys):
+    from sb3_tripleqa.cli import main
+
+    out = tmp_path / "cmp"
+    code = main(["compare", "--env", CASE, "--steps", "4000", "--seeds", "2", "--methods", "tripleqa", "optimistic-q",
+                 "--eval-steps", "200", "--workers", "1", "--out", str(out)])  # fmt: skip
+    printed = capsys.readouterr().out
+    assert code == 0
+    assert "[1/4 done, 3 left" in printed and "[4/4 done, 0 left" in printed
+    assert {p.name for p in out.iterdir()} == {"results.json", "results.md", "compare.png"}
+    records = json.loads((out / "results.json").read_text())
+    assert [r["method"] for r in records] == ["tripleqa", "tripleqa", "optimistic-q", "optimistic-q"]
+    for key in ("method", "seed", "avg_reward", "avg_cost", "deployed_reward", "deployed_cost", "gap", "violation",
+                "wall_s", "steps_per_s", "sim_reward", "sim_cost", "regret", "cumulative_violation"):  # fmt: skip
+        assert all(key in r for r in records), key
+
+
+@pytest.mark.parametrize(
+    ("argv", "fragment"),
+    [
+        (["--env", "NoSuchEnv-v9"], "neither a case of the benchmark suite"),
+        (["--env", "CartPole-v1"], "states no cost_limit"),
+        (["--methods", "sac"], "invalid choice"),
+        (["--address", "auto"], "--address"),
+    ],
+)
+def test_the_command_refuses_bad_input_before_any_run(tmp_path, capsys, argv, fragment):
+    from sb3_tripleqa.cli import main
+
+    try:
+        code = main(["compare", "--steps", "100", "--out", str(tmp_path / "x"), *argv])
+    except SystemExit as exit_:  # argparse's own errors
+        code = exit_.code
+    err = capsys.readouterr().err
+    assert code == 2 and fragment in err and len(err.strip().splitlines()) <= 2, err
+    assert not (tmp_path / "x" / "results.json").exists()
