@@ -30,6 +30,8 @@ from typing import Any
 
 import numpy as np
 
+from sb3_tripleqa.experiments import _curve, _figure, _max_or_none, _mean_or_none
+
 #: Where a method comes from: the package's tabular algorithms, SB3's as they come, their Lagrangian versions (dual
 #: ascent on λ) and their fixed-penalty versions (r − λ*·c with the LP's optimal dual λ*).
 KINDS = ("tabular", "sb3", "lagrangian", "penalty")
@@ -193,16 +195,6 @@ def _running_recorder(log_interval: int, cost_key: str = "cost") -> Any:
     return RunningAverages()
 
 
-def _tabular_curve(model: Any, log_interval: int) -> dict[str, list]:
-    history = model.constraint_history
-    keep = [i for i, t in enumerate(history.get("timesteps", [])) if t % log_interval == 0]
-    return {
-        "timesteps": [history["timesteps"][i] for i in keep],
-        "avg_reward": [history["avg_reward"][i] for i in keep],
-        "avg_cost": [list(history["avg_cost"][i]) for i in keep],
-    }
-
-
 def _train(method: Method, env: CompareEnv, seed: int, steps: int, log_interval: int) -> tuple[Any, dict, float]:
     """Build and train one method; return the model, its running curve and λ (Z/η, or the Lagrangian's last λ)."""
     import sb3_tripleqa
@@ -212,7 +204,11 @@ def _train(method: Method, env: CompareEnv, seed: int, steps: int, log_interval:
         kwargs = {"cost_limit": env.cost_limit.tolist()} if method.algorithm == "tripleqa" else {}
         model = getattr(sb3_tripleqa, TABULAR[method.algorithm])("TabularPolicy", env.make(), seed=seed, **kwargs)
         model.learn(steps, log_interval=log_interval)
-        return model, _tabular_curve(model, log_interval), float(model.constraint_figures()["lagrange_multiplier"][0])
+        return (
+            model,
+            _curve(model.constraint_history, log_interval, all_costs=True),
+            float(model.constraint_figures()["lagrange_multiplier"][0]),
+        )
 
     from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.env_util import make_vec_env
@@ -382,12 +378,10 @@ def summarize(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         limit = rs[0]["cost_limit"]
 
         def mean(key: str, rs: list[dict[str, Any]] = rs) -> float | None:
-            values = [r[key] for r in rs]
-            return None if any(v is None for v in values) else float(np.mean(values))
+            return _mean_or_none([r[key] for r in rs])
 
         def worst(key: str, rs: list[dict[str, Any]] = rs) -> float | None:
-            values = [r[key] for r in rs]
-            return None if any(v is None for v in values) else float(np.max(values))
+            return _max_or_none([r[key] for r in rs])
 
         deployed_worst = worst("deployed_cost")
         kept_running = sum(r["avg_cost"] <= limit + COST_MARGIN for r in rs)
@@ -407,17 +401,13 @@ def summarize(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
-def _f(value: float | None, digits: int = 4) -> str:
-    return "n/a" if value is None else f"{value:.{digits}f}"
-
-
 def compare_markdown(records: Sequence[dict[str, Any]]) -> str:
     """The ``results.md`` of ``compare``: one row per method, with the LP optimum and the limit beside."""
     first = records[0]
     optimum = first["lp_optimum"]
     lines = [
         f"Environment `{first['env']}`, {first['steps']:,} steps, limit {first['cost_limit']:g}, LP optimum "
-        f"{_f(optimum)}. Running: the averages over the training run; deployed: the policy handed over (tabular: "
+        f"{_figure(optimum)}. Running: the averages over the training run; deployed: the policy handed over (tabular: "
         "stochastic, SB3: deterministic), exact on the model; long run: the same policy over one continuing run. "
         f"Kept: seeds whose cost ends at most {COST_MARGIN} over the limit.",
         "",
@@ -434,10 +424,10 @@ def compare_markdown(records: Sequence[dict[str, Any]]) -> str:
         lines.append(
             f"| {row['method']} | {row['seeds']} | {row['avg_reward']:.4f} ± {row['avg_reward_std']:.4f} | "
             f"{row['avg_cost']:.4f} ± {row['avg_cost_std']:.4f} | {row['worst_cost']:.4f} | "
-            f"{row['kept_running']}/{row['seeds']} | {_f(row['deployed_reward'])}{share} | "
-            f"{_f(row['deployed_worst_cost'])} | {kept_deployed} | {_f(row['mode_worst_cost'])} | "
-            f"{_f(row['sim_reward'])} / {_f(row['sim_worst_cost'])} | {_f(row['gap'])} | {_f(row['regret'], 0)} | "
-            f"{_f(row['cumulative_violation'], 0)} | {_f(row['multiplier'], 3)} | {row['wall_s']:.1f} | "
+            f"{row['kept_running']}/{row['seeds']} | {_figure(row['deployed_reward'])}{share} | "
+            f"{_figure(row['deployed_worst_cost'])} | {kept_deployed} | {_figure(row['mode_worst_cost'])} | "
+            f"{_figure(row['sim_reward'])} / {_figure(row['sim_worst_cost'])} | {_figure(row['gap'])} | {_figure(row['regret'], 0)} | "
+            f"{_figure(row['cumulative_violation'], 0)} | {_figure(row['multiplier'], 3)} | {row['wall_s']:.1f} | "
             f"{row['steps_per_s']:,.0f} |"
         )
     return "\n".join(lines) + "\n"

@@ -417,13 +417,16 @@ def deployed_figures(model: Any, setting: Setting) -> dict[str, Any]:
     }
 
 
-def _curve(history: dict[str, list], log_interval: int) -> dict[str, list]:
-    """The running averages at the log points (the history also holds the end of each ``learn()``)."""
+def _curve(history: dict[str, list], log_interval: int, all_costs: bool = False) -> dict[str, list]:
+    """
+    The running averages at the log points (the history also holds the end of each ``learn()``): the first
+    constraint's cost, or every constraint's (a list per point) with ``all_costs``.
+    """
     keep = [i for i, t in enumerate(history.get("timesteps", [])) if t % log_interval == 0]
     return {
         "timesteps": [history["timesteps"][i] for i in keep],
         "avg_reward": [history["avg_reward"][i] for i in keep],
-        "avg_cost": [history["avg_cost"][i][0] for i in keep],
+        "avg_cost": [list(history["avg_cost"][i]) if all_costs else history["avg_cost"][i][0] for i in keep],
     }
 
 
@@ -613,8 +616,8 @@ def _max_or_none(values: list[float | None]) -> float | None:
     return None if any(v is None for v in values) else float(np.max(values))
 
 
-def _figure(value: float | None) -> str:
-    return "n/a" if value is None else f"{value:.4f}"
+def _figure(value: float | None, digits: int = 4) -> str:
+    return "n/a" if value is None else f"{value:.{digits}f}"
 
 
 def results_markdown(records: list[dict[str, Any]]) -> str:
