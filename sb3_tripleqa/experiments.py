@@ -25,6 +25,7 @@ import numpy as np
 import sb3_tripleqa
 from sb3_tripleqa.envs.multi_grid import INTERACTIONS
 from sb3_tripleqa.envs.world import COST_LIMIT
+from sb3_tripleqa.sweep import check_positive_int
 from sb3_tripleqa.tripleqa.tripleqa import DEFAULTS_0_1
 
 #: Published figures (SPEC §2, §5): (reward, cost) or a note, per (method, agents, interaction).
@@ -44,11 +45,6 @@ METHODS: tuple[str, ...] = ("single", "joint", "ctde")
 #: The package's algorithms a :class:`Setting` runs (``algorithm``): :data:`sb3_tripleqa.ALGORITHMS`.
 #: ``optimistic_q`` is the paper's unconstrained baseline (it ignores the limit).
 ALGORITHMS = sb3_tripleqa.ALGORITHMS
-
-
-def _check_positive_int(value: Any, name: str) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
 
 
 @dataclass
@@ -88,8 +84,8 @@ class Setting:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
         if self.interaction not in INTERACTIONS:
             raise ValueError(f"interaction must be one of {INTERACTIONS}, got {self.interaction!r}")
-        _check_positive_int(self.agents, "agents")
-        _check_positive_int(self.steps, "steps")
+        check_positive_int(self.agents, "agents")
+        check_positive_int(self.steps, "steps")
         if self.method == "single" and self.agents != 1:
             raise ValueError("method 'single' is for one agent; use --method ctde or joint for several")
         if not (math.isfinite(self.cost_limit) and 0.0 <= self.cost_limit <= 1.0):
@@ -546,7 +542,7 @@ def run_seeds(
 
     if not settings:
         raise ValueError("no setting to run")
-    _check_positive_int(seeds, "seeds")
+    check_positive_int(seeds, "seeds")
     check_backend(backend, address)
     runs = [(s, seed) for s in settings for seed in range(seeds)]
     # exact optima once, in this process, before the workers start; the workers do not compute them

@@ -38,6 +38,8 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager, nullcontext, suppress
 from typing import Any
 
+import numpy as np
+
 from sb3_tripleqa.version import __version__
 
 __all__ = ["BACKENDS", "RAY_INSTALL", "JobError", "check_backend", "import_ray", "run_jobs", "session"]
@@ -78,11 +80,19 @@ def _job_error(index: int, jobs: Sequence[Any], error: BaseException, hint: str 
     )
 
 
-def _check_workers(workers: int | None) -> None:
-    from sb3_tripleqa.experiments import _check_positive_int
+def check_positive_int(value: Any, name: str) -> None:
+    """
+    Refuse what is not a positive integer (a count of workers, seeds, steps, agents), naming the parameter.
 
+    :raises ValueError: ``"<name> must be a positive integer, got <value>"``
+    """
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+
+
+def _check_workers(workers: int | None) -> None:
     if workers is not None:
-        _check_positive_int(workers, "workers")
+        check_positive_int(workers, "workers")
 
 
 def import_ray() -> Any:
