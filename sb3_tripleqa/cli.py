@@ -1,6 +1,6 @@
 """
 The ``sb3-tripleqa`` command line (also ``python -m sb3_tripleqa``): ``train``, ``reproduce``, ``benchmark``,
-``solve``.
+``compare``, ``tune``, ``solve``.
 
 Examples::
 
@@ -10,6 +10,7 @@ Examples::
     sb3-tripleqa reproduce single --seeds 5 --steps 2500000 --out results/single
     sb3-tripleqa benchmark --split heldout --steps 5000000 --seeds 5 --out results/benchmark
     sb3-tripleqa reproduce options --backend ray --address auto --out results/options   # on a Ray cluster
+    sb3-tripleqa tune robust --trials 20 --seeds 3 --steps 1000000   # an Optuna study (the tune extra)
     sb3-tripleqa solve --cost-limit 0.15
 
 The choices of the options that name a setting of the library (``--frame-end``, ``--method``, ...) are the names
@@ -579,6 +580,39 @@ def cmd_solve(args: argparse.Namespace) -> int:
     return 0
 
 
+# ------------------------------------------------------------------------------------------------ tune
+def cmd_tune(args: argparse.Namespace) -> int:
+    """
+    ``sb3-tripleqa tune``: an Optuna study of a space's constants on the suite's tune part
+    (:func:`sb3_tripleqa.tuning.tune`); prints a row per trial and the best feasible trial.
+
+    :param args: the parsed command line
+    :return: the exit status (1 when no trial is feasible, 130 when interrupted)
+    """
+    from sb3_tripleqa import tuning
+
+    where = _backend(args)
+    try:
+        optuna = tuning.import_optuna()
+        space = tuning.get_space(args.space)
+        cases = tuning.tune_cases(space.cases if args.cases is None else args.cases)
+    except (ImportError, ValueError) as error:
+        raise UsageError(str(error)) from None
+    optuna.logging.set_verbosity(optuna.logging.WARNING)  # the rows below say what each trial did
+    print(f"tune {space.name}: {args.trials} trial(s) of {len(cases)} case(s) × {args.seeds} seed(s) × "
+          f"{args.steps:,} steps, {where}", flush=True)  # fmt: skip
+    try:
+        study = tuning.tune(space, args.trials, cases=[c.name for c in cases], seeds=args.seeds, steps=args.steps,
+                            backend=args.backend, workers=args.workers, address=args.address,
+                            sampler_seed=args.sampler_seed, baseline=not args.no_baseline, storage=args.storage,
+                            study_name=args.study_name, on_trial=tuning.progress_printer())  # fmt: skip
+    except ValueError as error:  # a stored study of other runs
+        raise UsageError(str(error)) from None
+    print()
+    print(tuning.report(study))
+    return 0 if any(t.user_attrs.get("feasible") is True for t in study.trials) else 1
+
+
 # ------------------------------------------------------------------------------------------------ main
 def _choices(registry: Iterable[str]) -> tuple[str, ...]:
     """
@@ -742,6 +776,29 @@ def build_parser() -> argparse.ArgumentParser:
                            f"{PARTIAL_RESULTS} until all are done)")  # fmt: skip
     sweep_options(comp)
     comp.set_defaults(func=cmd_compare)
+
+    from sb3_tripleqa.tuning import SPACES
+
+    tune = sub.add_parser("tune", help="an Optuna study of the learner's constants on the suite's tune part (the "
+                                       "tune extra)")  # fmt: skip
+    tune.add_argument("space", choices=_choices(SPACES), help="the setting and constants searched "
+                      "(sb3_tripleqa.tuning.SPACES)")  # fmt: skip
+    tune.add_argument("--trials", type=_positive_int, default=20)
+    tune.add_argument("--seeds", type=_positive_int, default=3)
+    tune.add_argument("--steps", type=_steps, default=1_000_000)
+    tune.add_argument("--cases", nargs="+", default=None, metavar="CASE",
+                      help="cases of the tune part (default: the space's own)")  # fmt: skip
+    tune.add_argument("--sampler-seed", dest="sampler_seed", type=_seed, default=0,
+                      help="the TPE sampler's seed: the same seed gives the same trials")  # fmt: skip
+    tune.add_argument("--no-baseline", dest="no_baseline", action="store_true",
+                      help="do not run the space's defaults as the first trial")  # fmt: skip
+    tune.add_argument(
+        "--storage", default=None, help="an Optuna storage URL to keep the study in, e.g. sqlite:///tune.db"
+    )
+    tune.add_argument("--study-name", dest="study_name", default=None,
+                      help="the study's name (default: the space's); a stored study of that name is continued")  # fmt: skip
+    sweep_options(tune)
+    tune.set_defaults(func=cmd_tune)
 
     solve = sub.add_parser("solve", help="the exact LP optimum of the grid world")
     solve.add_argument("--cost-limit", dest="cost_limit", type=_finite_float, default=COST_LIMIT, help="per agent")

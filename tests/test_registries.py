@@ -7,7 +7,7 @@ from types import ModuleType
 
 import pytest
 
-from sb3_tripleqa import cli, experiments, suite
+from sb3_tripleqa import cli, experiments, suite, tuning
 from sb3_tripleqa.common import core
 from sb3_tripleqa.envs import multi_grid
 from sb3_tripleqa.tripleqa import tripleqa
@@ -24,6 +24,7 @@ REGISTRIES = [
     ("train", "interaction", multi_grid, "INTERACTIONS", ()),
     ("reproduce", "experiment", experiments, "EXPERIMENTS", ()),
     ("benchmark", "split", suite, "SPLITS", ("all",)),
+    ("tune", "space", tuning, "SPACES", ()),
 ]
 IDS = [f"{command}-{dest}" for command, dest, *_ in REGISTRIES]
 NEW = "a-new-entry"
