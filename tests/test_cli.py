@@ -87,7 +87,8 @@ def test_solve_prints_the_exact_optimum_and_refuses_an_infeasible_limit(capsys):
 
 def test_reproduce_writes_json_markdown_and_curves(tmp_path, capsys):
     out_dir = tmp_path / "results"
-    argv = ["reproduce", "single", "--seeds", "2", "--steps", "20000", "--workers", "1", "--out", str(out_dir)]
+    argv = ["reproduce", "single", "--only", "single", "--seeds", "2", "--steps", "20000", "--workers", "1", "--out",
+            str(out_dir)]  # fmt: skip
     assert main(argv) == 0
     records = json.loads((out_dir / "results.json").read_text())
     assert [r["seed"] for r in records] == [0, 1]
@@ -370,7 +371,8 @@ def test_reproduce_keeps_the_finished_seeds_when_interrupted(tmp_path, monkeypat
         return run_seed(setting, seed, **kwargs)
 
     monkeypatch.setattr(experiments, "run_seed", interrupted_at_the_second_seed)
-    argv = ["reproduce", "single", "--seeds", "3", "--steps", "20000", "--workers", "1", "--out", str(out_dir)]
+    argv = ["reproduce", "single", "--only", "single", "--seeds", "3", "--steps", "20000", "--workers", "1", "--out",
+            str(out_dir)]  # fmt: skip
     code, _, err = run(argv, capsys)
     assert code == 130
     kept = json.loads((out_dir / "results.partial.json").read_text())
@@ -402,7 +404,7 @@ def test_results_are_replaced_together_or_not_at_all(tmp_path, monkeypatch):
 def test_ctrl_c_in_a_parallel_reproduce_keeps_the_finished_seeds(tmp_path):
     """A real SIGINT to the parent of two worker processes, once the first seed has finished."""
     out_dir = tmp_path / "results"
-    command = [sys.executable, "-m", "sb3_tripleqa", "reproduce", "single", "--seeds", "6", "--steps", "60000000",
+    command = [sys.executable, "-m", "sb3_tripleqa", "reproduce", "single", "--only", "single", "--seeds", "6", "--steps", "60000000",
                "--workers", "2", "--out", str(out_dir)]  # fmt: skip
     process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

@@ -108,3 +108,16 @@ def test_save_load_and_continue_bit_for_bit(tmp_path, loop):
     kept.learn(steps, reset_num_timesteps=False)
     loaded.learn(steps, reset_num_timesteps=False)
     assert_same_tables(snapshot(loaded), snapshot(kept))
+
+
+def test_reproduce_single_is_the_papers_figure_2_with_both_algorithms():
+    from sb3_tripleqa.experiments import PAPER_FIGURES, Setting, experiment_settings, make_model, summarize
+
+    rows = dict(experiment_settings("single", steps=1000))
+    assert rows["optimistic-q"]["algorithm"] == "optimistic_q" and "algorithm" not in rows["single"]
+    setting = Setting(name="optimistic-q", **rows["optimistic-q"])
+    assert type(make_model(setting, 0)) is OptimisticQ
+    record = {"experiment": "optimistic-q", "algorithm": "optimistic_q", "method": "single", "agents": 1,
+              "interaction": "none", "options": {}, "steps": 1000, "cost_limit": 0.15, "lp_optimum": 0.137,
+              "avg_cost": 0.3, "avg_reward": 0.15, "tail_avg_reward": 0.15, "tail_avg_cost": 0.3, "wall_s": 1.0}  # fmt: skip
+    assert summarize([record])[0]["paper"] == "{} at {}".format(*PAPER_FIGURES[("unconstrained", 1)])
