@@ -18,7 +18,8 @@ in its registries (:data:`sb3_tripleqa.common.core.FRAME_END_MODES`, :data:`sb3_
 and the experiment sets of ``reproduce`` are :data:`sb3_tripleqa.experiments.EXPERIMENTS`.
 
 A bad argument ends the command before any work with one line on stderr,
-``sb3-tripleqa <command>: error: ...``, and exit status 2; Ctrl-C ends it with status 130.
+``sb3-tripleqa <command>: error: ...``, and exit status 2; Ctrl-C ends it with status 130; a run that fails ends it with
+one line naming the run, and status 1 (the finished runs are kept).
 """
 
 from __future__ import annotations
@@ -53,6 +54,10 @@ DEFAULT_SAVE_DIR = "runs"
 
 class UsageError(Exception):
     """A bad command-line input found after parsing: reported on one line, exit status 2."""
+
+
+class RunFailedError(Exception):
+    """A run of a sweep failed (its job is named; the finished runs are kept): reported on one line, exit status 1."""
 
 
 # ---------------------------------------------------------------------------------------- value types
@@ -343,6 +348,9 @@ def _keeping_finished(
 
     try:
         return run(keep)
+    except sweep.JobError as error:
+        kept = f"; the {len(finished)} finished run(s) of {runs} are in {out / PARTIAL_RESULTS}" if finished else ""
+        raise RunFailedError(f"{error}{kept}") from None
     except KeyboardInterrupt:
         if finished:
             path = write_partial_results(finished, out)
@@ -500,11 +508,11 @@ def cmd_compare(args: argparse.Namespace) -> int:
         env = compare.compare_env(args.env)
     except ValueError as error:
         raise UsageError(f"--env: {error}") from None
-    methods = args.methods
-    if methods is None:
-        methods = [m for m, spec in compare.METHODS.items() if spec.kind != "penalty" or env.multipliers is not None]
-    elif env.multipliers is None and any(compare.METHODS[m].kind == "penalty" for m in methods):
+    methods = compare.default_methods(env) if args.methods is None else list(dict.fromkeys(args.methods))
+    if env.multipliers is None and any(compare.METHODS[m].kind == "penalty" for m in methods):
         raise UsageError(f"--methods: the fixed penalties need the LP's λ*, and the model of {args.env} is not known")
+    if not env.tabular and any(compare.METHODS[m].kind == "tabular" for m in methods):
+        raise UsageError(f"--methods: the tabular methods need Discrete spaces, and {args.env}'s are not")
     out = _directory(args.out, "--out")
     runs = len(methods) * args.seeds
     print(f"compare on {args.env}: {len(methods)} method(s) × {args.seeds} seed(s) × {args.steps:,} steps, {where}; "
@@ -817,6 +825,9 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as error:
         print(f"{parser.prog} {args.command}: error: {error}", file=sys.stderr)
         return 2
+    except RunFailedError as error:
+        print(f"{parser.prog} {args.command}: error: {' '.join(str(error).split())}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

@@ -87,6 +87,7 @@ class CompareEnv:
     :param model: its exact model, or ``None`` when it is not known (no exact figures, no fixed penalty)
     :param lp_optimum: the LP optimum under the limits, or ``None``
     :param multipliers: λ*, the LP's optimal Lagrange multipliers, (m,), or ``None``
+    :param tabular: whether its spaces are ``Discrete`` (what the tabular methods need)
     """
 
     name: str
@@ -95,6 +96,7 @@ class CompareEnv:
     model: Any = None
     lp_optimum: float | None = None
     multipliers: np.ndarray | None = None
+    tabular: bool = True
 
 
 def compare_env(name: str) -> CompareEnv:
@@ -121,21 +123,43 @@ def compare_env(name: str) -> CompareEnv:
         env = gym.make(name)
     except gym.error.Error as error:
         raise ValueError(
-            f"--env {name!r} is neither a case of the benchmark suite (sb3-tripleqa benchmark --help lists them) nor "
-            f"a gymnasium id: {error}"
+            f"{name!r} is neither a case of the benchmark suite ({', '.join(names)}) nor a gymnasium id: {error}"
         ) from None
-    base = env.unwrapped
-    limit = getattr(base, "cost_limit", None)
+    from sb3_tripleqa.wrappers import CostFunctionWrapper
+
+    try:
+        limit = env.get_wrapper_attr("cost_limit")  # a wrapper's (CostFunctionWrapper's) before the env's own
+    except AttributeError:
+        limit = None
     if limit is None:
         raise ValueError(f"{name} states no cost_limit; compare needs an environment with a limit and info['cost']")
     limit = np.atleast_1d(np.asarray(limit, dtype=np.float64))
-    model = base.transition_model() if callable(getattr(base, "transition_model", None)) else None
+    base, wrapped, computed = env.unwrapped, env, False
+    while isinstance(wrapped, gym.Wrapper):  # a cost computed by a wrapper is not the one of the env's own model
+        computed = computed or isinstance(wrapped, CostFunctionWrapper)
+        wrapped = wrapped.env
+    known = callable(getattr(base, "transition_model", None)) and not computed
+    model = base.transition_model() if known else None
     env.close()
+    tabular = isinstance(env.observation_space, gym.spaces.Discrete) and isinstance(
+        env.action_space, gym.spaces.Discrete
+    )
     if model is None:
-        return CompareEnv(name, lambda: gym.make(name), limit)
+        return CompareEnv(name, lambda: gym.make(name), limit, tabular=tabular)
     solution = solve_cmdp(model, limit)
     return CompareEnv(name, lambda: gym.make(name), limit, model, float(solution.reward),
                       np.asarray(solution.duals, dtype=np.float64))  # fmt: skip
+
+
+def default_methods(env: CompareEnv) -> list[str]:
+    """
+    The methods ``compare`` runs on an environment by default: all of :data:`METHODS`, but the fixed penalties where
+    the model (and so λ*) is not known, and the tabular ones where the spaces are not ``Discrete``.
+    """
+    return [
+        name for name, spec in METHODS.items()
+        if (spec.kind != "penalty" or env.multipliers is not None) and (spec.kind != "tabular" or env.tabular)
+    ]  # fmt: skip
 
 
 def sb3_hyperparameters(algorithm: str, env_name: str) -> dict[str, Any]:
@@ -268,6 +292,8 @@ def run_method(
     start = time.perf_counter()
     model, curve, multiplier = _train(spec, env, seed, steps, log_interval)
     wall = time.perf_counter() - start
+    within = [i for i, t in enumerate(curve["timesteps"]) if t <= steps]  # PPO/A2C's last rollout may go past K
+    curve = {key: [values[i] for i in within] for key, values in curve.items()}
     deployed_deterministic = spec.kind != "tabular"
     record: dict[str, Any] = {"method": method, "kind": spec.kind, "seed": seed, "env": env_name, "steps": steps,
                               "cost_limit": float(env.cost_limit[0]), "lp_optimum": env.lp_optimum}  # fmt: skip
@@ -306,8 +332,9 @@ def run_method(
     else:
         record["regret"], record["cumulative_violation"] = None, float(t[-1] * (costs[-1, 0] - env.cost_limit[0]))
     record["multiplier"] = multiplier
+    record["steps_run"] = int(model.num_timesteps)  # PPO and A2C end at a whole rollout: a little over K
     record["wall_s"] = wall
-    record["steps_per_s"] = steps / wall
+    record["steps_per_s"] = record["steps_run"] / wall
     record["curve"] = {"timesteps": curve["timesteps"], "avg_reward": curve["avg_reward"],
                        "avg_cost": costs[:, 0].tolist()}  # fmt: skip
     return record
@@ -347,14 +374,19 @@ def run_compare(
     """
     from sb3_tripleqa import sweep
 
+    for value, name in ((steps, "steps"), (seeds, "seeds"), (log_points, "log_points"), (eval_steps, "eval_steps")):
+        sweep.check_positive_int(value, name)
+    if isinstance(methods, str):
+        raise TypeError(f"methods must be a sequence of names of METHODS, got the string {methods!r}")
     env = compare_env(env_name)
-    if methods is None:
-        methods = [m for m, spec in METHODS.items() if spec.kind != "penalty" or env.multipliers is not None]
+    methods = default_methods(env) if methods is None else list(dict.fromkeys(methods))
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         raise ValueError(f"unknown method(s) {unknown}; choose from {', '.join(METHODS)}")
     if env.model is None and any(METHODS[m].kind == "penalty" for m in methods):
         raise ValueError(f"the fixed penalties need the LP's λ*, and the model of {env_name} is not known")
+    if not env.tabular and any(METHODS[m].kind == "tabular" for m in methods):
+        raise ValueError(f"the tabular methods need Discrete spaces, and {env_name}'s are not: leave them out")
     jobs = [(env_name, m, seed, steps, log_points, eval_steps) for m in methods for seed in range(seeds)]
     finished: dict[int, dict[str, Any]] = {}
 
@@ -384,8 +416,8 @@ def summarize(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             return _max_or_none([r[key] for r in rs])
 
         deployed_worst = worst("deployed_cost")
-        kept_running = sum(r["avg_cost"] <= limit + COST_MARGIN for r in rs)
-        kept_deployed = None if deployed_worst is None else sum(r["deployed_cost"] <= limit + COST_MARGIN for r in rs)
+        kept_running = sum(r["running_violation"] <= COST_MARGIN for r in rs)  # every constraint's
+        kept_deployed = None if deployed_worst is None else sum(r["violation"] <= COST_MARGIN for r in rs)
         rows.append({
             "method": method, "kind": rs[0]["kind"], "seeds": len(rs), "steps": rs[0]["steps"], "cost_limit": limit,
             "lp_optimum": rs[0]["lp_optimum"], "avg_reward": mean("avg_reward"),

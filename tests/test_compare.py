@@ -180,3 +180,49 @@ def test_the_command_refuses_bad_input_before_any_run(tmp_path, capsys, argv, fr
     err = capsys.readouterr().err
     assert code == 2 and fragment in err and len(err.strip().splitlines()) <= 2, err
     assert not (tmp_path / "x" / "results.json").exists()
+
+
+def test_a_cost_computed_by_a_wrapper_is_the_one_compare_measures():
+    """The limit is the wrapper's, and the env's own model (of another cost) is not used for exact figures."""
+    import gymnasium as gym
+
+    from sb3_tripleqa.envs import GridWorldEnv
+    from sb3_tripleqa.wrappers import CostFunctionWrapper
+
+    gym.register("test_compare/UpIsCostly-v0", entry_point=lambda: CostFunctionWrapper(
+        GridWorldEnv(), lambda obs, action, next_obs, info: float(action == 0), cost_limit=0.3))  # fmt: skip
+    env = compare.compare_env("test_compare/UpIsCostly-v0")
+    assert env.cost_limit.tolist() == [0.3] and env.model is None and env.multipliers is None
+    assert "tripleqa" in compare.default_methods(env) and "ppo-penalty" not in compare.default_methods(env)
+
+
+def test_action_table_refuses_a_model_of_other_states():
+    ppo = PPO("MlpPolicy", _binding_env(), n_steps=64, batch_size=32, seed=0, device="cpu")
+    with pytest.raises(ValueError, match=r"Discrete\(16\).*got Discrete\(4\)"):
+        action_table(ppo, 16)
+    with pytest.raises(ValueError, match="n_states must be a positive integer"):
+        action_table(ppo, 0)
+    with pytest.raises(TypeError, match="tabular_model must be a TabularCMDP"):
+        exact_policy_figures(ppo, None)
+
+
+def test_run_compare_checks_its_arguments_and_runs_a_method_once():
+    with pytest.raises(ValueError, match="seeds must be a positive integer"):
+        compare.run_compare(CASE, methods=["tripleqa"], steps=100, seeds=0)
+    with pytest.raises(TypeError, match="the string"):
+        compare.run_compare(CASE, methods="tripleqa", steps=100, seeds=1)
+    records = compare.run_compare(CASE, methods=["tripleqa", "tripleqa"], steps=1_000, seeds=1, log_points=2,
+                                  eval_steps=100, workers=1)  # fmt: skip
+    assert len(records) == 1
+
+
+def test_kept_counts_every_constraint_and_ppo_curves_end_at_the_budget():
+    record = compare.run_method("garnet-2c-a", "tripleqa", seed=0, steps=2_000, log_points=4, eval_steps=200)
+    assert len(record["avg_costs"]) == 2
+    limits = compare.compare_env("garnet-2c-a").cost_limit
+    assert record["running_violation"] == pytest.approx(max(0.0, max(np.array(record["avg_costs"]) - limits)))
+    broken = dict(record, running_violation=0.1, avg_cost=0.0, violation=0.1, deployed_cost=0.0)
+    row = compare.summarize([broken])[0]
+    assert row["kept_running"] == 0 and row["kept_deployed"] == 0  # constraint 0 kept, another broken: not kept
+    ppo = compare.run_method(CASE, "ppo", seed=0, steps=3_000, log_points=3, eval_steps=100)
+    assert ppo["curve"]["timesteps"] == [1000, 2000, 3000] and ppo["steps_run"] == 4_096  # two rollouts of 2,048

@@ -121,3 +121,35 @@ def test_reproduce_single_is_the_papers_figure_2_with_both_algorithms():
               "interaction": "none", "options": {}, "steps": 1000, "cost_limit": 0.15, "lp_optimum": 0.137,
               "avg_cost": 0.3, "avg_reward": 0.15, "tail_avg_reward": 0.15, "tail_avg_cost": 0.3, "wall_s": 1.0}  # fmt: skip
     assert summarize([record])[0]["paper"] == "{} at {}".format(*PAPER_FIGURES[("unconstrained", 1)])
+
+
+def test_an_environment_with_two_costs_is_fine():
+    from sb3_tripleqa import suite
+
+    env = suite.case_by_name("garnet-2c-a").make_env()
+    model = OptimisticQ("TabularPolicy", env, seed=0)
+    model.learn(3_000)
+    assert model.cost_limit.tolist() == [1.0, 1.0] and model.constraint_figures()["avg_cost"].shape == (2,)
+
+
+def test_a_triple_qa_file_is_not_loaded_as_optimistic_q(tmp_path):
+    model = TripleQA("TabularPolicy", _binding_env(), seed=0)
+    model.learn(500)
+    model.save(tmp_path / "tq.zip")
+    with pytest.raises(ValueError, match="not an OptimisticQ file.*TripleQA.load"):
+        OptimisticQ.load(tmp_path / "tq.zip")
+
+
+def test_the_old_module_paths_still_import():
+    import sb3_tripleqa.core
+    import sb3_tripleqa.policies
+
+    from sb3_tripleqa.common import core, policies
+    from sb3_tripleqa.tripleqa import AGENT_REWARDS_KEY, DEFAULTS_0_1, LIMIT_TOLERANCE, TabularVecEnv  # noqa: F401
+
+    assert sb3_tripleqa.core is core and sb3_tripleqa.policies.TabularPolicy is policies.TabularPolicy
+    assert AGENT_REWARDS_KEY == "agent_rewards"
+    with pytest.raises(AttributeError, match="no attribute 'nothing_here'"):
+        import sb3_tripleqa.tripleqa as package
+
+        package.nothing_here  # noqa: B018

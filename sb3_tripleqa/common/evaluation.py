@@ -113,7 +113,15 @@ def action_table(model: Any, n_states: int, deterministic: bool = False) -> np.n
     """
     import torch
 
+    if isinstance(n_states, bool) or not isinstance(n_states, (int, np.integer)) or n_states < 1:
+        raise ValueError(f"n_states must be a positive integer, got {n_states!r}")
     policy = getattr(model, "policy", model)
+    observations = getattr(policy, "observation_space", None)
+    if observations != spaces.Discrete(int(n_states)):
+        raise ValueError(
+            f"action_table needs a model whose observation space is Discrete({n_states}) (the states of the model it "
+            f"is evaluated on), got {observations!r} of a {type(model).__name__}"
+        )
     if hasattr(policy, "action_probabilities"):
         table = np.asarray(policy.action_probabilities(), dtype=np.float64)
         if table.ndim != 2:
@@ -179,6 +187,10 @@ def exact_policy_figures(
     :return: a dict with ``reward`` and ``costs`` (team sums for several agents), and per agent
         ``agent_rewards`` (N,) and ``agent_costs`` (N, m)
     """
+    if not isinstance(tabular_model, (TabularCMDP, Sequence)):
+        raise TypeError(
+            f"tabular_model must be a TabularCMDP (e.g. env.transition_model()) or one per agent, got {tabular_model!r}"
+        )
     models = [tabular_model] if isinstance(tabular_model, TabularCMDP) else list(tabular_model)
     policy = getattr(model, "policy", model)
     if hasattr(policy, "action_probabilities"):

@@ -118,8 +118,29 @@ class OptimisticQ(TripleQA):
         )
 
     def _env_cost_limit(self) -> Any:
-        """The highest (team) cost of each constraint: a limit that never binds (the algorithm ignores the cost)."""
-        return self.team_size * np.asarray(self.cost_bounds, dtype=np.float64).reshape(-1, 2)[:, 1]
+        """
+        The highest (team) cost of each constraint: a limit that never binds (the algorithm ignores the cost). The
+        constraints are the env's (as many as the limits it states) or, where it states none, ``cost_bounds``' pairs.
+        """
+        highs = np.asarray(self.cost_bounds, dtype=np.float64).reshape(-1, 2)[:, 1]
+        try:
+            stated = np.atleast_1d(np.asarray(super()._env_cost_limit(), dtype=np.float64))
+        except (ValueError, TypeError):
+            stated = highs
+        if len(highs) == 1:
+            highs = np.full(len(stated), highs[0])
+        return self.team_size * highs
+
+    def _check_loaded(self, source: str) -> None:
+        """As :meth:`TripleQA._check_loaded`, and refuse a file whose rule is not Optimistic Q-learning's."""
+        super()._check_loaded(source)
+        fixed = {"queue_signal": "off", "frame_end": "none", "acceptance": "combined"}
+        wrong = {name: getattr(self, name, None) for name, value in fixed.items() if getattr(self, name, None) != value}
+        if wrong:
+            raise ValueError(
+                f"{source} is not an OptimisticQ file (its rule has {wrong}, OptimisticQ's {fixed}): it was saved by "
+                "another algorithm (TripleQA?); load it with that class, e.g. TripleQA.load"
+            )
 
     def limit_breaches(self) -> list[str]:
         """Empty: an unconstrained learner has no limit to break (``constraint_figures()`` has its cost)."""
