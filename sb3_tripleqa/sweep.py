@@ -95,6 +95,22 @@ def _check_workers(workers: int | None) -> None:
         check_positive_int(workers, "workers")
 
 
+def import_optional(module: str, needed_by: str, install: str) -> Any:
+    """
+    Import an optional dependency (an extra of the package).
+
+    :param module: its module's name
+    :param needed_by: what needs it, for the message (``"the Ray backend"``)
+    :param install: how to install it, for the message
+    :return: the module
+    :raises ImportError: when it is not installed, saying how to install it
+    """
+    try:
+        return importlib.import_module(module)
+    except ImportError as error:
+        raise ImportError(f"{needed_by} needs {module}, which is not installed here: {install}") from error
+
+
 def import_ray() -> Any:
     """
     Import Ray, the Ray backend's optional dependency.
@@ -102,10 +118,7 @@ def import_ray() -> Any:
     :return: the ``ray`` module
     :raises ImportError: when Ray is not installed, saying how to install it
     """
-    try:
-        return importlib.import_module("ray")
-    except ImportError as error:
-        raise ImportError(f"the Ray backend needs Ray, which is not installed here: {RAY_INSTALL}") from error
+    return import_optional("ray", "the Ray backend", RAY_INSTALL)
 
 
 def check_backend(backend: str, address: str | None = None) -> None:

@@ -42,6 +42,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from sb3_tripleqa import sweep
 from sb3_tripleqa.benchmark import COST_MARGIN, REWARD_SHARE, run_suite, summarize
 from sb3_tripleqa.suite import SuiteCase, case_by_name, suite_cases
 from sb3_tripleqa.tripleqa.tripleqa import DEFAULTS_0_1, SCHEDULES, TripleQA
@@ -79,10 +80,7 @@ def import_optuna() -> Any:
     :return: the ``optuna`` module
     :raises ImportError: when Optuna is not installed, saying how to install it
     """
-    try:
-        return importlib.import_module("optuna")
-    except ImportError as error:
-        raise ImportError(f"tuning needs Optuna, which is not installed here: {OPTUNA_INSTALL}") from error
+    return sweep.import_optional("optuna", "tuning", OPTUNA_INSTALL)
 
 
 # ------------------------------------------------------------------------------------------- spaces

@@ -247,7 +247,8 @@ def test_reproduce_on_ray_writes_the_records_of_local_processes(tmp_path, capsys
     assert run([*argv, "--backend", "local", "--workers", "1", "--out", str(tmp_path / "local")], capsys)[0] == 0
     local = json.loads((tmp_path / "local" / "results.json").read_text())
     on_ray = json.loads((tmp_path / "ray" / "results.json").read_text())
-    assert [r["seed"] for r in local] == [r["seed"] for r in on_ray] == [0, 1]
+    runs = [("single", 0), ("single", 1), ("optimistic-q", 0), ("optimistic-q", 1)]  # the paper's Fig. 2
+    assert [(r["experiment"], r["seed"]) for r in local] == [(r["experiment"], r["seed"]) for r in on_ray] == runs
     times = {"wall_s", "compile_s"}
     for a, b in zip(local, on_ray, strict=True):
         assert a.keys() == b.keys()
