@@ -29,6 +29,7 @@ CONFIGURATIONS = {
     "lag-0.05": ("lagrangian", 0.05),
     "lag-0.1": ("lagrangian", 0.1),
     "lag-0.2": ("lagrangian", 0.2),
+    "lag-0.5": ("lagrangian", 0.5),
     "fixed-lp": ("fixed", None),
     "unconstrained": ("fixed", 0.0),
 }

@@ -91,8 +91,11 @@ ALGORITHMS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "a2c": A2C, "dqn": DQN
 ALGORITHM_NAMES: tuple[str, ...] = tuple(ALGORITHMS)
 #: ``info`` key of the true (unpenalized) reward of each step.
 UNPENALIZED_REWARD_KEY = "unpenalized_reward"
-#: Default step size of the dual ascent, in multiplier per unit of cost excess (per-step costs in [0, 1]).
-DEFAULT_MULTIPLIER_LR = 0.05
+#: Default step size of the dual ascent, in multiplier per unit of mean cost excess (per-step costs in [0, 1], rewards
+#: of a similar scale). Measured with SB3's default PPO on the grid world (``benchmarks/lagrangian_grid.txt``, 200k
+#: steps, 2 seeds): 0.2 kept the run's average cost nearest the limit (0.154, 0.155 at 0.15) at reward 0.131 (LP
+#: optimum 0.137); 0.01 is too slow (cost 0.31), 0.05 and 0.1 overshoot and swing, 0.5 swings faster and earns less.
+DEFAULT_MULTIPLIER_LR = 0.2
 #: Default steps (``num_timesteps``, summed over the envs) between two dual updates of an off-policy algorithm: as
 #: often as PPO's default rollout (``n_steps=2048``) with one env.
 DEFAULT_OFF_POLICY_UPDATE_EVERY = 2048
