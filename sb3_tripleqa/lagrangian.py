@@ -32,7 +32,9 @@ PPO-Lagrangian on the grid world::
     model.learn(200_000, callback=callback)
     print(callback.wrapper.multiplier, callback.wrapper.average_reward, callback.wrapper.average_cost)
 
-The fixed penalty at the LP's λ* of the env's own model: ``make_fixed_penalty("ppo", "sb3_tripleqa/GridWorld-v0")``.
+In about 3 minutes on one core it averages 0.131 reward at cost 0.154 over the run, 0.135 at 0.141 over its last 20%
+(the LP optimum is 0.137 at 0.15; ``benchmarks/lagrangian_grid.txt``). The fixed penalty at the LP's λ* of the env's
+own model: ``make_fixed_penalty("ppo", "sb3_tripleqa/GridWorld-v0")``.
 
 **What persists.** λ lives in the wrapper, which (as every env) is not saved with the model. The callback also copies
 λ to ``model.lagrange_multiplier`` (a list of floats) after each update, which ``model.save`` keeps and ``load``
