@@ -15,9 +15,9 @@ from __future__ import annotations
 import argparse
 import time
 
-import numpy as np
 import torch
 
+from sb3_tripleqa.common.evaluation import action_table
 from sb3_tripleqa.envs.world import agent_model, default_grid_map
 from sb3_tripleqa.lagrangian import make_fixed_penalty, make_lagrangian
 from sb3_tripleqa.oracle import policy_long_run_average, solve_cmdp
@@ -33,13 +33,6 @@ CONFIGURATIONS = {
     "fixed-lp": ("fixed", None),
     "unconstrained": ("fixed", 0.0),
 }
-
-
-def policy_table(model, n_states: int) -> np.ndarray:
-    """π(a | s) of an SB3 model with a ``Discrete`` observation space, shape (S, A)."""
-    obs, _ = model.policy.obs_to_tensor(np.arange(n_states))
-    with torch.no_grad():
-        return model.policy.get_distribution(obs).distribution.probs.cpu().numpy().astype(np.float64)
 
 
 def run(name: str, steps: int, seed: int, save_dir: str | None = None) -> dict:
@@ -68,7 +61,7 @@ def run(name: str, steps: int, seed: int, save_dir: str | None = None) -> dict:
     tabular = agent_model(default_grid_map(), 0)
     # power iteration (the chain mixes: 3% slips); the direct solve of sb3_tripleqa 0.2.0.dev0 is ill-conditioned
     # on some of these nearly deterministic policies (0.056 instead of 0.157 for the unconstrained run of seed 0)
-    exact_reward, exact_costs = policy_long_run_average(tabular, policy_table(model, tabular.n_states), method="power")
+    exact_reward, exact_costs = policy_long_run_average(tabular, action_table(model, tabular.n_states), method="power")
     return {
         "name": name,
         "avg_reward": wrapper.average_reward,

@@ -94,10 +94,11 @@ ALGORITHM_NAMES: tuple[str, ...] = tuple(ALGORITHMS)
 #: ``info`` key of the true (unpenalized) reward of each step.
 UNPENALIZED_REWARD_KEY = "unpenalized_reward"
 #: Default step size of the dual ascent, in multiplier per unit of mean cost excess (per-step costs in [0, 1], rewards
-#: of a similar scale). Measured with SB3's default PPO on the grid world (``benchmarks/lagrangian_grid.txt``, 200k
-#: steps, 2 seeds): 0.2 kept the run's average cost nearest the limit (0.154, 0.155 at 0.15) at reward 0.131 (LP
-#: optimum 0.137); 0.01 is too slow (cost 0.31), 0.05 and 0.1 overshoot and swing, 0.5 swings faster and earns less.
-DEFAULT_MULTIPLIER_LR = 0.2
+#: of a similar scale). ``benchmarks/lagrangian_grid.txt`` measured SB3's default PPO on the grid world (200k steps, 2
+#: seeds): 0.2 kept the run's average cost nearest the limit there (0.154, 0.155 at 0.15; 0.05: 0.169, 0.180; 0.01 too
+#: slow, 0.5 swings). It stays 0.05: the grid world is the world ``compare`` reports on, and a default chosen on it
+#: would be tuned to its own comparison; pass ``multiplier_lr=`` (``LagrangianCallback(learning_rate=...)``).
+DEFAULT_MULTIPLIER_LR = 0.05
 #: Default steps (``num_timesteps``, summed over the envs) between two dual updates of an off-policy algorithm: as
 #: often as PPO's default rollout (``n_steps=2048``) with one env.
 DEFAULT_OFF_POLICY_UPDATE_EVERY = 2048

@@ -771,6 +771,10 @@ def _power_iteration(
     return mu, change
 
 
+#: Power steps that pick the reference state of a recurrent class's exact solve (:func:`_limiting_distribution`).
+REFERENCE_POWER_STEPS = 200
+
+
 def _limiting_distribution(chain: sp.csr_matrix, initial: np.ndarray) -> np.ndarray:
     """``lim (1/T) sum_t initial P^t`` for a stochastic ``chain`` (sparse ``(S, S)``), by linear algebra.
 
@@ -802,9 +806,17 @@ def _limiting_distribution(chain: sp.csr_matrix, initial: np.ndarray) -> np.ndar
         if members.size == 1:
             limit[members] = mass
             continue
-        # relative to the first member r: pi_rest = P[r, rest] (I - P[rest, rest])^-1, the expected visits
-        # to the other members between two visits to r (a sparse system, unlike replacing a row by ones)
+        # relative to a member r: pi_rest = P[r, rest] (I - P[rest, rest])^-1, the expected visits to the other
+        # members between two visits to r (a sparse system, unlike replacing a row by ones). r is a frequently
+        # visited member (a few power steps from uniform tell): relative to a rarely visited one (1e-8 of the time)
+        # the system is nearly singular and the solve loses every digit
         block = chain[members][:, members]
+        guess = np.full(members.size, 1.0 / members.size)
+        block_t = block.T.tocsr()
+        for _ in range(REFERENCE_POWER_STEPS):
+            guess = 0.5 * guess + 0.5 * (block_t @ guess)
+        order = np.r_[int(np.argmax(guess)), np.delete(np.arange(members.size), int(np.argmax(guess)))]
+        members, block = members[order], block[order][:, order]
         others = block[1:, 1:]
         visits = spsolve((sp.identity(members.size - 1, format="csc") - others).T.tocsc(), block[0, 1:].toarray()[0])
         stationary = np.r_[1.0, np.maximum(np.atleast_1d(visits), 0.0)]

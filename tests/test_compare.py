@@ -6,6 +6,7 @@ policies against simulation, regret and violation by hand, one run of each kind 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -226,3 +227,18 @@ def test_kept_counts_every_constraint_and_ppo_curves_end_at_the_budget():
     assert row["kept_running"] == 0 and row["kept_deployed"] == 0  # constraint 0 kept, another broken: not kept
     ppo = compare.run_method(CASE, "ppo", seed=0, steps=3_000, log_points=3, eval_steps=100)
     assert ppo["curve"]["timesteps"] == [1000, 2000, 3000] and ppo["steps_run"] == 4_096  # two rollouts of 2,048
+
+
+def test_the_exact_figures_of_a_policy_that_rarely_visits_a_state():
+    """
+    A PPO policy of the grid world (saved from a 200k-step run) visits state 0 about 1e-8 of the time: an exact solve
+    relative to that state lost every digit (0.056 at cost 0.51, against 0.1565 at 0.332 by simulation).
+    """
+    from sb3_tripleqa.envs.world import agent_model, default_grid_map
+
+    model = agent_model(default_grid_map(), 0)
+    policy = np.load(Path(__file__).parent / "data" / "grid_ppo_policy_rare_state.npy")
+    reward, cost = policy_long_run_average(model, policy, method="direct")
+    power_reward, power_cost = policy_long_run_average(model, policy, method="power")
+    assert reward == pytest.approx(power_reward, abs=1e-3) and cost[0] == pytest.approx(power_cost[0], abs=2e-3)
+    assert reward == pytest.approx(0.1565, abs=2e-3) and cost[0] == pytest.approx(0.332, abs=3e-3)
