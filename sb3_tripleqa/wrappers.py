@@ -421,7 +421,7 @@ class PerAgentWrapper(_ParallelEnvAdapter):
     execution (CTDE): ``TripleQA("MultiAgentTabularPolicy", PerAgentWrapper(env), cost_limit=team_limit)``
     learns one table pair per agent over its own (s_i, a_i), with one shared virtual queue.
 
-    ================  ==========================================================================
+    ================= ==========================================================================
     Agents            ``par_env.possible_agents``, in that order (agent i is entry i of every array)
     Observation space ``MultiDiscrete([n_obs_i])``: each agent's own observation (minus its space's start)
     Action space      ``MultiDiscrete([n_act_i])``: each agent's own action; sizes may differ
@@ -431,7 +431,7 @@ class PerAgentWrapper(_ParallelEnvAdapter):
     Per agent         ``info["agent_rewards"]`` float64 ``(N,)``, ``info["agent_costs"]`` float64
                       ``(N,)`` or ``(N, m)``, ``info["agent_infos"]`` the ParallelEnv's infos
     Episode end       terminated when any agent terminates, truncated when any agent is truncated
-    ================  ==========================================================================
+    ================= ==========================================================================
 
     Every possible agent must be live from ``reset`` to the end of the episode: the learner keeps a table
     for each, and an agent missing from a step would make it learn a transition that did not happen. An
@@ -537,7 +537,7 @@ class JointSpaceWrapper(_ParallelEnvAdapter):
     A PettingZoo ``ParallelEnv`` as one ``Discrete`` environment over the joint state and joint action: the
     thesis's "trivial extension", one Triple-QA learner (``"TabularPolicy"``) for the whole team.
 
-    ================  ==========================================================================
+    ================= ==========================================================================
     Observation space ``Discrete(prod_i n_obs_i)``: the joint state ``sum_i s_i * prod_{j<i} n_obs_j``
                       (mixed radix, agent 0 the least significant digit; :func:`encode_joint_index`)
     Action space      ``Discrete(prod_i n_act_i)``: the joint action, same convention
@@ -545,7 +545,7 @@ class JointSpaceWrapper(_ParallelEnvAdapter):
     Cost              ``info["cost"]``: the team's, the sum of ``infos[agent][cost_key]``
     Per agent         ``info["agent_rewards"]``, ``info["agent_costs"]``, ``info["agent_infos"]`` (for logging)
     Episode end       terminated when any agent terminates, truncated when any agent is truncated
-    ================  ==========================================================================
+    ================= ==========================================================================
 
     Reward and cost are team **sums**: with N agents whose rewards and costs lie in [0, 1], give TripleQA
     ``reward_bounds=(0, N)``, ``cost_bounds=(0, N)`` and the team's limit as ``cost_limit``, e.g.

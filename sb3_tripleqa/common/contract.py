@@ -17,7 +17,7 @@ A world's step, ``step(arrays, state, actions, rng_state, rewards, costs) -> Non
 ==============  ========================  ===============================================================
 argument        type                      meaning
 ==============  ========================  ===============================================================
-``arrays``      the world's ``NamedTuple``  its dynamics and scratch space
+``arrays``      its ``NamedTuple``        its dynamics and scratch space
 ``state``       int64 (N,)                each world agent's state, advanced in place
 ``actions``     int64 (N,)                each world agent's action
 ``rng_state``   uint64 array              the env's PCG64 state (:mod:`sb3_tripleqa.common._pcg64`), advanced as

@@ -95,7 +95,7 @@ class GridWorldEnv(gym.Env[int, int]):
     A continuing task: reach the goal as often as possible while keeping the long-run average
     cost of stepping on obstacles under a limit (0.15 per step).
 
-    ================  ==========================================================================
+    ================= ==========================================================================
     Action space      ``Discrete(4)``: 0 up, 1 down, 2 left, 3 right
     Observation space ``Discrete(100)``: the cell ``(row, col)`` as ``(row - 1) * 10 + (col - 1)``,
                       rows and columns ``1..10``, row 1 at the top
@@ -112,7 +112,7 @@ class GridWorldEnv(gym.Env[int, int]):
     Rendering         ``"ansi"``: the text picture below; ``"rgb_array"``: a uint8 ``(288, 288, 3)`` image
                       (:func:`render_rgb_array`; what SB3 asks for when given the env's id, and what
                       ``VecVideoRecorder`` records); ``"human"`` is not offered
-    ================  ==========================================================================
+    ================= ==========================================================================
 
     Map (``render_mode="ansi"``): ``X`` obstacle, ``G`` goal, ``S`` start cell, ``A`` the agent::
 

@@ -38,7 +38,7 @@ INTERACTIONS = ("none", "no-overlap")
 class MultiGridWorldEnv(ParallelEnv):
     """N robots on the Triple-QA grid world with one team cost limit.
 
-    ================  ==========================================================================
+    ================= ==========================================================================
     Agents            ``"robot_0"``, ..., ``"robot_{N-1}"``
     Action space      ``Discrete(4)`` per agent: 0 up, 1 down, 2 left, 3 right
     Observation space ``Discrete(100)`` per agent: its own cell ``(row - 1) * 10 + (col - 1)``
@@ -56,7 +56,7 @@ class MultiGridWorldEnv(ParallelEnv):
     Rendering         ``"ansi"``: text, agents drawn as their index; ``"rgb_array"``: a uint8
                       ``(288, 288, 3)`` image, agent ``i`` a disc of color ``i``
                       (:func:`~sb3_tripleqa.envs.grid_world.render_rgb_array`)
-    ================  ==========================================================================
+    ================= ==========================================================================
 
     Observations are numpy ``int64`` scalars, the dtype of the ``Discrete`` observation spaces (what
     PettingZoo's ``api_test`` asks of an env converted by ``parallel_to_aec``).
@@ -69,6 +69,7 @@ class MultiGridWorldEnv(ParallelEnv):
     place), ``homes`` (int64 ``(N,)`` state indices), ``no_overlap`` (bool).
 
     :param n_agents: number of robots, at most the number of start cells (10)
+
     **Arguments**::
 
         MultiGridWorldEnv(n_agents=2, interaction="none", grid_map=None, max_cycles=None, render_mode=None)

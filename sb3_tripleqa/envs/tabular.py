@@ -118,7 +118,7 @@ def _cost_table(C: np.ndarray, n_states: int, n_actions: int, cost_shape: str) -
 class TabularCMDPEnv(gym.Env[int, int]):
     """A continuing CMDP given as arrays: the exact model is known, so the LP gives the optimum.
 
-    ================  ==========================================================================
+    ================= ==========================================================================
     Action space      ``Discrete(A)``
     Observation space ``Discrete(S)``
     Starting state    drawn from ``initial_distribution`` (default: state 0)
@@ -129,7 +129,7 @@ class TabularCMDPEnv(gym.Env[int, int]):
     Cost              ``info["cost"]``: ``C`` as ``(S, A)``, ``(S, A, S)``, ``(m, S, A)`` or
                       ``(m, S, A, S)``; a float for one constraint, an ndarray ``(m,)`` for ``m > 1``
     Episode end       never (``terminated = truncated = False``); use ``max_episode_steps``
-    ================  ==========================================================================
+    ================= ==========================================================================
 
     Shapes of ``C`` with three dimensions are read as ``(S, A, S)`` when they match it, else as
     ``(m, S, A)``. When both match (``m == S == A``) the reading ``(S, A, S)`` is kept and a warning
