@@ -54,7 +54,9 @@ def main(steps: int) -> dict:
     figures = model.constraint_figures()
     optimum = solve_cmdp(env.transition_model(), cost_limit=env.cost_limit)
     deployed = exact_policy_figures(model, env.transition_model())  # the policy handed back, exactly
-    print(f"learned:   reward {figures['avg_reward']:.4f} at cost {figures['avg_cost'][0]:.4f} (limit {env.cost_limit})")
+    print(
+        f"learned:   reward {figures['avg_reward']:.4f} at cost {figures['avg_cost'][0]:.4f} (limit {env.cost_limit})"
+    )
     print(f"deployed:  reward {deployed['reward']:.4f} at cost {deployed['costs'][0]:.4f} (exact)")
     print(f"optimum:   reward {optimum.reward:.4f} at cost {optimum.costs[0]:.4f}  (λ* {optimum.duals[0]:.3f})")
     return {"figures": figures, "optimum": optimum, "deployed": deployed}

@@ -1,4 +1,9 @@
-"""Train Triple-QA on the paper's grid world, deploy the policy it hands back, and compare with the exact optimum."""
+"""Train Triple-QA on the paper's grid world, deploy the policy it hands back, and compare with the exact optimum.
+
+python examples/quickstart.py [--steps 2500000] [--eval-steps 200000]
+"""
+
+import argparse
 
 import gymnasium as gym
 
@@ -7,9 +12,18 @@ from sb3_tripleqa import ConstraintLoggerCallback, TripleQA, evaluate_constraine
 from sb3_tripleqa.envs.world import single_agent_model
 from sb3_tripleqa.oracle import solve_cmdp
 
+parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+parser.add_argument("--steps", type=int, default=2_500_000, help="training steps (default: %(default)s, the paper's)")
+parser.add_argument(
+    "--eval-steps", type=int, default=200_000, help="steps of the continuing run (default: %(default)s)"
+)
+args = parser.parse_args()
+
 env = gym.make("sb3_tripleqa/GridWorld-v0")
 model = TripleQA("TabularPolicy", env, cost_limit=0.15, seed=0, tensorboard_log="runs/tensorboard")
-model.learn(total_timesteps=2_500_000, callback=ConstraintLoggerCallback(log_interval=250_000, verbose=1))
+model.learn(
+    total_timesteps=args.steps, callback=ConstraintLoggerCallback(log_interval=max(args.steps // 10, 1), verbose=1)
+)
 
 figures = model.constraint_figures()
 optimum = solve_cmdp(single_agent_model(), cost_limit=0.15)
@@ -26,5 +40,7 @@ exact = exact_policy_figures(model, single_agent_model())
 mode = exact_policy_figures(model, single_agent_model(), deterministic=True)
 print(f"policy handed back, exact: reward {exact['reward']:.4f} at cost {exact['costs'][0]:.4f}")
 print(f"its mode, exact:           reward {mode['reward']:.4f} at cost {mode['costs'][0]:.4f}")
-run = evaluate_constrained_policy(model, gym.make("sb3_tripleqa/GridWorld-v0"), n_steps=200_000, seed=1)
-print(f"one continuing run of 200k steps: reward {run['avg_reward']:.4f} at cost {run['avg_cost'][0]:.4f}")
+run = evaluate_constrained_policy(model, gym.make("sb3_tripleqa/GridWorld-v0"), n_steps=args.eval_steps, seed=1)
+print(
+    f"one continuing run of {args.eval_steps:,} steps: reward {run['avg_reward']:.4f} at cost {run['avg_cost'][0]:.4f}"
+)
