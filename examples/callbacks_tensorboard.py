@@ -13,6 +13,7 @@ from pathlib import Path
 
 import gymnasium as gym
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
+from stable_baselines3.common.monitor import Monitor
 
 import sb3_tripleqa  # noqa: F401  (registers "sb3_tripleqa/GridWorld-v0")
 from sb3_tripleqa import ConstraintLoggerCallback, TripleQA
@@ -43,7 +44,7 @@ def main(steps: int, out: str = "runs") -> dict:
         CheckpointCallback(save_freq=period, save_path=f"{out}/checkpoints", name_prefix="tripleqa"),
         # episodes of 1,000 steps: SB3's evaluation reports the reward of the deterministic mode only
         EvalCallback(
-            gym.make("sb3_tripleqa/GridWorld-v0", max_episode_steps=1_000), eval_freq=period, n_eval_episodes=2
+            Monitor(gym.make("sb3_tripleqa/GridWorld-v0", max_episode_steps=1_000)), eval_freq=period, n_eval_episodes=2
         ),
         ConstraintLoggerCallback(log_interval=period),
         QueueWatcher(every=period),
