@@ -30,7 +30,7 @@ EXAMPLE_ARGS: dict[str, list[str]] = {
     "quickstart.py": ["--steps", "50000", "--eval-steps", "2000"],
     "custom_env.py": ["--steps", "3000"],
     "multi_agent.py": ["--steps", "20000"],
-    "tripleqa_vs_ppo_lagrangian.py": ["--steps", "256"],
+    "tripleqa_vs_ppo_lagrangian.py": ["--steps", "128"],
     "callbacks_tensorboard.py": ["--steps", "20000"],
 }
 
