@@ -250,6 +250,10 @@ def plot_benchmark(records: Sequence[dict[str, Any]], path: str | Path) -> None:
     plt.close(fig)
 
 
+#: The plot :func:`write_benchmark` draws beside ``results.json`` and ``results.md``.
+BENCHMARK_PLOT = "benchmark.png"
+
+
 def write_benchmark(records: Sequence[dict[str, Any]], out: str | Path) -> dict[str, Path]:
     """
     Write ``results.json``, ``results.md`` and ``benchmark.png`` into ``out``, replacing the previous three
@@ -260,4 +264,4 @@ def write_benchmark(records: Sequence[dict[str, Any]], out: str | Path) -> dict[
     from sb3_tripleqa.experiments import write_results
 
     return write_results(list(records), out, markdown=benchmark_markdown, plot=plot_benchmark,
-                         plot_name="benchmark.png")  # fmt: skip
+                         plot_name=BENCHMARK_PLOT)  # fmt: skip

@@ -61,35 +61,93 @@ class RunFailedError(Exception):
 
 
 # ---------------------------------------------------------------------------------------- value types
-def _positive_int(text: str) -> int:
-    """An integer >= 1; ``2.5e6`` and ``2_500_000`` are accepted for 2500000."""
+#: Upper bounds of the command line's counts, each refused above it in one line before any work: the steps of a run
+#: (``--steps``, below 2**53 as :meth:`sb3_tripleqa.TripleQA.learn` takes them), the seeds of a sweep, its worker
+#: processes (or Ray CPUs), a study's trials, the steps of ``compare``'s long run of a deployed policy (one
+#: ``predict`` per step in Python: 10**9 take a day), the runs of one sweep (settings or cases or methods × seeds), and
+#: a seed (numpy's seeds are below 2**32).
+MAX_STEPS = tripleqa.MAX_STEPS - 1
+MAX_SEEDS = 10_000
+MAX_WORKERS = 4096
+MAX_TRIALS = 10_000
+MAX_EVAL_STEPS = 10**9
+MAX_RUNS = 100_000
+MAX_SEED = 2**32 - 1
+
+
+def _positive_int(text: str, high: int | None = None, why: str = "") -> int:
+    """
+    An integer >= 1 (and <= ``high``); ``2.5e6`` and ``2_500_000`` are accepted for 2500000.
+
+    :param text: the argument
+    :param high: the largest value accepted; ``None``: no bound
+    :param why: what the bound is, for the message
+    :raises argparse.ArgumentTypeError: for anything else
+    """
     try:
         value = float(text) if any(c in text for c in ".eE") else int(text)
-    except ValueError:
+    except (ValueError, OverflowError):
         raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
     if isinstance(value, float) and not (math.isfinite(value) and value.is_integer()):
         raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
     if int(value) < 1:
         raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
+    if high is not None and int(value) > high:
+        raise argparse.ArgumentTypeError(f"must be at most {high:,}{f' ({why})' if why else ''}, got {text!r}")
     return int(value)
 
 
+def _count(high: int, why: str) -> Callable[[str], int]:
+    """
+    The argparse type of a count from 1 to ``high``.
+
+    :param high: the largest value accepted
+    :param why: what the bound is, for the message
+    :return: the type
+    """
+
+    def count(text: str) -> int:
+        return _positive_int(text, high, why)
+
+    count.__name__ = f"count up to {high}"
+    return count
+
+
+_seeds = _count(MAX_SEEDS, "seeds of one sweep")
+_workers = _count(MAX_WORKERS, "worker processes")
+_trials = _count(MAX_TRIALS, "trials of one study")
+_eval_steps = _count(MAX_EVAL_STEPS, "steps of one long run of a policy, a day's work")
+
+
 def _steps(text: str) -> int:
-    """A number of steps K >= 2: the schedule's horizon, a power of K, must exceed 1."""
-    value = _positive_int(text)
+    """A number of steps K with 2 <= K < 2**53: the schedule's horizon, a power of K, must exceed 1."""
+    value = _positive_int(text, MAX_STEPS, "2**53 - 1, the most steps a run counts")
     if value < 2:
         raise argparse.ArgumentTypeError(f"must be at least 2 (the horizon H = K^(1/4) must exceed 1), got {text!r}")
     return value
 
 
 def _seed(text: str) -> int:
+    """A seed: an integer from 0 to 2**32 - 1 (numpy's range)."""
     try:
         value = int(text)
     except ValueError:
         value = -1
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
+    if not 0 <= value <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"must be an integer from 0 to 2**32 - 1, got {text!r}")
     return value
+
+
+def _check_runs(runs: int, what: str) -> None:
+    """
+    Refuse a sweep of more than :data:`MAX_RUNS` runs before its job list is built.
+
+    :param runs: the runs of the sweep
+    :param what: what multiplies to them, for the message (``"2 setting(s) × 60000 seed(s)"``)
+    :raises UsageError: above the bound
+    """
+    if runs > MAX_RUNS:
+        raise UsageError(f"{what} make {runs:,} runs, more than the {MAX_RUNS:,} of one sweep: ask for fewer --seeds")
 
 
 def _agents(text: str) -> int:
@@ -174,16 +232,48 @@ def _algo_kwargs(args: argparse.Namespace) -> dict[str, Any]:
     return kwargs
 
 
-def _directory(path: str | Path, option: str) -> Path:
-    """A directory for ``option``'s output, created and checked for writing now, before any training."""
-    from sb3_tripleqa.experiments import check_writable_directory
+def _directory(path: str | Path, option: str, plot_name: str | None = None) -> Path:
+    """
+    A directory for ``option``'s output, created and checked for writing now, before any training; with
+    ``plot_name``, the directory of :func:`sb3_tripleqa.experiments.write_results`' files, each checked too (no
+    directory standing where results.json, results.md, the plot or results.partial.json goes).
+    """
+    from sb3_tripleqa.experiments import check_result_targets, check_writable_directory
 
     if not str(path).strip():
         raise UsageError(f"{option} needs a path, got an empty one")
     try:
-        return check_writable_directory(path)
+        return check_writable_directory(path) if plot_name is None else check_result_targets(path, plot_name)
     except OSError as error:
         raise UsageError(f"{option}: {error}") from None
+
+
+def _writing_results(write: Callable[[], dict[str, Path]], records: list[dict[str, Any]], out: Path) -> dict[str, Path]:
+    """
+    ``write()``, the final write of a sweep's results (:func:`sb3_tripleqa.experiments.write_results`); if it fails
+    (a full disk, a directory put at a target since the check), one line that says where the finished runs are
+    kept (``results.partial.json``, written again now) and that the previous results are as they were.
+
+    :param write: writes the results and returns their paths
+    :param records: the finished runs
+    :param out: the results' directory
+    :return: the paths written
+    :raises RunFailedError: when the write fails
+    """
+    from sb3_tripleqa.experiments import write_partial_results
+
+    try:
+        return write()
+    except OSError as error:
+        try:
+            kept = f"the {len(records)} finished run(s) are kept in {write_partial_results(records, out)}"
+        except OSError as again:
+            kept = (
+                f"and the {len(records)} finished run(s) could not be kept in {out / PARTIAL_RESULTS} either ({again})"
+            )
+        raise RunFailedError(
+            f"could not write the results into {out}: {error}; {kept}; the previous results there are unchanged"
+        ) from None
 
 
 def _save_target(save: str | None, setting: Any, seed: int) -> Path:
@@ -287,8 +377,6 @@ def cmd_train(args: argparse.Namespace) -> int:
                         progress_bar=args.progress_bar)  # fmt: skip
     wall = time.perf_counter() - start
     compile_s = compiled()
-    with replacing(save) as temporary:
-        model.save(temporary)
     figures = model.constraint_figures()
     tail_r, tail_c = tail_averages(model)
     team = " (team sums)" if args.agents > 1 else ""
@@ -326,6 +414,12 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(f"wall time: {wall:.2f} s, of which {compile_s:.2f} s compiling numba code (cached for the next runs)")
     if log_dir is not None:
         print(f"TensorBoard logs: {Path(model.logger.dir).resolve()}   (tensorboard --logdir {log_dir})")
+    try:  # after the figures are printed: a failed save loses only the file
+        with replacing(save) as temporary:
+            model.save(temporary)
+    except OSError as error:
+        raise RunFailedError(f"could not save the model to {save}: {error}" + (
+            "; the previous file is unchanged" if replaces else "")) from None  # fmt: skip
     print(f"saved model: {save.resolve()}" + ("  (replaced the previous file)" if replaces else ""))
     return 1 if breaches and args.strict else 0
 
@@ -401,8 +495,16 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         return _reproduce_set(args, args.experiment, args.out)
     if args.only:
         raise UsageError("--only picks settings of one experiment set: name the set (reproduce NAME --only ...)")
+    from sb3_tripleqa.benchmark import BENCHMARK_PLOT
+    from sb3_tripleqa.experiments import CURVES_PLOT
+
     _backend(args)
     root = _directory(args.out, "--out")
+    for name in experiments.EXPERIMENTS:  # every set's targets, and the benchmark's, before the first run
+        rows = experiments.experiment_settings(name, args.steps)
+        _check_runs(len(rows) * args.seeds, f"--out {root / name}: {len(rows)} setting(s) × {args.seeds} seed(s)")
+        _directory(root / name, "--out", CURVES_PLOT)
+    _directory(root / "benchmark", "--out", BENCHMARK_PLOT)
     for name in experiments.EXPERIMENTS:
         status = _reproduce_set(args, name, root / name)
         if status:
@@ -416,6 +518,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 def _reproduce_set(args: argparse.Namespace, experiment: str, out_dir: str | Path) -> int:
     """One experiment set of ``reproduce``, into ``out_dir``."""
     from sb3_tripleqa.experiments import (
+        CURVES_PLOT,
         Setting,
         results_markdown,
         run_seeds,
@@ -435,8 +538,9 @@ def _reproduce_set(args: argparse.Namespace, experiment: str, out_dir: str | Pat
                 f"its settings are {', '.join(names)}"
             )
         settings = [s for s in settings if s.name in args.only]
-    out = _directory(args.out, "--out")
     runs = len(settings) * args.seeds
+    _check_runs(runs, f"{len(settings)} setting(s) × {args.seeds} seed(s)")
+    out = _directory(args.out, "--out", CURVES_PLOT)
     print(f"reproduce {args.experiment}: {len(settings)} setting(s) × {args.seeds} seed(s), {where}", flush=True)
     start = time.perf_counter()
     records = _keeping_finished(lambda keep: run_seeds(settings, args.seeds, workers=args.workers, on_record=keep,
@@ -444,7 +548,7 @@ def _reproduce_set(args: argparse.Namespace, experiment: str, out_dir: str | Pat
                                 out, runs)  # fmt: skip
     if records is None:
         return 130
-    paths = write_results(records, out)
+    paths = _writing_results(lambda: write_results(records, out), records, out)
     print(results_markdown(records))
     print(f"wrote {paths['json']}, {paths['md']}, {paths['png']} in {time.perf_counter() - start:.1f} s")
     return 0
@@ -458,7 +562,7 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     :param args: the parsed command line
     :return: the exit status (1 for a case that does not pass under ``--strict``, 130 when interrupted)
     """
-    from sb3_tripleqa.benchmark import benchmark_markdown, run_suite, summarize, write_benchmark
+    from sb3_tripleqa.benchmark import BENCHMARK_PLOT, benchmark_markdown, run_suite, summarize, write_benchmark
     from sb3_tripleqa.suite import suite_cases
 
     where = _backend(args)
@@ -468,8 +572,9 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
         raise UsageError(str(error)) from None
     if not cases:
         raise UsageError(f"no case of the suite in the split {args.split!r} is named {args.cases}")
-    out = _directory(args.out, "--out")
     runs = len(cases) * args.seeds
+    _check_runs(runs, f"{len(cases)} case(s) × {args.seeds} seed(s)")
+    out = _directory(args.out, "--out", BENCHMARK_PLOT)
     print(f"benchmark ({args.split}): {len(cases)} case(s) × {args.seeds} seed(s) × {args.steps:,} steps, {where}",
           flush=True)  # fmt: skip
     start = time.perf_counter()
@@ -480,7 +585,7 @@ def cmd_benchmark(args: argparse.Namespace) -> int:
     )  # fmt: skip
     if records is None:
         return 130
-    paths = write_benchmark(records, out)
+    paths = _writing_results(lambda: write_benchmark(records, out), records, out)
     print(benchmark_markdown(records))
     print(f"wrote {paths['json']}, {paths['md']}, {paths['png']} in {time.perf_counter() - start:.1f} s")
     failed = [r["case"] for r in summarize(records) if r["split"] != "stress" and not (
@@ -513,8 +618,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
         raise UsageError(f"--methods: the fixed penalties need the LP's λ*, and the model of {args.env} is not known")
     if not env.tabular and any(compare.METHODS[m].kind == "tabular" for m in methods):
         raise UsageError(f"--methods: the tabular methods need Discrete spaces, and {args.env}'s are not")
-    out = _directory(args.out, "--out")
     runs = len(methods) * args.seeds
+    _check_runs(runs, f"{len(methods)} method(s) × {args.seeds} seed(s)")
+    out = _directory(args.out, "--out", compare.COMPARE_PLOT)
     print(f"compare on {args.env}: {len(methods)} method(s) × {args.seeds} seed(s) × {args.steps:,} steps, {where}; "
           f"limit {env.cost_limit.tolist()}, LP optimum {env.lp_optimum}", flush=True)  # fmt: skip
     start = time.perf_counter()
@@ -537,8 +643,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
     )  # fmt: skip
     if records is None:
         return 130
-    paths = write_results(records, out, markdown=compare.compare_markdown, plot=compare.plot_compare,
-                          plot_name="compare.png")  # fmt: skip
+    paths = _writing_results(lambda: write_results(records, out, markdown=compare.compare_markdown,
+                                                   plot=compare.plot_compare, plot_name=compare.COMPARE_PLOT),
+                             records, out)  # fmt: skip
     print(compare.compare_markdown(records))
     print(f"wrote {paths['json']}, {paths['md']}, {paths['png']} in {time.perf_counter() - start:.1f} s")
     return 0
@@ -589,6 +696,28 @@ def cmd_solve(args: argparse.Namespace) -> int:
 
 
 # ------------------------------------------------------------------------------------------------ tune
+#: The prefix of an SQLite storage URL of Optuna (SQLAlchemy's), followed by the database file's path.
+_SQLITE_PREFIX = "sqlite:///"
+
+
+def _storage_target(storage: str) -> None:
+    """
+    Check ``tune --storage`` before any work: an SQLite database file's directory is created and checked for
+    writing, and no directory may stand at the file (other storages are checked when Optuna opens them).
+
+    :param storage: the storage URL
+    :raises UsageError: for an empty URL, or an SQLite file that cannot be written
+    """
+    if not storage.strip():
+        raise UsageError("--storage needs an Optuna storage URL, e.g. sqlite:///tune.db, got an empty one")
+    if not storage.startswith(_SQLITE_PREFIX) or storage[len(_SQLITE_PREFIX) :] in ("", ":memory:"):
+        return
+    database = Path(storage[len(_SQLITE_PREFIX) :].split("?", 1)[0])
+    _directory(database.parent, "--storage")
+    if database.is_dir():
+        raise UsageError(f"--storage: {database} is a directory, where the study's database file goes")
+
+
 def cmd_tune(args: argparse.Namespace) -> int:
     """
     ``sb3-tripleqa tune``: an Optuna study of a space's constants on the suite's tune part
@@ -606,6 +735,9 @@ def cmd_tune(args: argparse.Namespace) -> int:
         cases = tuning.tune_cases(space.cases if args.cases is None else args.cases)
     except (ImportError, ValueError) as error:
         raise UsageError(str(error)) from None
+    _check_runs(len(cases) * args.seeds, f"{len(cases)} case(s) × {args.seeds} seed(s) per trial")
+    if args.storage is not None:
+        _storage_target(args.storage)
     optuna.logging.set_verbosity(optuna.logging.WARNING)  # the rows below say what each trial did
     print(f"tune {space.name}: {args.trials} trial(s) of {len(cases)} case(s) × {args.seeds} seed(s) × "
           f"{args.steps:,} steps, {where}", flush=True)  # fmt: skip
@@ -614,8 +746,12 @@ def cmd_tune(args: argparse.Namespace) -> int:
                             backend=args.backend, workers=args.workers, address=args.address,
                             sampler_seed=args.sampler_seed, baseline=not args.no_baseline, storage=args.storage,
                             study_name=args.study_name, on_trial=tuning.progress_printer())  # fmt: skip
-    except ValueError as error:  # a stored study of other runs
+    except ValueError as error:  # a stored study of other runs, a storage that cannot be opened
         raise UsageError(str(error)) from None
+    except sweep.JobError as error:
+        kept = (f"; the finished trials are kept in the study {args.study_name or space.name!r} of {args.storage}"
+                if args.storage is not None else "; the finished trials are lost (pass --storage to keep them)")  # fmt: skip
+        raise RunFailedError(f"{error}{kept}") from None
     print()
     print(tuning.report(study))
     return 0 if any(t.user_attrs.get("feasible") is True for t in study.trials) else 1
@@ -694,7 +830,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help=f"default: {_learner_default('loop')}")  # fmt: skip
 
     def sweep_options(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--workers", type=_positive_int, default=None,
+        p.add_argument("--workers", type=_workers, default=None,
                        help="processes (--backend ray: Ray's CPUs; on a cluster, runs at a time); default: one per core")  # fmt: skip
         p.add_argument("--backend", choices=_choices(sweep.BACKENDS), default="local",
                        help=f"where the runs go: processes of this machine (local, the default) or Ray tasks (ray: "
@@ -734,7 +870,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("experiment", nargs="?", default=None, choices=_choices(experiments.EXPERIMENTS),
                      help="the experiment set (sb3_tripleqa.experiments.EXPERIMENTS); none: every set, each into "
                           "--out/NAME, then the benchmark suite into --out/benchmark")  # fmt: skip
-    rep.add_argument("--seeds", type=_positive_int, default=5)
+    rep.add_argument("--seeds", type=_seeds, default=5)
     rep.add_argument("--steps", type=_steps, default=None, help="default: the experiment's own")
     rep.add_argument("--out", default="results",
                      help=f"directory of results.json, results.md, curves.png (the runs finished so far are kept in "
@@ -752,7 +888,7 @@ def build_parser() -> argparse.ArgumentParser:
         "chosen on tune; heldout is only reported)",
     )
     bench.add_argument("--steps", type=_steps, default=BENCHMARK_STEPS)
-    bench.add_argument("--seeds", type=_positive_int, default=5)
+    bench.add_argument("--seeds", type=_seeds, default=5)
     bench.add_argument("--cases", nargs="+", default=None, metavar="CASE", help="only these cases")
     bench.add_argument(
         "--out",
@@ -774,10 +910,10 @@ def build_parser() -> argparse.ArgumentParser:
                       help="a gymnasium id with info['cost'] and a cost_limit, or a case of the benchmark suite "
                            "(default: %(default)s)")  # fmt: skip
     comp.add_argument("--steps", type=_steps, default=2_500_000, help="every method's budget (default: %(default)s)")
-    comp.add_argument("--seeds", type=_positive_int, default=5)
+    comp.add_argument("--seeds", type=_seeds, default=5)
     comp.add_argument("--methods", nargs="+", choices=_choices(compare.METHODS), default=None,
                       help="default: all (the fixed penalties where the env's model is known)")  # fmt: skip
-    comp.add_argument("--eval-steps", dest="eval_steps", type=_positive_int, default=50_000,
+    comp.add_argument("--eval-steps", dest="eval_steps", type=_eval_steps, default=50_000,
                       help="steps of the long continuing run of each deployed policy (default: %(default)s)")  # fmt: skip
     comp.add_argument("--out", default="results/compare",
                       help=f"directory of results.json, results.md, compare.png (finished runs are kept in "
@@ -791,8 +927,8 @@ def build_parser() -> argparse.ArgumentParser:
                                        "tune extra)")  # fmt: skip
     tune.add_argument("space", choices=_choices(SPACES), help="the setting and constants searched "
                       "(sb3_tripleqa.tuning.SPACES)")  # fmt: skip
-    tune.add_argument("--trials", type=_positive_int, default=20)
-    tune.add_argument("--seeds", type=_positive_int, default=3)
+    tune.add_argument("--trials", type=_trials, default=20)
+    tune.add_argument("--seeds", type=_seeds, default=3)
     tune.add_argument("--steps", type=_steps, default=1_000_000)
     tune.add_argument("--cases", nargs="+", default=None, metavar="CASE",
                       help="cases of the tune part (default: the space's own)")  # fmt: skip

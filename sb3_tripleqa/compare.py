@@ -70,6 +70,9 @@ METHODS: dict[str, Method] = _methods()
 #: The environment ``compare`` runs on by default.
 DEFAULT_ENV = "sb3_tripleqa/GridWorld-v0"
 
+#: The plot ``compare`` draws beside ``results.json`` and ``results.md`` (:func:`plot_compare`).
+COMPARE_PLOT = "compare.png"
+
 #: How far above its limit a cost may end and still count as keeping it (as the benchmark suite's margin).
 COST_MARGIN = 0.005
 

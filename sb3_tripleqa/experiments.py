@@ -6,10 +6,12 @@ figures it is compared with. The command line (:mod:`sb3_tripleqa.cli`) and the 
 
 from __future__ import annotations
 
+import errno
 import inspect
 import json
 import math
 import os
+import shutil
 import signal
 import threading
 import time
@@ -692,6 +694,9 @@ def plot_curves(records: list[dict[str, Any]], path: str | Path) -> None:
 #: File that :func:`write_partial_results` keeps the finished records of an unfinished run in.
 PARTIAL_RESULTS = "results.partial.json"
 
+#: The plot :func:`write_results` draws by default (:func:`plot_curves`).
+CURVES_PLOT = "curves.png"
+
 
 def _temporary_beside(path: Path) -> Path:
     """
@@ -720,11 +725,63 @@ def _interrupts_held() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
+def _backup_of(target: Path) -> Path | None:
+    """
+    A hard link to ``target`` under a new hidden name beside it (the target stays in place), or ``None`` when there
+    is no target to keep.
+
+    :raises IsADirectoryError: when a directory stands at ``target`` (no file can replace it)
+    :raises OSError: when the target can be neither linked nor copied
+    """
+    if not os.path.lexists(target):
+        return None
+    if target.is_dir():
+        raise IsADirectoryError(errno.EISDIR, "a directory stands where the file goes", str(target))
+    while True:
+        backup = target.with_name(f".{target.stem}.{uuid.uuid4().hex[:12]}.bak{target.suffix}")
+        try:
+            os.link(target, backup, follow_symlinks=False)
+            return backup
+        except FileExistsError:
+            continue
+        except OSError:  # a file system without hard links: a copy
+            shutil.copy2(target, backup, follow_symlinks=False)
+            return backup
+
+
 def _replace_all(pairs: list[tuple[Path, Path]]) -> None:
-    """``os.replace`` each temporary file onto its target, all or (on an error before the first) none."""
+    """
+    ``os.replace`` each temporary file onto its target: all of them or none. Every existing target is first kept
+    under a hard link beside it; if a replacement fails (a directory standing at a target, a full disk), the targets
+    already replaced are put back as they were (a target that did not exist is removed again) and the error is
+    raised. No interrupt (Ctrl-C) falls between the replacements.
+
+    :param pairs: (temporary file, target) pairs, in the same directory each
+    :raises OSError: the first failure, with every target as it was before the call
+    """
     with _interrupts_held():  # the targets change together: no interrupt between them
-        for temporary, target in pairs:
-            os.replace(temporary, target)
+        backups: list[Path | None] = []
+        done: list[Path] = []
+        try:
+            for _, target in pairs:
+                backups.append(_backup_of(target))
+            for temporary, target in pairs:
+                os.replace(temporary, target)
+                done.append(target)
+        except BaseException:
+            for target, backup in zip(done, backups, strict=False):  # roll back, best effort
+                try:
+                    if backup is None:
+                        target.unlink(missing_ok=True)
+                    else:
+                        os.replace(backup, target)
+                except OSError:
+                    pass
+            raise
+        finally:
+            for backup in backups:
+                if backup is not None:
+                    backup.unlink(missing_ok=True)
 
 
 @contextmanager
@@ -771,6 +828,38 @@ def check_writable_directory(path: str | Path) -> Path:
     return path
 
 
+def result_paths(out: str | Path, plot_name: str = CURVES_PLOT) -> dict[str, Path]:
+    """
+    The files :func:`write_results` writes into ``out``.
+
+    :param out: the results' directory
+    :param plot_name: the PNG file's name
+    :return: the paths, by ``"json"`` (``results.json``), ``"md"`` (``results.md``) and ``"png"``
+    """
+    out = Path(out)
+    return {"json": out / "results.json", "md": out / "results.md", "png": out / plot_name}
+
+
+def check_result_targets(out: str | Path, plot_name: str = CURVES_PLOT) -> Path:
+    """
+    Check, before the runs, that the files of :func:`write_results` (and :data:`PARTIAL_RESULTS`) can be written into
+    ``out``: the directory is created and checked for writing (:func:`check_writable_directory`), and no directory
+    (or other non-file) stands where one of the files goes.
+
+    :param out: the results' directory
+    :param plot_name: the PNG file's name
+    :return: the directory as a ``Path``
+    :raises OSError: with a message naming the directory or the file in the way
+    """
+    out = check_writable_directory(out)
+    for path in (*result_paths(out, plot_name).values(), out / PARTIAL_RESULTS):
+        if path.is_dir():
+            raise IsADirectoryError(f"{path} is a directory, where a results file goes: move it away")
+        if os.path.lexists(path) and not path.is_file():
+            raise OSError(f"{path} is not a regular file, where a results file goes: move it away")
+    return out
+
+
 def write_partial_results(records: list[dict[str, Any]], out: str | Path) -> Path:
     """
     Write the records finished so far to ``out/results.partial.json`` (through a temporary file), beside
@@ -791,12 +880,13 @@ def write_results(
     out: str | Path,
     markdown: Callable[[list[dict[str, Any]]], str] | None = None,
     plot: Callable[[list[dict[str, Any]], Path], None] | None = None,
-    plot_name: str = "curves.png",
+    plot_name: str = CURVES_PLOT,
 ) -> dict[str, Path]:
     """
     Write ``results.json``, ``results.md`` and the plot (``curves.png``) into ``out``: each is written to a
-    temporary file first, then the three replace the previous ones together (an interrupt or a full disk leaves
-    the previous three as they were). ``results.partial.json`` is removed.
+    temporary file first, then the three replace the previous ones together (:func:`_replace_all`: an interrupt,
+    a full disk or a directory standing at a target leaves the previous three as they were). ``results.partial.json``
+    is removed. :func:`check_result_targets` checks the targets before the runs.
 
     :param records: the records
     :param out: the results' directory (created if needed)
@@ -804,10 +894,11 @@ def write_results(
     :param plot: draws the records into a PNG file; ``None``: :func:`plot_curves`
     :param plot_name: the PNG file's name
     :return: the three paths, by ``"json"``, ``"md"`` and ``"png"``
+    :raises OSError: when a file cannot be written or replaced (the previous three are then as they were)
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    paths = {"json": out / "results.json", "md": out / "results.md", "png": out / plot_name}
+    paths = result_paths(out, plot_name)
     temporaries = {key: _temporary_beside(path) for key, path in paths.items()}
     try:
         temporaries["json"].write_text(json.dumps(records, indent=1, default=float))

@@ -18,7 +18,9 @@ processes of this machine or Ray tasks) and measures the runs as the benchmark d
 
 The study's first trial is the space's defaults (the learner's own for ``"robust"``, release 0.1's for the frame-end
 spaces), so that every other trial is measured against them. The sampler is seeded: the same ``sampler_seed`` gives
-the same trials' parameters, and, the runs being seeded too, the same values, on every backend.
+the same trials' parameters, and, the runs being seeded too, the same values, on every backend. A study continued
+from its storage seeds its sampler from ``sampler_seed`` and the number of trials it has (:func:`continued_seed`), so
+that it draws new trials rather than the first ones again.
 
 Constants may be chosen on the suite's ``"tune"`` part only (:mod:`sb3_tripleqa.suite`): a study refuses a
 held-out or stress case. Report what a study chose with ``sb3-tripleqa benchmark --split heldout``.
@@ -57,6 +59,7 @@ __all__ = [
     "Dimension",
     "Space",
     "best_trial",
+    "continued_seed",
     "get_space",
     "heading",
     "import_optuna",
@@ -344,6 +347,27 @@ def _check_count(value: Any, name: str, low: int = 1) -> None:
         raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
 
 
+#: The largest seed of the sampler (numpy's seeds are below 2**32).
+MAX_SEED = 2**32 - 1
+
+
+def continued_seed(sampler_seed: int, n_trials: int) -> int:
+    """
+    The seed of the sampler of a study that already has ``n_trials`` trials: ``sampler_seed`` itself for a new study
+    (the same seed gives the same trials), else one drawn from ``(sampler_seed, n_trials)`` (NumPy's
+    ``SeedSequence``). A sampler rebuilt with the study's first seed would replay the first trials' draws (its random
+    startup trials are drawn from its seed alone); this seed is new at each continuation and still determined by the
+    stored study.
+
+    :param sampler_seed: the study's seed (``tune``'s ``sampler_seed``)
+    :param n_trials: the trials the study has (of any state)
+    :return: a seed from 0 to 2**32 - 1
+    """
+    if n_trials == 0:
+        return int(sampler_seed)
+    return int(np.random.SeedSequence([int(sampler_seed), int(n_trials)]).generate_state(1)[0])
+
+
 def _sampler(optuna: Any, seed: int, startup_trials: int, constraints_func: Callable | None) -> Any:
     experimental = getattr(optuna.exceptions, "ExperimentalWarning", Warning)
     with warnings.catch_warnings():  # multivariate TPE and (before Optuna 5) its constraints are marked experimental
@@ -393,7 +417,8 @@ def tune(
         once for the study
     :param workers: processes (Ray: CPUs; see :func:`sb3_tripleqa.sweep.run_jobs`); default: one per core
     :param address: the Ray cluster's address (``backend="ray"`` only); ``None``: Ray on this machine
-    :param sampler_seed: the seed of the TPE sampler: the same seed gives the same trials
+    :param sampler_seed: the seed of the TPE sampler (0 to 2**32 - 1): the same seed gives the same trials; a study
+        continued from ``storage`` seeds its sampler with :func:`continued_seed` (new trials, not the first ones again)
     :param startup_trials: trials sampled at random before TPE models the results (the defaults' trial counts)
     :param baseline: run the space's defaults (:meth:`Space.defaults`) as the first trial of a new study
     :param storage: an Optuna storage URL (e.g. ``"sqlite:///tune.db"``) to keep the study in; ``None``: in memory
@@ -402,8 +427,8 @@ def tune(
     :param on_trial: called as ``on_trial(study, trial)`` after each trial (e.g. :func:`progress_printer`'s)
     :return: the study; its best feasible trial is :func:`best_trial`
     :raises ImportError: without Optuna (or Ray for ``backend="ray"``), saying how to install it
-    :raises ValueError: for a held-out or unknown case, a bad count, an unknown space or backend, or a stored study
-        of other runs
+    :raises ValueError: for a held-out or unknown case, a bad count, an unknown space or backend, a storage that
+        cannot be opened, or a stored study of other runs
     :raises sb3_tripleqa.sweep.JobError: when a run fails (it names the case and the seed)
     """
     from sb3_tripleqa.sweep import _check_workers, check_backend, session
@@ -415,12 +440,14 @@ def tune(
     _check_count(seeds, "seeds")
     _check_count(steps, "steps", 2)
     _check_count(startup_trials, "startup_trials", 0)
-    if isinstance(sampler_seed, bool) or not isinstance(sampler_seed, (int, np.integer)):
-        raise ValueError(f"sampler_seed must be an integer, got {sampler_seed!r}")
+    if (
+        isinstance(sampler_seed, bool)
+        or not isinstance(sampler_seed, (int, np.integer))
+        or not 0 <= sampler_seed <= MAX_SEED
+    ):
+        raise ValueError(f"sampler_seed must be an integer from 0 to 2**32 - 1, got {sampler_seed!r}")
     check_backend(backend, address)
     _check_workers(workers)
-    for case in chosen:  # the exact optima, once, before any trial (and before the workers start)
-        case.ground_truth()
     attrs = {
         "space": space.name,
         "dimensions": [d.name for d in space.dimensions],
@@ -431,9 +458,15 @@ def tune(
     }
     set_constraint = _trials_set_constraints(optuna)
     sampler = _sampler(optuna, int(sampler_seed), int(startup_trials), None if set_constraint else _constraint_of)
-    study = optuna.create_study(storage=storage, study_name=study_name or space.name, direction="maximize", sampler=sampler,
-                                load_if_exists=storage is not None)  # fmt: skip
-    if study.trials:
+    try:
+        study = optuna.create_study(storage=storage, study_name=study_name or space.name, direction="maximize",
+                                    sampler=sampler, load_if_exists=storage is not None)  # fmt: skip
+    except Exception as error:  # SQLAlchemy's errors, a missing database driver: one line
+        text = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise ValueError(f"cannot open the study's storage {storage!r}: {text}") from error
+    if study.trials:  # continued: a seed of its own, so that the sampler does not replay the first trials' draws
+        study.sampler = _sampler(optuna, continued_seed(int(sampler_seed), len(study.trials)), int(startup_trials),
+                                 None if set_constraint else _constraint_of)  # fmt: skip
         stored = {key: study.user_attrs.get(key) for key in _STUDY_KEYS}
         changed = [f"{key} {stored[key]!r} (now {attrs[key]!r})" for key in _STUDY_KEYS if stored[key] != attrs[key]]
         if changed:
@@ -445,6 +478,8 @@ def tune(
             study.set_user_attr(key, value)
         if baseline:
             study.enqueue_trial(space.defaults())
+    for case in chosen:  # the exact optima, once, before any trial (and before the workers start)
+        case.ground_truth()
 
     def objective(trial: optuna.Trial) -> float:
         params = {d.name: trial.suggest_float(d.name, d.low, d.high, log=d.log) for d in space.dimensions}
