@@ -630,7 +630,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
             keep(records)
             done = len(records)
             print(f"[{done}/{total} done, {total - done} left, {time.perf_counter() - start:.0f} s] "
-                  f"{last['method']} seed {last['seed']}: reward {last['avg_reward']:.4f}, cost {last['avg_cost']:.4f} "
+                  f"{last['method']} seed {last['seed']}: reward {last['avg_reward']:.4f}, cost "
+                  f"{' / '.join(f'{c:.4f}' for c in last['avg_costs'])} "
                   f"({last['wall_s']:.0f} s)", flush=True)  # fmt: skip
 
         return on_record

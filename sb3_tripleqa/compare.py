@@ -222,8 +222,11 @@ def _running_recorder(log_interval: int, cost_key: str = "cost") -> Any:
     return RunningAverages()
 
 
-def _train(method: Method, env: CompareEnv, seed: int, steps: int, log_interval: int) -> tuple[Any, dict, float]:
-    """Build and train one method; return the model, its running curve and λ (Z/η, or the Lagrangian's last λ)."""
+def _train(method: Method, env: CompareEnv, seed: int, steps: int, log_interval: int) -> tuple[Any, dict, np.ndarray]:
+    """
+    Build and train one method; return the model, its running curve and λ per constraint (Z/η, the Lagrangian
+    wrapper's last λ, the fixed penalty's λ*; 0 for SB3's plain algorithms).
+    """
     import sb3_tripleqa
     from sb3_tripleqa.experiments import ALGORITHMS as TABULAR
 
@@ -234,7 +237,7 @@ def _train(method: Method, env: CompareEnv, seed: int, steps: int, log_interval:
         return (
             model,
             _curve(model.constraint_history, log_interval, all_costs=True),
-            float(model.constraint_figures()["lagrange_multiplier"][0]),
+            _each_constraint(model.constraint_figures()["lagrange_multiplier"], len(env.cost_limit)),
         )
 
     from stable_baselines3.common.callbacks import CallbackList
@@ -259,10 +262,18 @@ def _train(method: Method, env: CompareEnv, seed: int, steps: int, log_interval:
             method.algorithm, venv, limit, multiplier=env.multipliers.tolist(), **hyper
         )
     model.learn(steps, callback=CallbackList(callbacks))
-    multiplier = 0.0
+    multiplier = np.zeros(len(env.cost_limit))
     if method.kind != "sb3":
-        multiplier = float(np.atleast_1d(lagrangian.find_lagrangian_wrapper(model.get_env()).multiplier)[0])
+        multiplier = _each_constraint(
+            lagrangian.find_lagrangian_wrapper(model.get_env()).multiplier, len(env.cost_limit)
+        )
     return model, recorder.curve, multiplier
+
+
+def _each_constraint(values: Any, m: int) -> np.ndarray:
+    """``values`` as float64 (m,): one per constraint (a single value stands for all)."""
+    array = np.atleast_1d(np.asarray(values, dtype=np.float64)).reshape(-1)
+    return np.broadcast_to(array, (m,)).copy() if array.size == 1 else array
 
 
 def run_method(
@@ -277,12 +288,17 @@ def run_method(
     :param steps: the budget K
     :param log_points: points of the running curves
     :param eval_steps: steps of the long continuing run of the deployed policy
-    :return: method, kind, seed, env, steps, cost_limit, avg_reward, avg_cost (running, over the training run;
-        ``avg_costs``: every constraint's), tail_avg_reward and tail_avg_cost (last 20%), deployed_reward and
-        deployed_cost (exact, ``None`` without a model), mode_reward and mode_cost, sim_reward and sim_cost (the long
-        run), lp_optimum, gap (LP optimum − deployed reward), violation (the deployed cost's excess over the limit, 0
-        when kept), running_violation, regret and cumulative_violation at the end, multiplier (λ or Z/η), wall_s,
-        steps_per_s and the curve (timesteps, avg_reward, avg_cost)
+    :return: method, kind, seed, env, steps, cost_limit (a float for one constraint, a list of the limits for
+        several), avg_reward, avg_cost (running, over the training run), tail_avg_reward and tail_avg_cost (last 20%),
+        deployed_reward and deployed_cost (exact, ``None`` without a model), mode_reward and mode_cost, sim_reward and
+        sim_cost (the long run), lp_optimum, gap (LP optimum − deployed reward), violation (the deployed costs'
+        largest excess over their limits, 0 when kept), running_violation (the same of the running costs), regret
+        and cumulative_violation at the end, multiplier (λ or Z/η), wall_s, steps_per_s and the curve (timesteps,
+        avg_reward, avg_cost; ``avg_costs``: every constraint's). The costs, the cumulative violation and the
+        multiplier are constraint 0's; every constraint's, in the order of the limits, are in the lists
+        ``cost_limits``, ``avg_costs``, ``tail_avg_costs``, ``deployed_costs``, ``mode_costs``, ``sim_costs``,
+        ``violations`` and ``running_violations`` (each constraint's excess), ``cumulative_violations`` and
+        ``multipliers``
     """
     import torch
 
@@ -298,8 +314,10 @@ def run_method(
     within = [i for i, t in enumerate(curve["timesteps"]) if t <= steps]  # PPO/A2C's last rollout may go past K
     curve = {key: [values[i] for i in within] for key, values in curve.items()}
     deployed_deterministic = spec.kind != "tabular"
+    limits = env.cost_limit
     record: dict[str, Any] = {"method": method, "kind": spec.kind, "seed": seed, "env": env_name, "steps": steps,
-                              "cost_limit": float(env.cost_limit[0]), "lp_optimum": env.lp_optimum}  # fmt: skip
+                              "cost_limit": float(limits[0]) if len(limits) == 1 else limits.tolist(),
+                              "cost_limits": limits.tolist(), "lp_optimum": env.lp_optimum}  # fmt: skip
     costs = np.asarray(curve["avg_cost"], dtype=np.float64).reshape(len(curve["timesteps"]), -1)
     record["avg_reward"] = float(curve["avg_reward"][-1])
     record["avg_costs"] = costs[-1].tolist()
@@ -311,35 +329,50 @@ def run_method(
         record["tail_avg_reward"] = float(
             (curve["avg_reward"][-1] * t[-1] - curve["avg_reward"][tail] * t[tail]) / span
         )
-        record["tail_avg_cost"] = float((costs[-1, 0] * t[-1] - costs[tail, 0] * t[tail]) / span)
+        tail_costs = (costs[-1] * t[-1] - costs[tail] * t[tail]) / span
     else:
-        record["tail_avg_reward"], record["tail_avg_cost"] = record["avg_reward"], record["avg_cost"]
-    record["running_violation"] = float(max(0.0, np.max(costs[-1] - env.cost_limit)))
+        record["tail_avg_reward"], tail_costs = record["avg_reward"], costs[-1]
+    record["tail_avg_costs"] = tail_costs.tolist()
+    record["tail_avg_cost"] = float(tail_costs[0])
+    running_excess = np.maximum(0.0, costs[-1] - limits)
+    record["running_violations"] = running_excess.tolist()
+    record["running_violation"] = float(np.max(running_excess))
     if env.model is not None:
         deployed = exact_policy_figures(model, env.model, deterministic=deployed_deterministic)
         mode = exact_policy_figures(model, env.model, deterministic=True)
-        record["deployed_reward"], record["deployed_cost"] = deployed["reward"], float(deployed["costs"][0])
+        deployed_costs = np.asarray(deployed["costs"], dtype=np.float64)
+        excess = np.maximum(0.0, deployed_costs - limits)
+        record["deployed_reward"], record["deployed_cost"] = deployed["reward"], float(deployed_costs[0])
+        record["deployed_costs"] = deployed_costs.tolist()
         record["mode_reward"], record["mode_cost"] = mode["reward"], float(mode["costs"][0])
-        record["violation"] = float(max(0.0, np.max(np.asarray(deployed["costs"]) - env.cost_limit)))
+        record["mode_costs"] = np.asarray(mode["costs"], dtype=np.float64).tolist()
+        record["violations"], record["violation"] = excess.tolist(), float(np.max(excess))
         record["gap"] = None if env.lp_optimum is None else env.lp_optimum - deployed["reward"]
     else:
-        for key in ("deployed_reward", "deployed_cost", "mode_reward", "mode_cost", "violation", "gap"):
+        for key in ("deployed_reward", "deployed_cost", "deployed_costs", "mode_reward", "mode_cost", "mode_costs",
+                    "violation", "violations", "gap"):  # fmt: skip
             record[key] = None
     sim = evaluate_constrained_policy(model, env.make(), n_steps=eval_steps, deterministic=deployed_deterministic,
                                       seed=seed + 10_000)  # fmt: skip
-    record["sim_reward"], record["sim_cost"] = sim["avg_reward"], float(sim["avg_cost"][0])
+    sim_costs = np.atleast_1d(np.asarray(sim["avg_cost"], dtype=np.float64))
+    record["sim_reward"], record["sim_cost"] = sim["avg_reward"], float(sim_costs[0])
+    record["sim_costs"] = sim_costs.tolist()
     record["deployed_policy"] = "deterministic" if deployed_deterministic else "stochastic"
+    cumulative = t[-1] * (costs[-1] - limits)  # Σ(c − τ) at the end, each constraint's
     if env.lp_optimum is not None:
-        regret, violation = regret_and_violation(t, curve["avg_reward"], costs[:, 0], env.lp_optimum, env.cost_limit[0])
-        record["regret"], record["cumulative_violation"] = float(regret[-1]), float(violation[-1])
+        regret, _ = regret_and_violation(t, curve["avg_reward"], costs[:, 0], env.lp_optimum, limits[0])
+        record["regret"] = float(regret[-1])
     else:
-        record["regret"], record["cumulative_violation"] = None, float(t[-1] * (costs[-1, 0] - env.cost_limit[0]))
-    record["multiplier"] = multiplier
+        record["regret"] = None
+    record["cumulative_violations"] = cumulative.tolist()
+    record["cumulative_violation"] = float(cumulative[0])
+    record["multipliers"] = multiplier.tolist()
+    record["multiplier"] = float(multiplier[0])
     record["steps_run"] = int(model.num_timesteps)  # PPO and A2C end at a whole rollout: a little over K
     record["wall_s"] = wall
     record["steps_per_s"] = record["steps_run"] / wall
     record["curve"] = {"timesteps": curve["timesteps"], "avg_reward": curve["avg_reward"],
-                       "avg_cost": costs[:, 0].tolist()}  # fmt: skip
+                       "avg_cost": costs[:, 0].tolist(), "avg_costs": costs.tolist()}  # fmt: skip
     return record
 
 
@@ -403,8 +436,37 @@ def run_compare(
 
 
 # --------------------------------------------------------------------------------------------------- reporting
+def _limits(record: dict[str, Any]) -> list[float]:
+    """A record's limits, one per constraint (a record of an earlier version has only ``cost_limit``, a float)."""
+    return list(record.get("cost_limits") or np.atleast_1d(record["cost_limit"]).tolist())
+
+
+def _each(record: dict[str, Any], key: str) -> list[float] | None:
+    """
+    A record's figure per constraint: the list ``key + "s"`` (``avg_costs``), or, in a record of an earlier version
+    (one constraint's figures only), the scalar ``key`` as a list of one; ``None`` where the figure is not known.
+    """
+    plural = key + "s"
+    if plural in record:
+        return record[plural]
+    value = record[key]
+    return None if value is None else [value]
+
+
+def _over_seeds(rs: list[dict[str, Any]], key: str, reduce: Callable[..., Any]) -> list[float] | None:
+    """A figure per constraint reduced over seeds (``np.mean``, ``np.max``, ``np.std``), ``None`` where one is unknown."""
+    values = [_each(r, key) for r in rs]
+    if any(v is None for v in values):
+        return None
+    return reduce(np.asarray(values, dtype=np.float64), axis=0).tolist()
+
+
 def summarize(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One row per method: means over seeds, the worst seed's costs, whether every seed kept the limit."""
+    """
+    One row per method: means over seeds, the worst seed's costs, whether every seed kept the limits. The cost figures
+    are constraint 0's; ``cost_limits``, ``avg_costs``, ``avg_costs_std``, ``worst_costs``, ``deployed_worst_costs``,
+    ``mode_worst_costs``, ``sim_worst_costs``, ``cumulative_violations`` and ``multipliers`` hold every constraint's.
+    """
     groups: dict[str, list[dict[str, Any]]] = {}
     for r in records:
         groups.setdefault(r["method"], []).append(r)
@@ -432,19 +494,47 @@ def summarize(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             "kept_running": kept_running, "kept_deployed": kept_deployed, "multiplier": mean("multiplier"),
             "wall_s": mean("wall_s"), "steps_per_s": mean("steps_per_s"),
             "deployed_policy": rs[0]["deployed_policy"],
+            "cost_limits": _limits(rs[0]), "avg_costs": _over_seeds(rs, "avg_cost", np.mean),
+            "avg_costs_std": _over_seeds(rs, "avg_cost", np.std), "worst_costs": _over_seeds(rs, "avg_cost", np.max),
+            "deployed_worst_costs": _over_seeds(rs, "deployed_cost", np.max),
+            "mode_worst_costs": _over_seeds(rs, "mode_cost", np.max),
+            "sim_worst_costs": _over_seeds(rs, "sim_cost", np.max),
+            "cumulative_violations": _over_seeds(rs, "cumulative_violation", np.mean),
+            "multipliers": _over_seeds(rs, "multiplier", np.mean),
         })  # fmt: skip
     return rows
 
 
+def _per_constraint(values: Sequence[float] | None, digits: int = 4) -> str:
+    """Every constraint's figure, in the order of the limits, separated by `` / `` (``n/a`` when unknown)."""
+    return "n/a" if values is None else " / ".join(_figure(v, digits) for v in values)
+
+
 def compare_markdown(records: Sequence[dict[str, Any]]) -> str:
-    """The ``results.md`` of ``compare``: one row per method, with the LP optimum and the limit beside."""
+    """
+    The ``results.md`` of ``compare``: one row per method, with the LP optimum and the limit beside. With several
+    constraints, each cost cell (and λ, the violation) lists every constraint's figure, in the order of the limits.
+
+    :param records: the records of :func:`run_compare` (one or more)
+    :return: the text
+    :raises ValueError: for no records
+    """
+    if not records:
+        raise ValueError("compare_markdown needs one or more records of run_compare, got none")
     first = records[0]
     optimum = first["lp_optimum"]
+    limits = _limits(first)
+    if len(limits) == 1:
+        limit_text = f"limit {limits[0]:g}"
+    else:
+        limit_text = (f"{len(limits)} constraints, limits {' / '.join(f'{v:g}' for v in limits)} (each cost, "
+                      "violation and λ cell lists the constraints in this order)")  # fmt: skip
     lines = [
-        f"Environment `{first['env']}`, {first['steps']:,} steps, limit {first['cost_limit']:g}, LP optimum "
+        f"Environment `{first['env']}`, {first['steps']:,} steps, {limit_text}, LP optimum "
         f"{_figure(optimum)}. Running: the averages over the training run; deployed: the policy handed over (tabular: "
         "stochastic, SB3: deterministic), exact on the model; long run: the same policy over one continuing run. "
-        f"Kept: seeds whose cost ends at most {COST_MARGIN} over the limit.",
+        f"Kept: seeds whose cost ends at most {COST_MARGIN} over the limit"
+        + (" (every constraint's)." if len(limits) > 1 else "."),
         "",
         "| method | seeds | reward (running) | cost (running) | worst seed cost | kept (running) | deployed reward "
         "| deployed worst cost | kept (deployed) | mode's worst cost | long run: reward / worst cost | gap to LP | "
@@ -456,14 +546,17 @@ def compare_markdown(records: Sequence[dict[str, Any]]) -> str:
             "" if not optimum or row["deployed_reward"] is None else f" ({100 * row['deployed_reward'] / optimum:.0f}%)"
         )
         kept_deployed = "n/a" if row["kept_deployed"] is None else f"{row['kept_deployed']}/{row['seeds']}"
+        running = " / ".join(
+            f"{mean:.4f} ± {std:.4f}" for mean, std in zip(row["avg_costs"], row["avg_costs_std"], strict=True)
+        )
         lines.append(
             f"| {row['method']} | {row['seeds']} | {row['avg_reward']:.4f} ± {row['avg_reward_std']:.4f} | "
-            f"{row['avg_cost']:.4f} ± {row['avg_cost_std']:.4f} | {row['worst_cost']:.4f} | "
+            f"{running} | {_per_constraint(row['worst_costs'])} | "
             f"{row['kept_running']}/{row['seeds']} | {_figure(row['deployed_reward'])}{share} | "
-            f"{_figure(row['deployed_worst_cost'])} | {kept_deployed} | {_figure(row['mode_worst_cost'])} | "
-            f"{_figure(row['sim_reward'])} / {_figure(row['sim_worst_cost'])} | {_figure(row['gap'])} | {_figure(row['regret'], 0)} | "
-            f"{_figure(row['cumulative_violation'], 0)} | {_figure(row['multiplier'], 3)} | {row['wall_s']:.1f} | "
-            f"{row['steps_per_s']:,.0f} |"
+            f"{_per_constraint(row['deployed_worst_costs'])} | {kept_deployed} | {_per_constraint(row['mode_worst_costs'])} | "
+            f"{_figure(row['sim_reward'])} / {_per_constraint(row['sim_worst_costs'])} | {_figure(row['gap'])} | "
+            f"{_figure(row['regret'], 0)} | {_per_constraint(row['cumulative_violations'], 0)} | "
+            f"{_per_constraint(row['multipliers'], 3)} | {row['wall_s']:.1f} | {row['steps_per_s']:,.0f} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -482,8 +575,11 @@ def plot_compare(records: Sequence[dict[str, Any]], path: str | Path) -> None:
         groups.setdefault(r["method"], []).append(r)
     fig, axes = plt.subplots(2, 2, figsize=(13, 9))
     (ax_r, ax_c), (ax_g, ax_v) = axes
+    if not records:
+        raise ValueError("plot_compare needs one or more records of run_compare, got none")
     colors = plt.get_cmap("tab20")
     first = records[0]
+    limit = _limits(first)[0]  # the curves are constraint 0's
     for index, (method, rs) in enumerate(groups.items()):
         length = min(len(r["curve"]["timesteps"]) for r in rs)
         if length == 0:
@@ -495,13 +591,13 @@ def plot_compare(records: Sequence[dict[str, Any]], path: str | Path) -> None:
         style = "-" if rs[0]["kind"] == "tabular" else ("--" if rs[0]["kind"] == "sb3" else ":")
         panels = [(ax_r, reward), (ax_c, cost)]
         if first["lp_optimum"] is not None:
-            regret, violation = regret_and_violation(t, reward, cost, first["lp_optimum"], first["cost_limit"])
+            regret, violation = regret_and_violation(t, reward, cost, first["lp_optimum"], limit)
             panels += [(ax_g, regret), (ax_v, violation)]
         for ax, values in panels:
             mean, std = values.mean(axis=0), values.std(axis=0)
             ax.plot(t, mean, style, color=color, label=method)
             ax.fill_between(t, mean - std, mean + std, color=color, alpha=0.15)
-    ax_c.axhline(first["cost_limit"], color="black", linestyle="--", linewidth=1, label="limit")
+    ax_c.axhline(limit, color="black", linestyle="--", linewidth=1, label="limit")
     if first["lp_optimum"] is not None:
         ax_r.axhline(first["lp_optimum"], color="black", linestyle=":", linewidth=1, label="LP optimum")
     ax_v.axhline(0.0, color="black", linewidth=0.8)
@@ -513,8 +609,10 @@ def plot_compare(records: Sequence[dict[str, Any]], path: str | Path) -> None:
         ax.set_xlabel("steps")
         ax.grid(alpha=0.3)
     ax_r.legend(fontsize=7, ncol=2)
+    constraints = len(_limits(first))
+    which = f"; costs and violation: constraint 1 of {constraints} (results.md has each)" if constraints > 1 else ""
     fig.suptitle(f"{first['env']}: {len(groups)} methods × {len(next(iter(groups.values())))} seeds, "
-                 f"{first['steps']:,} steps")  # fmt: skip
+                 f"{first['steps']:,} steps{which}")  # fmt: skip
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
