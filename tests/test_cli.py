@@ -313,8 +313,8 @@ def test_a_failed_save_leaves_the_previous_model_file_intact(tmp_path, monkeypat
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(TripleQA, "save", broken_save)
-    with pytest.raises(OSError, match="No space left"):
-        main(["train", "--steps", "3000", "--no-tensorboard", "--save", str(target)])
+    code, _, err = run(["train", "--steps", "3000", "--no-tensorboard", "--save", str(target)], capsys)
+    assert code == 1 and "No space left" in err and len(err.strip().splitlines()) == 1  # one line, not a traceback
     assert target.read_bytes() == b"the previous model"
     assert [p.name for p in tmp_path.iterdir()] == ["model.zip"]  # no temporary file left behind
 
