@@ -271,7 +271,7 @@ def test_train_with_too_many_steps_is_one_line_before_the_banner(tmp_path, capsy
 )
 @pytest.mark.usefixtures("no_training")
 def test_a_sweep_of_too_many_runs_is_refused_before_its_job_list(argv, tmp_path, capsys):
-    code, stdout, err = run([*argv, "--steps", "1000", "--out", str(tmp_path / "out")], capsys)
+    code, stdout, err = run([*argv, "--steps", "1000", "--workers", "1", "--out", str(tmp_path / "out")], capsys)
     assert_one_line_error(code, err, argv[0], f"more than the {MAX_RUNS:,} of one sweep")
     assert stdout == ""
 
