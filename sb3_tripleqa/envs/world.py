@@ -42,13 +42,12 @@ from dataclasses import dataclass, field
 from functools import cache
 from typing import Any, NamedTuple
 
-import numba
 import numpy as np
 import scipy.sparse as sp
 
 from sb3_tripleqa.cmdp import TabularCMDP
 from sb3_tripleqa.common import _pcg64, contract
-from sb3_tripleqa.common._jit import jit
+from sb3_tripleqa.common._jit import jit, njit_cached
 from sb3_tripleqa.common.contract import decode_joint_index, encode_joint_index
 
 __all__ = [
@@ -573,7 +572,7 @@ def single_agent_model(grid_map: GridMap | None = None) -> TabularCMDP:
     return agent_model(grid_map, 0)
 
 
-@numba.njit(cache=True)
+@njit_cached()
 def _enumerate_joint(
     n_agents: int,
     n_states: int,
