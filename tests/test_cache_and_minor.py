@@ -1,4 +1,7 @@
-"""numba's disk cache recovers from damaged files and failed writes (a warning and a compilation, never a traceback)."""
+"""
+numba's disk cache recovers from damaged files and failed writes (a warning and a compilation, never a traceback);
+and the zoo's CLI without rl-zoo3.
+"""
 
 from __future__ import annotations
 
@@ -238,3 +241,21 @@ def test_a_missing_cache_directory_is_created(tmp_path: Path, monkeypatch: pytes
     monkeypatch.setattr(_jit, "_disk_cache_on", True)
     assert _fresh()(1) == 2
     assert list((tmp_path / "not" / "yet").rglob("*_add_one*.nbi"))
+
+
+# --------------------------------------------------------------------------- the zoo without rl-zoo3
+
+
+def test_the_zoo_without_rl_zoo3_says_how_to_install_it_on_one_line_with_status_2() -> None:
+    hide = (
+        "import runpy, sys; sys.modules['rl_zoo3'] = None; "  # import rl_zoo3 now fails, as when it is not installed
+        "sys.argv = ['sb3_tripleqa.zoo', 'train', '--algo', 'tripleqa', '--env', 'sb3_tripleqa/GridWorld-v0']; "
+        "runpy.run_module('sb3_tripleqa.zoo', run_name='__main__')"
+    )
+    env = dict(os.environ, PYTHONPATH=str(_PACKAGE_PARENT))
+    result = subprocess.run([sys.executable, "-c", hide], env=env, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith("python -m sb3_tripleqa.zoo: error: ") and "pip install 'sb3-tripleqa[zoo]'" in lines[0]
+    assert result.stdout == ""

@@ -33,6 +33,7 @@ from gymnasium.envs.registration import load_env_creator
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 import sb3_tripleqa
+from sb3_tripleqa import sweep
 from sb3_tripleqa.cli import _ArgumentParser
 
 #: The package's algorithms for rl-zoo3: the name given to ``--algo``, and the name of the class in
@@ -52,6 +53,9 @@ HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
 COMMANDS: tuple[str, ...] = ("train", "enjoy")
 
 PROG = "python -m sb3_tripleqa.zoo"
+
+#: How to install rl-zoo3, the optional dependency of this module (the package's ``zoo`` extra).
+ZOO_INSTALL = "pip install 'sb3-tripleqa[zoo]' (or pip install rl_zoo3)"
 
 _EPISODE_KEY = "max_episode_steps"
 
@@ -77,15 +81,10 @@ def register_algorithms(algos: MutableMapping[str, Any] | None = None) -> dict[s
 
     :param algos: the registry to add them to; ``None``: ``rl_zoo3.ALGOS``
     :return: the algorithms added (or already there), by ``--algo`` name
+    :raises ImportError: when ``algos`` is ``None`` and rl-zoo3 is not installed, saying how to install it
     """
     if algos is None:
-        try:
-            import rl_zoo3
-        except ImportError as error:
-            raise ImportError(
-                "sb3_tripleqa.zoo needs rl-zoo3: pip install 'sb3-tripleqa[zoo]' (or pip install rl_zoo3)"
-            ) from error
-        algos = rl_zoo3.ALGOS
+        algos = sweep.import_optional("rl_zoo3", "sb3_tripleqa.zoo", ZOO_INSTALL).ALGOS
     found = zoo_algorithms()
     for name, algorithm in found.items():
         present = algos.get(name)
@@ -209,7 +208,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     algorithms with rl-zoo3, then run its ``train()`` or ``enjoy()`` on :func:`zoo_arguments`.
 
     :param argv: the arguments (``None``: ``sys.argv[1:]``)
-    :return: the exit status, 0 (rl-zoo3's own errors end the process as they do under ``python -m rl_zoo3.train``)
+    :return: the exit status, 0 (rl-zoo3's own errors end the process as they do under ``python -m rl_zoo3.train``);
+        without rl-zoo3, one line saying how to install it and exit status 2, before any work
     """
     parser = _ArgumentParser(
         prog=PROG,
@@ -221,7 +221,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         "arguments", nargs=argparse.REMAINDER, help=f"rl-zoo3's arguments of the command ({PROG} train -h lists them)"
     )
     parsed = parser.parse_args(sys.argv[1:] if argv is None else list(argv))
-    register_algorithms()
+    try:
+        register_algorithms()
+    except ImportError as error:  # rl-zoo3 is not installed
+        parser.error(str(error))
     arguments = zoo_arguments(parsed.command, parsed.arguments)
     if parsed.command == "train":
         from rl_zoo3.train import train as run
