@@ -68,7 +68,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, unwrap_vec_w
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
 from sb3_tripleqa.cmdp import TabularCMDP
-from sb3_tripleqa.common.contract import COST_KEY
+from sb3_tripleqa.common.contract import COST_KEY, is_boolean_signal
 from sb3_tripleqa.oracle import solve_cmdp
 from sb3_tripleqa.tripleqa.tripleqa import _check_integer, _check_real
 from sb3_tripleqa.wrappers import CostFunctionWrapper
@@ -302,9 +302,11 @@ class LagrangianRewardWrapper(VecEnvWrapper):
                 cost = np.asarray(raw)
             except (TypeError, ValueError):  # ragged sequences
                 cost = np.asarray(None)
-            if cost.dtype.kind not in "biuf":  # not None, a str or a ragged sequence
+            boolean = is_boolean_signal(raw)
+            if boolean or cost.dtype.kind not in "iuf":  # a bool, None, a str or a ragged sequence
+                hint = " (a boolean is not a cost: for a flag that costs 1, give float(flag))" if boolean else ""
                 raise TypeError(
-                    f"env {i}'s info['{self.cost_key}'] must be a float or an array of {m} floats, got {raw!r}"
+                    f"env {i}'s info['{self.cost_key}'] must be a float or an array of {m} floats, got {raw!r}{hint}"
                 )
             cost = cost.astype(np.float64).reshape(-1)
             if cost.size != m:

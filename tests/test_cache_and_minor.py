@@ -1,6 +1,7 @@
 """
 numba's disk cache recovers from damaged files and failed writes (a warning and a compilation, never a traceback);
-and the zoo's CLI without rl-zoo3.
+and the minor items of the second reliability round: the zoo's CLI without rl-zoo3, OptimisticQ's measured cost
+when some steps have none, booleans refused as costs.
 """
 
 from __future__ import annotations
@@ -10,13 +11,19 @@ import os
 import shutil
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
+import gymnasium as gym
 import numba
+import numpy as np
 import pytest
+from conftest import tiny_env
 from numba.core import caching
 
 import sb3_tripleqa
+from sb3_tripleqa import OptimisticQ
 from sb3_tripleqa.common import _jit
 from sb3_tripleqa.common._jit import DiskCacheWarning, RecoveringCache, njit_cached
 
@@ -259,3 +266,98 @@ def test_the_zoo_without_rl_zoo3_says_how_to_install_it_on_one_line_with_status_
     assert len(lines) == 1, result.stderr
     assert lines[0].startswith("python -m sb3_tripleqa.zoo: error: ") and "pip install 'sb3-tripleqa[zoo]'" in lines[0]
     assert result.stdout == ""
+
+
+# --------------------------------------------------------------------------- OptimisticQ's measured cost
+
+
+class _CostEvery(gym.Wrapper):
+    """Passes ``info['cost']`` on only some steps: those where ``keep(step number)`` (counted from 1) is true."""
+
+    def __init__(self, env: gym.Env, keep: Callable[[int], bool]) -> None:
+        super().__init__(env)
+        self.keep, self.steps = keep, 0
+
+    def step(self, action: Any) -> tuple:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.steps += 1
+        if not self.keep(self.steps):
+            info = {k: v for k, v in info.items() if k != "cost"}
+        return obs, reward, terminated, truncated, info
+
+
+def test_optimistic_q_refuses_a_step_without_the_cost_after_steps_with_it_and_keeps_what_it_learned() -> None:
+    model = OptimisticQ("TabularPolicy", _CostEvery(tiny_env(), lambda k: k % 7 != 0), seed=0, loop="per-step")
+    with pytest.raises(ValueError, match=r"has no info\['cost'\].*earlier steps had it.*OptimisticQ needs no cost"):
+        model.learn(700)
+    assert model.constraint_figures()["timesteps"] == 6  # the six steps before it, all with their cost
+
+
+def test_optimistic_q_refuses_a_cost_that_appears_after_steps_without_one() -> None:
+    model = OptimisticQ("TabularPolicy", _CostEvery(tiny_env(), lambda k: k > 3), seed=0, loop="per-step")
+    with pytest.raises(ValueError, match=r"has info\['cost'\], but the earlier steps had none"):
+        model.learn(100)
+    assert model.constraint_figures()["timesteps"] == 3
+
+
+def test_optimistic_q_measures_the_cost_when_every_step_has_it_and_none_when_no_step_has_it() -> None:
+    model = OptimisticQ("TabularPolicy", tiny_env(), seed=0, loop="per-step")
+    model.learn(500)
+    assert model.constraint_figures()["avg_cost"][0] > 0.0
+    model.learn(500, reset_num_timesteps=False)  # the next learn() keeps to the same
+    without = OptimisticQ("TabularPolicy", _CostEvery(tiny_env(), lambda k: False), seed=0, loop="per-step")
+    without.learn(500)
+    assert without.constraint_figures()["avg_cost"].tolist() == [0.0]
+
+
+# --------------------------------------------------------------------------- booleans are not costs
+
+
+class _BooleanCost(gym.Wrapper):
+    """Gives the cost as ``convert(cost > 0)``: a bool, a numpy bool, a bool array, a list with a bool."""
+
+    def __init__(self, env: gym.Env, convert: Callable[[bool], Any]) -> None:
+        super().__init__(env)
+        self.convert = convert
+
+    def step(self, action: Any) -> tuple:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, reward, terminated, truncated, {**info, "cost": self.convert(bool(info["cost"] > 0))}
+
+
+_BOOLEANS = {
+    "True": lambda flag: flag,
+    "np.bool_": np.bool_,
+    "a bool array": lambda flag: np.array([flag]),
+    "a list of a bool": lambda flag: [flag],
+    "a torch bool": lambda flag: __import__("torch").tensor(flag),
+}
+
+
+@pytest.mark.parametrize("algorithm", ["TripleQA", "OptimisticQ"])
+@pytest.mark.parametrize("kind", list(_BOOLEANS))
+def test_a_boolean_cost_is_refused_not_read_as_one(algorithm: str, kind: str) -> None:
+    cls = getattr(sb3_tripleqa, algorithm)
+    model = cls("TabularPolicy", _BooleanCost(tiny_env(), _BOOLEANS[kind]), seed=0, loop="per-step")
+    with pytest.raises(ValueError, match=r"info\['cost'\] is .*a boolean, not a cost.*float\(flag\)"):
+        model.learn(50)
+    assert model.constraint_figures()["timesteps"] == 0  # the first step is refused: nothing learned
+
+
+@pytest.mark.parametrize("kind", list(_BOOLEANS))
+def test_the_lagrangian_wrapper_refuses_a_boolean_cost(kind: str) -> None:
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sb3_tripleqa.lagrangian import LagrangianRewardWrapper
+
+    wrapper = LagrangianRewardWrapper(DummyVecEnv([lambda: _BooleanCost(tiny_env(), _BOOLEANS[kind])]), cost_limit=0.15)
+    wrapper.reset()
+    with pytest.raises(TypeError, match=r"info\['cost'\] must be a float.*a boolean is not a cost"):
+        wrapper.step(np.array([1]))
+
+
+def test_numbers_are_not_booleans() -> None:
+    from sb3_tripleqa.common.contract import is_boolean_signal
+
+    for value in (0.0, 1, np.float32(1.0), np.array([0.0, 1.0]), [0.5, 1], (1.0,), np.int64(1)):
+        assert not is_boolean_signal(value), value

@@ -49,6 +49,23 @@ AGENT_REWARDS_KEY = "agent_rewards"
 AGENT_COSTS_KEY = "agent_costs"
 AGENT_INFOS_KEY = "agent_infos"
 
+
+def is_boolean_signal(value: Any) -> bool:
+    """
+    Whether a reward or cost is made of booleans: ``True``, a ``np.bool_``, a boolean array or tensor, or a list or
+    tuple with a boolean in it. Such a signal is refused rather than read as 0 and 1: a flag is not a cost (an
+    environment that means "costs 1 when the flag is set" says ``float(flag)``).
+
+    :param value: the signal as the environment gave it
+    """
+    if isinstance(value, (bool, np.bool_)):
+        return True
+    if isinstance(value, (list, tuple)):
+        return any(is_boolean_signal(item) for item in value)
+    dtype = getattr(value, "dtype", None)  # a numpy array, a torch tensor
+    return dtype is not None and (dtype == np.bool_ or str(dtype) == "torch.bool")
+
+
 #: How the learner's agents see the world's agents.
 VIEW_AGENTS = 0  # learner agent i is world agent i (single agent, per-agent tables)
 VIEW_JOINT = 1  # one learner agent over the joint state and joint action (joint_index)

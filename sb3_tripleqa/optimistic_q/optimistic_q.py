@@ -31,7 +31,10 @@ class OptimisticQ(TripleQA):
 
     A cost in ``info[cost_key]`` is not needed; when present, it is measured (``constraint_figures()``,
     ``rollout/avg_cost``) but not learned from, and its cost limit is never reached: the model's ``cost_limit`` is
-    the highest cost.
+    the highest cost. Either every step carries the cost or none does (then the measured cost is 0): the first step
+    learned decides, and a later step that differs is refused with a ``ValueError`` (nothing is learned from it),
+    because the measured average would count the steps without a cost as costing 0. A boolean cost is refused as it
+    is by :class:`sb3_tripleqa.TripleQA`.
 
     :param policy: The policy model (``"TabularPolicy"`` or ``"MultiAgentTabularPolicy"``, independent learners)
     :param env: The environment (Discrete spaces), or its registered id

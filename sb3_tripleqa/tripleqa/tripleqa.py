@@ -32,7 +32,7 @@ from stable_baselines3.common.vec_env.patch_gym import _patch_env
 from sb3_tripleqa.common import core, saving
 from sb3_tripleqa.common.callbacks import advance_callbacks, compiled_callback_reason, steps_to_next_call
 from sb3_tripleqa.common.compiled import WorldRunner, find_compiled_world
-from sb3_tripleqa.common.contract import AGENT_COSTS_KEY, AGENT_REWARDS_KEY, CompiledWorld
+from sb3_tripleqa.common.contract import AGENT_COSTS_KEY, AGENT_REWARDS_KEY, CompiledWorld, is_boolean_signal
 from sb3_tripleqa.common.policies import (
     DEFAULT_MEMORY_BUDGET,
     TABLE_NAMES,
@@ -286,7 +286,7 @@ class TripleQA(BaseAlgorithm):
     The task is continuing: the goal is the best long-run average reward whose long-run average cost
     per step stays at most ``cost_limit`` (an episodic budget B over a horizon T is ``B / T`` per step).
     The per-step cost is read from ``info[cost_key]`` (a float, or an array with one entry per
-    constraint). Internally costs become utilities ``g = 1 - c`` in [0, 1], as in the paper.
+    constraint; a boolean is refused, not read as 0 or 1). Internally costs become utilities ``g = 1 - c`` in [0, 1], as in the paper.
 
     **Where this departs from the paper, and why** (defaults chosen on the ``"tune"`` part of the benchmark suite,
     :mod:`sb3_tripleqa.suite`, with ``benchmarks/tune_robust.py``; the figures are on its held-out part):
@@ -389,8 +389,9 @@ class TripleQA(BaseAlgorithm):
         "MultiAgentTabularPolicy": MultiAgentTabularPolicy,
     }
     policy: TabularPolicy
-    #: Whether every step must carry its cost (``info[cost_key]``); an unconstrained learner
-    #: (:class:`sb3_tripleqa.OptimisticQ`) reads a missing cost as 0.
+    #: Whether every step must carry its cost (``info[cost_key]``). An unconstrained learner
+    #: (:class:`sb3_tripleqa.OptimisticQ`) takes steps without one (their cost is read as 0), but not a mix: once a
+    #: step has told whether the steps carry a cost, every later step must tell the same (:meth:`_cost_presence`).
     requires_cost: ClassVar[bool] = True
 
     def __init__(
@@ -480,6 +481,9 @@ class TripleQA(BaseAlgorithm):
         #: The loop the last ``learn()`` ran on (``"compiled"`` or ``"per-step"``) and why.
         self.last_loop: str | None = None
         self.last_loop_reason = ""
+        #: For a learner that needs no cost (``requires_cost`` False): whether the steps carry ``info[cost_key]``,
+        #: as the first step read told (``None``: no step read yet). Every later step must tell the same.
+        self._cost_present: bool | None = None
         #: The figures logged at each frame end and log point: a dict of lists.
         self.constraint_history: dict[str, list] = {}
         self._rng = np.random.default_rng(None if seed is None else [seed, LEARNER_STREAM])
@@ -791,6 +795,8 @@ class TripleQA(BaseAlgorithm):
             if n_agents == 1:
                 agent_rewards[e, 0] = rewards[e]
                 cost = info.get(key)
+                if not self.requires_cost and self._cost_present is not (key in info):
+                    self._cost_presence(key in info, key, info)
                 if cost is None:
                     if key not in info and not self.requires_cost:
                         agent_costs[e, 0, :] = 0.0
@@ -813,7 +819,32 @@ class TripleQA(BaseAlgorithm):
                         f"Got info keys {sorted(info)}."
                     )
                 agent_rewards[e, :] = info[AGENT_REWARDS_KEY]
+                self._refuse_boolean_cost(info[AGENT_COSTS_KEY], AGENT_COSTS_KEY, m)
                 agent_costs[e, :, :] = np.asarray(info[AGENT_COSTS_KEY], dtype=np.float64).reshape(n_agents, m)
+
+    def _cost_presence(self, present: bool, key: str, info: dict[str, Any]) -> None:
+        """
+        For a learner that needs no cost: note whether the steps carry ``info[key]`` at the first step read, and
+        refuse a later step that tells otherwise. The measured cost (``constraint_figures()``, ``rollout/avg_cost``)
+        reads a missing cost as 0: in a mix of steps with and without it, that average would be neither the
+        environment's cost nor absent.
+
+        :param present: whether this step's info has the key
+        :raises ValueError: for a step that contradicts the earlier ones
+        """
+        if self._cost_present is None:
+            self._cost_present = present
+            return
+        name = type(self).__name__
+        if present:
+            told = f"has info['{key}'], but the earlier steps had none"
+        else:
+            told = f"has no info['{key}'] (its keys: {sorted(info)}), but the earlier steps had it"
+        raise ValueError(
+            f"This step {told}. {name} needs no cost, but measures the one the steps carry (constraint_figures(), "
+            f"rollout/avg_cost), reading a missing cost as 0: give every step its cost (0 where there is none) or no "
+            "step any. Nothing was learned from this step."
+        )
 
     def _missing_cost_message(self, key: str, info: dict[str, Any]) -> str:
         return (
@@ -825,7 +856,18 @@ class TripleQA(BaseAlgorithm):
         )
 
     @staticmethod
+    def _refuse_boolean_cost(cost: Any, key: str, m: int) -> None:
+        """Refuse a cost made of booleans (:func:`sb3_tripleqa.common.contract.is_boolean_signal`), not read as 0/1."""
+        if is_boolean_signal(cost):
+            raise ValueError(
+                f"info['{key}'] is {cost!r}, a boolean, not a cost: TripleQA needs the per-step cost as a float (or "
+                f"an array of {m} floats, one per constraint); for a flag that costs 1, give float(flag). Nothing was "
+                "learned from this step."
+            )
+
+    @staticmethod
     def _cost_array(cost: Any, m: int, key: str) -> np.ndarray:
+        TripleQA._refuse_boolean_cost(cost, key, m)
         try:
             if isinstance(cost, (str, bytes)):
                 raise TypeError
