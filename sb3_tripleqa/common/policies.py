@@ -72,6 +72,38 @@ def agent_sizes(
     return n_states, n_actions
 
 
+def table_layout(
+    n_states: np.ndarray, n_actions: np.ndarray, n_constraints: int
+) -> dict[str, tuple[tuple[int, ...], th.dtype]]:
+    """
+    The learner's buffers, in the order the policy registers them (and ``policy.pth`` stores them): each one's shape
+    and dtype, for N agents padded to the largest one's S states and A actions, and m constraints. Their bytes are
+    :func:`tripleqa_table_bytes`.
+
+    :param n_states: each agent's number of states (shape (N,))
+    :param n_actions: each agent's number of actions (shape (N,))
+    :param n_constraints: m
+    :return: ``{name: (shape, dtype)}`` of the names of :data:`TABLE_NAMES`
+    """
+    n_agents, s_max, a_max, m = len(n_states), int(np.max(n_states)), int(np.max(n_actions)), int(n_constraints)
+    f64, i64 = th.float64, th.int64
+    return {
+        "q_reward": ((n_agents, s_max, a_max), f64),
+        "q_reward_hat": ((n_agents, s_max, a_max), f64),
+        "v_reward_hat": ((n_agents, s_max), f64),
+        "q_utility": ((n_agents, m, s_max, a_max), f64),
+        "q_utility_hat": ((n_agents, m, s_max, a_max), f64),
+        "v_utility_hat": ((n_agents, m, s_max), f64),
+        "visit_counts": ((n_agents, s_max, a_max), i64),
+        "action_counts": ((n_agents, s_max, a_max), i64),
+        "virtual_queue": ((m,), f64),
+        "frame_utility_sum": ((m,), f64),
+        "counters": ((core.CNT_SIZE,), i64),
+        "stats": ((core.STATS_AGENT0 + n_agents, 1 + m), f64),
+        "eta": ((), f64),
+    }
+
+
 def integral_observation(observation: Any, observation_space: spaces.Space) -> np.ndarray:
     """
     An observation (or a batch) as an array of integers, refusing values that are not integers.
@@ -171,23 +203,10 @@ class TabularPolicy(BasePolicy):
                 self.table_bytes,
                 self.memory_budget,
             )
-        n_agents = len(self.n_states)
-        s_max, a_max, m = int(self.n_states.max()), int(self.n_actions.max()), n_constraints
-        f64 = th.float64
-        self.register_buffer("q_reward", th.zeros((n_agents, s_max, a_max), dtype=f64))
-        self.register_buffer("q_reward_hat", th.zeros((n_agents, s_max, a_max), dtype=f64))
-        self.register_buffer("v_reward_hat", th.zeros((n_agents, s_max), dtype=f64))
-        self.register_buffer("q_utility", th.zeros((n_agents, m, s_max, a_max), dtype=f64))
-        self.register_buffer("q_utility_hat", th.zeros((n_agents, m, s_max, a_max), dtype=f64))
-        self.register_buffer("v_utility_hat", th.zeros((n_agents, m, s_max), dtype=f64))
-        self.register_buffer("visit_counts", th.zeros((n_agents, s_max, a_max), dtype=th.int64))
-        self.register_buffer("action_counts", th.zeros((n_agents, s_max, a_max), dtype=th.int64))
-        self.register_buffer("virtual_queue", th.zeros(m, dtype=f64))
-        self.register_buffer("frame_utility_sum", th.zeros(m, dtype=f64))
-        self.register_buffer("counters", th.zeros(core.CNT_SIZE, dtype=th.int64))
-        self.register_buffer("stats", th.zeros((core.STATS_AGENT0 + n_agents, 1 + m), dtype=f64))
-        #: η, the scale of the virtual queue (Z/η estimates the multiplier), as the last ``learn()`` set it.
-        self.register_buffer("eta", th.ones((), dtype=f64))
+        # The tables; "eta" is η, the scale of the virtual queue (Z/η estimates the multiplier), as the last learn()
+        # set it.
+        for name, (shape, dtype) in table_layout(self.n_states, self.n_actions, n_constraints).items():
+            self.register_buffer(name, (th.ones if name == "eta" else th.zeros)(shape, dtype=dtype))
         #: A file of release 0.1 or of 0.2.0.dev0 before the records loaded: its float-coded hyperparameters, by name (else ``None``).
         self.legacy_hyperparameters: dict[str, float] | None = None
         #: Generator of the stochastic ``predict`` (exploration and tie-break); seeded by the algorithm.

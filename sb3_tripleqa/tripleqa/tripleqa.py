@@ -11,6 +11,7 @@ import pathlib
 import sys
 import time
 import warnings
+import zipfile
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any, ClassVar, TypeVar
 
@@ -35,11 +36,18 @@ from sb3_tripleqa.common.compiled import WorldRunner, find_compiled_world
 from sb3_tripleqa.common.contract import AGENT_COSTS_KEY, AGENT_REWARDS_KEY, CompiledWorld
 from sb3_tripleqa.common.policies import (
     DEFAULT_MEMORY_BUDGET,
+    LEGACY_HYPERPARAMETERS,
     TABLE_NAMES,
     MultiAgentTabularPolicy,
+    TablesTooLargeError,
     TabularPolicy,
+    _format_bytes,
+    agent_sizes,
+    check_memory_budget,
     integral_observation,
     observation_states,
+    table_layout,
+    tripleqa_table_bytes,
 )
 
 SelfTripleQA = TypeVar("SelfTripleQA", bound="TripleQA")
@@ -627,6 +635,9 @@ class TripleQA(BaseAlgorithm):
         # alone, so that a loaded model continues its stream.
         BaseAlgorithm.set_random_seed(self, self.seed)
         self.policy_kwargs.setdefault("n_constraints", self.n_constraints)
+        budget = self.__dict__.pop("_loading_budget", None)
+        if budget is not None:  # load(memory_budget=...), or the safe load: the caller's bound, never the file's
+            self.policy_kwargs["memory_budget"] = budget
         kwargs = dict(self.policy_kwargs)
         if "memory_budget" not in kwargs:  # saved with the tables, so that a load applies the same bound
             declared = None if self.env is None else _declared_memory_budget(self.env)  # a wrapper's covers its tables
@@ -920,6 +931,7 @@ class TripleQA(BaseAlgorithm):
         force_reset: bool = True,
         *,
         safe: bool = False,
+        memory_budget: float | None = None,
         **kwargs: Any,
     ) -> SelfTripleQA:
         """
@@ -937,6 +949,18 @@ class TripleQA(BaseAlgorithm):
         The file is read once, into memory. Files written before the description existed (by an earlier
         sb3-tripleqa) are refused by the safe load; load them normally if you trust them, and save them again.
 
+        The safe load also bounds what it reads and allocates, before it reads or allocates it: the tables are held to
+        ``memory_budget``, the caller's (2 GiB by default), never to the ``memory_budget`` the file's
+        ``policy_kwargs`` state; the tables that the file's spaces declare must fit it
+        (:class:`~sb3_tripleqa.common.policies.TablesTooLargeError` otherwise) and be the tensors that
+        ``policy.pth`` holds (their shapes and dtypes are read first, with nothing allocated for their data);
+        the file, and each member from its declared size, must be within the bounds of
+        :func:`~sb3_tripleqa.common.saving.check_members` (``data``:
+        :data:`~sb3_tripleqa.common.saving.MAX_DATA_BYTES`), members may not inflate more than
+        :data:`~sb3_tripleqa.common.saving.MAX_COMPRESSION_RATIO` to 1 (``save`` stores them uncompressed), and
+        they are read with a cap (a zip header can lie). Paths are not taken from the file: ``tensorboard_log``
+        is the one given to ``load`` (``None`` if none is: the next ``learn()`` logs nowhere unless told).
+
         A file that is not a complete save (truncated, or without its data or parameters) raises a ``ValueError``
         naming the file (SB3 itself reports a missing part by a failed assertion, which ``python -O`` strips);
         so does a file that no run can produce (NaN tables, negative counts, inconsistent counters, a
@@ -950,20 +974,36 @@ class TripleQA(BaseAlgorithm):
             from the file
         :param print_system_info: Whether to print system info from the saved model and the current system info
         :param force_reset: Force a call to ``reset()`` before training (SB3 issue 597)
-        :param safe: ``True``: unpickle nothing (see above)
+        :param safe: ``True``: unpickle nothing, and bound what is read and allocated (see above)
+        :param memory_budget: the largest size of the tables accepted, in bytes (refused with
+            :class:`~sb3_tripleqa.common.policies.TablesTooLargeError` before they are allocated); ``None``: 2 GiB
+            (:data:`~sb3_tripleqa.common.policies.DEFAULT_MEMORY_BUDGET`) for the safe load, the file's own for
+            the ordinary one
         :param kwargs: extra arguments to change the model when loading
         :return: the loaded model
         """
         source = str(path) if isinstance(path, (str, pathlib.Path)) else repr(path)
+        if memory_budget is not None:
+            memory_budget = check_memory_budget(memory_budget)
         changes = {name: kwargs.pop(name) for name in list(kwargs) if name in _CHANGEABLE_SETTINGS}
-        content = saving.read_save_file(path)
+        data = None
         if safe:
-            custom_objects = cls._safe_objects(content, source, custom_objects, device)
+            memory_budget = DEFAULT_MEMORY_BUDGET if memory_budget is None else memory_budget
+            content = saving.read_save_file(path, saving.safe_file_limit(memory_budget), source)
+            data, custom_objects = cls._safe_objects(content, source, custom_objects, device, memory_budget)
+            kwargs.setdefault("tensorboard_log", None)  # not a path of the file's choosing
+        else:
+            content = saving.read_save_file(path)
+        if memory_budget is not None:
+            kwargs["_loading_budget"] = memory_budget
         path = io.BytesIO(content)
-        try:
-            data_keys = set(saving.read_data_json(content, source))
-        except ValueError:
-            data_keys = {*LEGACY_SETTINGS, "cost_limit"}  # SB3's load reports what is wrong with the file
+        if data is not None:
+            data_keys = set(data)
+        else:
+            try:
+                data_keys = set(saving.read_data_json(content, source))
+            except ValueError:
+                data_keys = {*LEGACY_SETTINGS, "cost_limit"}  # SB3's load reports what is wrong with the file
         if "cost_limit" not in data_keys:  # SB3 would load it with the placeholder of a model without a limit yet
             raise ValueError(f"{source} is not a complete TripleQA save file: it has no cost_limit")
         for name, value in LEGACY_SETTINGS.items():  # a file of a release without this setting ran the paper's
@@ -995,50 +1035,147 @@ class TripleQA(BaseAlgorithm):
 
     @classmethod
     def _safe_objects(
-        cls, content: bytes, source: str, custom_objects: dict[str, Any] | None, device: th.device | str
-    ) -> dict[str, Any]:
+        cls,
+        content: bytes,
+        source: str,
+        custom_objects: dict[str, Any] | None,
+        device: th.device | str,
+        memory_budget: float,
+    ) -> tuple[dict[str, Any], dict[str, Any]]:
         """
-        For the safe load: the ``custom_objects`` that give SB3's ``load`` every field the file cloudpickled, each
-        rebuilt from the file's plain-data description, so that SB3 unpickles nothing.
+        For the safe load: check the file's members (:func:`sb3_tripleqa.common.saving.check_members`), read its
+        data once, and build the ``custom_objects`` that give SB3's ``load`` every field the file cloudpickled, each
+        rebuilt from the file's plain-data description, so that SB3 unpickles nothing; then check the tables against
+        ``memory_budget`` and ``policy.pth`` (:meth:`_check_safe_tables`).
 
+        :return: the data JSON, and the ``custom_objects``
         :raises ValueError: for a file without a description, a field stored only as a pickle, a description that
-            does not rebuild, or a field that a TripleQA model does not have
+            does not rebuild, a field that a TripleQA model does not have, or a file over the bounds
         """
-        data = saving.read_data_json(content, source)
-        plain = data.get(saving.PLAIN_DATA_KEY)
-        if not (isinstance(plain, dict) and plain.get("format") == saving.PLAIN_DATA_FORMAT):
-            raise ValueError(
-                f"{source} has no plain-data description of its fields (it was saved by an earlier sb3-tripleqa, or "
-                "by another program), so the safe load cannot restore it without unpickling. If you trust the file, "
-                "load it with TripleQA.load(path) and save it again."
-            )
-        fields = plain.get("fields")
-        given = dict(custom_objects or {})
-        objects: dict[str, Any] = {}
-        for key, item in data.items():
-            if key in given or not (isinstance(item, dict) and ":serialized:" in item):
-                continue
-            if not isinstance(fields, dict) or key not in fields:
+        with saving.open_archive(content, source) as archive:
+            saving.check_members(archive, source, int(memory_budget) + saving.PARAMETERS_OVERHEAD_BYTES)
+            data = saving.read_data_json(archive, source, limit=saving.MAX_DATA_BYTES)
+            plain = data.get(saving.PLAIN_DATA_KEY)
+            if not (isinstance(plain, dict) and plain.get("format") == saving.PLAIN_DATA_FORMAT):
                 raise ValueError(
-                    f"{source}: the field {key!r} ({item.get(':type:', 'of unknown type')}) is stored only as a pickle, "
-                    "which the safe load does not run. If the file is yours and the field too, pass it in "
-                    "custom_objects; if you trust the file, load it without safe=True."
+                    f"{source} has no plain-data description of its fields (it was saved by an earlier sb3-tripleqa, "
+                    "or by another program), so the safe load cannot restore it without unpickling. If you trust the "
+                    "file, load it with TripleQA.load(path) and save it again."
                 )
-            try:
-                objects[key] = saving.from_plain(fields[key], cls.policy_aliases)
-            except ValueError as error:
-                raise ValueError(f"{source}: the field {key!r} does not rebuild: {error}") from None
-        policy = objects.get("policy_class", given.get("policy_class", data.get("policy_class")))
-        if not (isinstance(policy, str) and policy in cls.policy_aliases) and policy not in cls.policy_aliases.values():
-            raise ValueError(f"{source}: unknown policy class {policy!r} (known: {', '.join(cls.policy_aliases)})")
-        # What SB3's load sets on the model: the attributes a model has, and the spaces and number of envs.
-        known = set(cls(policy=policy, env=None, device=device, _init_setup_model=False).__dict__)
-        known.update(("observation_space", "action_space", "n_envs", saving.PLAIN_DATA_KEY))
-        known.update(_LEGACY_FIELDS)
-        unknown = sorted(set(data) - known - set(given))
-        if unknown:
-            raise ValueError(f"{source}: unknown field(s) {unknown}, which a TripleQA model does not have")
-        return {**objects, **given}
+            fields = plain.get("fields")
+            given = dict(custom_objects or {})
+            objects: dict[str, Any] = {}
+            for key, item in data.items():
+                if key in given or not (isinstance(item, dict) and ":serialized:" in item):
+                    continue
+                if not isinstance(fields, dict) or key not in fields:
+                    raise ValueError(
+                        f"{source}: the field {key!r} ({item.get(':type:', 'of unknown type')}) is stored only as a "
+                        "pickle, which the safe load does not run. If the file is yours and the field too, pass it in "
+                        "custom_objects; if you trust the file, load it without safe=True."
+                    )
+                try:
+                    objects[key] = saving.from_plain(fields[key], cls.policy_aliases)
+                except ValueError as error:
+                    raise ValueError(f"{source}: the field {key!r} does not rebuild: {error}") from None
+            policy = objects.get("policy_class", given.get("policy_class", data.get("policy_class")))
+            if (
+                not (isinstance(policy, str) and policy in cls.policy_aliases)
+                and policy not in cls.policy_aliases.values()
+            ):
+                raise ValueError(f"{source}: unknown policy class {policy!r} (known: {', '.join(cls.policy_aliases)})")
+            # What SB3's load sets on the model: the attributes a model has, and the spaces and number of envs.
+            known = set(cls(policy=policy, env=None, device=device, _init_setup_model=False).__dict__)
+            known.update(("observation_space", "action_space", "n_envs", saving.PLAIN_DATA_KEY))
+            known.update(_LEGACY_FIELDS)
+            unknown = sorted(set(data) - known - set(given))
+            if unknown:
+                raise ValueError(f"{source}: unknown field(s) {unknown}, which a TripleQA model does not have")
+            objects.update(given)
+            cls._check_safe_tables(archive, {**data, **objects}, source, memory_budget)
+        return data, objects
+
+    @classmethod
+    def _check_safe_tables(
+        cls, archive: zipfile.ZipFile, fields: dict[str, Any], source: str, memory_budget: float
+    ) -> None:
+        """
+        For the safe load, before SB3 reads the parameters and the policy allocates its tables: the tables that the
+        file's spaces and number of constraints declare fit ``memory_budget``, and ``policy.pth`` holds exactly them
+        (the shape and dtype of each tensor, read on the ``"meta"`` device from a member read with a bound: the
+        tables' bytes and :data:`~sb3_tripleqa.common.saving.PARAMETERS_OVERHEAD_BYTES`), with no torch variables.
+
+        :param archive: the save file's archive
+        :param fields: the file's fields as the model will get them (the data, the rebuilt fields, ``custom_objects``)
+        :param source: the file's name, for the messages
+        :param memory_budget: the caller's budget in bytes
+        :raises TablesTooLargeError: for tables over the budget
+        :raises ValueError: for parameters that are not the declared tables
+        """
+        refuse = functools.partial(_impossible_file, source)
+        policy = fields.get("policy_class")
+        policy_class = cls.policy_aliases[policy] if isinstance(policy, str) else policy
+        policy_kwargs = fields.get("policy_kwargs", {})
+        if not isinstance(policy_kwargs, dict):
+            raise refuse(f"policy_kwargs is a {type(policy_kwargs).__name__}, not a dict")
+        try:
+            n_states, n_actions = agent_sizes(
+                fields.get("observation_space"), fields.get("action_space"), policy_class.multi_agent
+            )
+            m = _check_integer(policy_kwargs.get("n_constraints", fields.get("n_constraints")), "n_constraints")
+        except (AttributeError, TypeError, ValueError) as error:
+            raise refuse(str(error)) from None
+        multi = policy_class.multi_agent
+        table_bytes = tripleqa_table_bytes(
+            n_states if multi else int(n_states[0]), n_actions if multi else int(n_actions[0]), m
+        )
+        if table_bytes > memory_budget:
+            raise TablesTooLargeError(
+                f"{source}: its spaces declare tables for {int(n_states.max()):,} states × {int(n_actions.max()):,} "
+                f"actions{f' × {len(n_states)} agents' if multi else ''} and {m} constraint(s), {table_bytes:,} bytes "
+                f"({_format_bytes(table_bytes)}), more than the memory budget of the load, {int(memory_budget):,} bytes "
+                f"({_format_bytes(int(memory_budget))}); the budget in the file is not used. If the file is right and "
+                "the memory is there, pass load(..., memory_budget=bytes).",
+                table_bytes,
+                memory_budget,
+            )
+        if saving.PARAMETERS_MEMBER not in archive.namelist():
+            raise ValueError(f"{source} is not a complete TripleQA save file: it has no {saving.PARAMETERS_MEMBER}")
+        limit = table_bytes + saving.PARAMETERS_OVERHEAD_BYTES
+        blob = saving.read_member(archive, saving.PARAMETERS_MEMBER, limit, source)
+        tensors = saving.tensor_metadata(blob, source, saving.PARAMETERS_MEMBER)
+        del blob
+        if not (isinstance(tensors, dict) and all(isinstance(t, th.Tensor) for t in tensors.values())):
+            raise refuse(f"{saving.PARAMETERS_MEMBER} is not a dict of tensors")
+        layout = table_layout(n_states, n_actions, m)
+        # files of 0.2.0.dev0 before the records have a hyperparameter vector for eta (and 0.1's no action counts)
+        missing = sorted(set(layout) - set(tensors) - {"eta", "action_counts"})
+        if missing:
+            raise refuse(f"{saving.PARAMETERS_MEMBER} has no table {', '.join(missing)}")
+        for name, tensor in tensors.items():
+            if name == "hyperparameters" and "eta" not in tensors:  # a vector of at most the legacy layout
+                shape, dtype = (min(tensor.numel(), len(LEGACY_HYPERPARAMETERS)),), th.float64
+            elif name in layout:
+                shape, dtype = layout[name]
+            else:
+                raise refuse(f"{saving.PARAMETERS_MEMBER} has a tensor {name!r}, which the policy does not have")
+            if tuple(tensor.shape) != shape or tensor.dtype != dtype:
+                raise refuse(
+                    f"{saving.PARAMETERS_MEMBER}'s {name} is {tensor.dtype} {list(tensor.shape)}, but the file's spaces "
+                    f"and constraints declare {dtype} {list(shape)}"
+                )
+            if tensor.untyped_storage().nbytes() > tensor.numel() * tensor.element_size():
+                raise refuse(
+                    f"{saving.PARAMETERS_MEMBER}'s {name} lies in {tensor.untyped_storage().nbytes():,} bytes of storage, "
+                    f"more than its {tensor.numel() * tensor.element_size():,}"
+                )
+        if saving.TORCH_VARIABLES_MEMBER in archive.namelist():
+            blob = saving.read_member(archive, saving.TORCH_VARIABLES_MEMBER, saving.MAX_SMALL_MEMBER_BYTES, source)
+            variables = saving.tensor_metadata(blob, source, saving.TORCH_VARIABLES_MEMBER)
+            if not (variables is None or (isinstance(variables, dict) and not variables)):
+                raise refuse(
+                    f"{saving.TORCH_VARIABLES_MEMBER} holds torch variables, which a {cls.__name__} has none of"
+                )
 
     def _check_loaded(self, source: str) -> None:
         """
