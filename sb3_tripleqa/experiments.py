@@ -13,7 +13,6 @@ import os
 import signal
 import threading
 import time
-import uuid
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
@@ -23,6 +22,7 @@ from typing import Any
 import numpy as np
 
 import sb3_tripleqa
+from sb3_tripleqa.common import saving
 from sb3_tripleqa.envs.multi_grid import INTERACTIONS
 from sb3_tripleqa.envs.world import COST_LIMIT
 from sb3_tripleqa.sweep import check_positive_int
@@ -482,8 +482,7 @@ def run_seed(setting: Setting, seed: int, log_interval: int | None = None, tenso
     }
     if save_path is not None:
         path = model_path(save_path)
-        with replacing(path) as temporary:
-            model.save(temporary)
+        model.save(path)  # atomic, through one temporary file (a killed save's is removed by the next save)
         record["model_path"] = str(path)
     return record
 
@@ -693,18 +692,13 @@ def plot_curves(records: list[dict[str, Any]], path: str | Path) -> None:
 PARTIAL_RESULTS = "results.partial.json"
 
 
-def _temporary_beside(path: Path) -> Path:
+def _temporary_beside(path: Path) -> saving.Temporary:
     """
-    A new empty file in ``path``'s directory with the same suffix (so that writers pick the same format),
-    created with the permissions of any new file (the umask's; ``tempfile`` would make it private).
+    A new empty file in ``path``'s directory, to replace it, with the same suffix (so that writers pick the same
+    format): :class:`sb3_tripleqa.common.saving.Temporary`, the one helper of every save (it removes the temporary
+    files that killed writes to ``path`` left).
     """
-    while True:
-        temporary = path.with_name(f".{path.stem}.{uuid.uuid4().hex[:12]}.tmp{path.suffix}")
-        try:
-            with open(temporary, "xb"):
-                return temporary
-        except FileExistsError:
-            continue
+    return saving.Temporary(path, keep_suffix=True)
 
 
 @contextmanager
@@ -720,11 +714,11 @@ def _interrupts_held() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
-def _replace_all(pairs: list[tuple[Path, Path]]) -> None:
-    """``os.replace`` each temporary file onto its target, all or (on an error before the first) none."""
+def _replace_all(temporaries: list[saving.Temporary]) -> None:
+    """Each temporary file onto its target (``os.replace``), all or (on an error before the first) none."""
     with _interrupts_held():  # the targets change together: no interrupt between them
-        for temporary, target in pairs:
-            os.replace(temporary, target)
+        for temporary in temporaries:
+            temporary.replace()
 
 
 @contextmanager
@@ -732,17 +726,17 @@ def replacing(path: str | Path) -> Iterator[Path]:
     """
     Write a file through a temporary file beside it: the block writes the temporary file (its path is
     yielded), which then replaces ``path`` in one step (``os.replace``). If the block fails or is
-    interrupted, ``path`` is untouched and the temporary file is removed.
+    interrupted, ``path`` is untouched and the temporary file is removed; if the process is killed, the next
+    write to ``path`` removes it (:class:`sb3_tripleqa.common.saving.Temporary`).
 
     :param path: the file to write
     """
-    path = Path(path)
-    temporary = _temporary_beside(path)
+    temporary = _temporary_beside(Path(path))
     try:
-        yield temporary
-        _replace_all([(temporary, path)])
+        yield temporary.path
+        _replace_all([temporary])
     finally:
-        temporary.unlink(missing_ok=True)
+        temporary.discard()
 
 
 def check_writable_directory(path: str | Path) -> Path:
@@ -765,7 +759,7 @@ def check_writable_directory(path: str | Path) -> Path:
     except OSError as error:
         raise OSError(f"cannot create the directory {path}: {error.strerror or error}") from None
     try:
-        _temporary_beside(path / "probe").unlink()
+        _temporary_beside(path / "probe").discard()
     except OSError as error:
         raise PermissionError(f"cannot write in the directory {path}: {error.strerror or error}") from None
     return path
@@ -808,14 +802,16 @@ def write_results(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"json": out / "results.json", "md": out / "results.md", "png": out / plot_name}
-    temporaries = {key: _temporary_beside(path) for key, path in paths.items()}
+    temporaries: dict[str, saving.Temporary] = {}
     try:
-        temporaries["json"].write_text(json.dumps(records, indent=1, default=float))
-        temporaries["md"].write_text((markdown or results_markdown)(records))
-        (plot or plot_curves)(records, temporaries["png"])
-        _replace_all([(temporaries[key], paths[key]) for key in paths])
+        for key, path in paths.items():
+            temporaries[key] = _temporary_beside(path)
+        temporaries["json"].path.write_text(json.dumps(records, indent=1, default=float))
+        temporaries["md"].path.write_text((markdown or results_markdown)(records))
+        (plot or plot_curves)(records, temporaries["png"].path)
+        _replace_all([temporaries[key] for key in paths])
     finally:
         for temporary in temporaries.values():
-            temporary.unlink(missing_ok=True)
+            temporary.discard()
     (out / PARTIAL_RESULTS).unlink(missing_ok=True)
     return paths
