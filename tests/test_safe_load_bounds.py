@@ -31,6 +31,9 @@ from sb3_tripleqa.common.policies import DEFAULT_MEMORY_BUDGET, TablesTooLargeEr
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 MIB = 1024**2
+#: The time that passes between a killed save and the next one in these tests (more than the 60 s after which an
+#: unlocked temporary file counts as left over: ``saving.STALE_TEMPORARY_AGE``).
+SINCE_THE_KILL = 10 * 60
 #: How long a helper process may take to start (import torch and SB3) and reach its next line, on a busy machine.
 PROCESS_TIMEOUT = 300
 
@@ -363,7 +366,7 @@ def test_a_save_killed_outright_leaves_a_temporary_file_that_the_next_save_remov
     assert path.read_bytes() == before  # the target is intact
     (left,) = _temporaries(tmp_path)
     assert left.startswith(".m.zip.") and (tmp_path / left).stat().st_size > 0
-    _age(tmp_path / left, 2 * saving.STALE_TEMPORARY_AGE)
+    _age(tmp_path / left, SINCE_THE_KILL)
     model.save(path)
     assert _temporaries(tmp_path) == []
     TripleQA.load(path, safe=True)
@@ -381,13 +384,13 @@ def test_the_next_write_of_the_experiments_removes_stale_temporary_files_of_its_
     for name in stale + kept:
         (tmp_path / name).write_text("left over")
         if name != kept[0]:  # kept[0] is written just now: not old enough to be stale
-            _age(tmp_path / name, 2 * saving.STALE_TEMPORARY_AGE)
+            _age(tmp_path / name, SINCE_THE_KILL)
     experiments.write_partial_results([{"seed": 0}], tmp_path)
     assert json.loads(target.read_text()) == [{"seed": 0}]
     assert _temporaries(tmp_path) == sorted(name for name in kept if name.startswith("."))
     model_target = tmp_path / "model.zip"
     (tmp_path / ".model.zip.0123456789ab.tmp").write_bytes(b"part of a model")
-    _age(tmp_path / ".model.zip.0123456789ab.tmp", 2 * saving.STALE_TEMPORARY_AGE)
+    _age(tmp_path / ".model.zip.0123456789ab.tmp", SINCE_THE_KILL)
     TripleQA("TabularPolicy", tiny_env(), seed=0).save(model_target)
     assert not (tmp_path / ".model.zip.0123456789ab.tmp").exists()
 
@@ -422,7 +425,7 @@ def test_a_temporary_file_in_use_is_never_removed(tmp_path):
                               stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
     try:
         held = pathlib.Path(_line(holder))
-        _age(held, 10 * saving.STALE_TEMPORARY_AGE)  # old, but held (locked) by a live save
+        _age(held, SINCE_THE_KILL)  # old, but held (locked) by a live save
         TripleQA("TabularPolicy", tiny_env(), seed=0).save(path)
         assert held.exists()
         holder.stdin.write("go\n")
@@ -464,6 +467,7 @@ def test_two_processes_saving_to_one_path_at_once_both_succeed(tmp_path):
 
 
 def test_temporary_names_match_their_own_target_only():
+    assert saving.STALE_TEMPORARY_AGE < SINCE_THE_KILL
     pattern = saving.temporary_name_pattern(pathlib.Path("/x/m.zip"))
     for name in (".m.zip.0123456789ab.tmp", ".m.zip.0123456789ab.tmp.zip", ".m.0123456789ab.tmp.zip"):
         assert pattern.fullmatch(name), name
