@@ -267,6 +267,24 @@ def test_a_member_whose_header_understates_its_size_is_refused_without_inflating
     assert peak < 32 * MIB, f"{peak:,} bytes allocated: more than the header stated was inflated"
 
 
+def test_the_system_information_that_sb3_prints_is_read_with_the_same_cap(tmp_path, forbid_work):
+    good = _saved(tmp_path)
+    stream, _size, _crc = _padded_json(b"bombs away", 200)
+    members = []
+    for name, content in _members(good).items():
+        if name == "system_info.txt":
+            members.append((name, stream, zipfile.ZIP_DEFLATED, 1024, zlib.crc32(b"bombs away" + b" " * 1014)))
+        else:
+            members.append((name, content, zipfile.ZIP_STORED, len(content), zlib.crc32(content)))
+    liar = tmp_path / "liar.zip"
+    liar.write_bytes(_zip_bytes(members))
+    forbid_work()
+    peak, error = _peak_traced_bytes(lambda: TripleQA.load(liar, safe=True, print_system_info=True))
+    assert isinstance(error, ValueError) and not isinstance(error, _Reached), repr(error)
+    assert "'system_info.txt'" in str(error)
+    assert peak < 32 * MIB, f"{peak:,} bytes allocated: more than the header stated was inflated"
+
+
 def test_the_safe_load_refuses_a_parameters_member_that_sb3_would_read(tmp_path, forbid_work):
     members = _members(_saved(tmp_path))
     crafted = tmp_path / "crafted.zip"

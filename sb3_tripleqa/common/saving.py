@@ -2,7 +2,12 @@
 Saving and loading :class:`sb3_tripleqa.TripleQA` models, in SB3's zip format.
 
 - :func:`atomic_file`: a save replaces the target only once it is complete, so that a full disk or an
-  interrupt during the save leaves the previous file intact (SB3 writes the zip in place).
+  interrupt during the save leaves the previous file intact (SB3 writes the zip in place). Its temporary file
+  is a :class:`Temporary`, the one helper of every write through a temporary file (``experiments.replacing`` and
+  ``write_results`` too): a save killed outright leaves it only until the next save to the same target.
+- :func:`read_save_file`, :func:`check_members`, :func:`read_member`, :func:`tensor_metadata`: the bounded reads
+  of the safe load (``TripleQA.load(path, safe=True)``), which refuse what is too large from the sizes a file
+  declares, before reading or allocating it.
 - :func:`to_plain` / :func:`from_plain`: a plain-data (JSON) description of every field that SB3 cloudpickles
   (spaces, numpy arrays and generators, the policy class, the episode buffers). ``save`` writes it into the
   ``data`` JSON under :data:`PLAIN_DATA_KEY`, beside SB3's own entries, so that ``load(path, safe=True)`` can
@@ -293,7 +298,9 @@ COMPRESSION_CHECK_BYTES = 1024**2
 #: the safe load lets SB3 read (SB3 ``torch.load``s every one).
 PARAMETERS_MEMBER = "policy.pth"
 TORCH_VARIABLES_MEMBER = "pytorch_variables.pth"
-_SMALL_MEMBERS = (TORCH_VARIABLES_MEMBER, "system_info.txt", "_stable_baselines3_version")
+#: The member that SB3's ``load(print_system_info=True)`` prints.
+SYSTEM_INFO_MEMBER = "system_info.txt"
+_SMALL_MEMBERS = (TORCH_VARIABLES_MEMBER, SYSTEM_INFO_MEMBER, "_stable_baselines3_version")
 
 
 def safe_file_limit(memory_budget: float) -> int:

@@ -1093,6 +1093,8 @@ class TripleQA(BaseAlgorithm):
                 raise ValueError(f"{source}: unknown field(s) {unknown}, which a TripleQA model does not have")
             objects.update(given)
             cls._check_safe_tables(archive, {**data, **objects}, source, memory_budget)
+            if saving.SYSTEM_INFO_MEMBER in archive.namelist():  # SB3 reads it for print_system_info
+                saving.read_member(archive, saving.SYSTEM_INFO_MEMBER, saving.MAX_SMALL_MEMBER_BYTES, source)
         return data, objects
 
     @classmethod
