@@ -243,6 +243,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         make_env,
         make_model,
         numba_compile_timer,
+        replacing,
         tail_averages,
     )
     from sb3_tripleqa.oracle import InfeasibleCostLimitError
@@ -286,7 +287,8 @@ def cmd_train(args: argparse.Namespace) -> int:
                         progress_bar=args.progress_bar)  # fmt: skip
     wall = time.perf_counter() - start
     compile_s = compiled()
-    model.save(save)  # atomic: a killed save's temporary file is removed by the next save
+    with replacing(save) as temporary:
+        model.save(temporary)
     figures = model.constraint_figures()
     tail_r, tail_c = tail_averages(model)
     team = " (team sums)" if args.agents > 1 else ""

@@ -482,7 +482,8 @@ def run_seed(setting: Setting, seed: int, log_interval: int | None = None, tenso
     }
     if save_path is not None:
         path = model_path(save_path)
-        model.save(path)  # atomic, through one temporary file (a killed save's is removed by the next save)
+        with replacing(path) as temporary:
+            model.save(temporary)
         record["model_path"] = str(path)
     return record
 

@@ -354,6 +354,11 @@ def th_save(obj, file, *args, **kwargs):  # the save is under way: part of the p
     os.kill(os.getpid(), signal.{signal})
 
 save_util.th.save = th_save
+if {through_replacing}:  # as the CLI's train writes its model file
+    from sb3_tripleqa.experiments import replacing
+
+    with replacing({path!r}) as temporary:
+        model.save(temporary)
 model.save({path!r})
 """
 
@@ -373,19 +378,32 @@ def _age(path, seconds):
     os.utime(path, (stamp, stamp))
 
 
-@pytest.mark.parametrize("signal_name", ["SIGTERM", "SIGKILL"])
-def test_a_save_killed_outright_leaves_a_temporary_file_that_the_next_save_removes(tmp_path, signal_name):
+@pytest.mark.parametrize(
+    "signal_name, through_replacing", [("SIGTERM", False), ("SIGKILL", False), ("SIGKILL", True)],
+    ids=["SIGTERM", "SIGKILL", "SIGKILL-in-replacing"],
+)  # fmt: skip
+def test_a_save_killed_outright_leaves_a_temporary_file_that_the_next_save_removes(
+    tmp_path, signal_name, through_replacing
+):
     path = tmp_path / "m.zip"
     model = TripleQA("TabularPolicy", tiny_env(), seed=1)
     model.save(path)
     before = path.read_bytes()
-    done = _run(_KILLED_SAVE.format(tests=str(ROOT / "tests"), signal=signal_name, path=str(path)))
+    code = _KILLED_SAVE.format(tests=str(ROOT / "tests"), signal=signal_name, path=str(path),
+                               through_replacing=through_replacing)  # fmt: skip
+    done = _run(code)
     assert done.returncode == -getattr(signal, signal_name), done.stderr
     assert path.read_bytes() == before  # the target is intact
-    (left,) = _temporaries(tmp_path)
-    assert left.startswith(".m.zip.") and (tmp_path / left).stat().st_size > 0
-    _age(tmp_path / left, SINCE_THE_KILL)
-    model.save(path)
+    left = _temporaries(tmp_path)
+    assert len(left) == (2 if through_replacing else 1)  # replacing's, and the model's own save's inside it
+    assert all(".m.zip." in name for name in left) and max((tmp_path / n).stat().st_size for n in left) > 0
+    for name in left:
+        _age(tmp_path / name, SINCE_THE_KILL)
+    if through_replacing:
+        with experiments.replacing(path) as temporary:
+            model.save(temporary)
+    else:
+        model.save(path)
     assert _temporaries(tmp_path) == []
     TripleQA.load(path, safe=True)
 
@@ -487,8 +505,10 @@ def test_two_processes_saving_to_one_path_at_once_both_succeed(tmp_path):
 def test_temporary_names_match_their_own_target_only():
     assert saving.STALE_TEMPORARY_AGE < SINCE_THE_KILL
     pattern = saving.temporary_name_pattern(pathlib.Path("/x/m.zip"))
-    for name in (".m.zip.0123456789ab.tmp", ".m.zip.0123456789ab.tmp.zip", ".m.0123456789ab.tmp.zip"):
+    for name in (".m.zip.0123456789ab.tmp", ".m.zip.0123456789ab.tmp.zip", ".m.0123456789ab.tmp.zip",
+                 "..m.zip.0123456789ab.tmp.zip.0123456789ab.tmp", "..m.0123456789ab.tmp.zip.0123456789ab.tmp"):  # fmt: skip
         assert pattern.fullmatch(name), name
     for name in ("m.zip", ".m.zip.0123456789ab.tmp.json", ".mm.zip.0123456789ab.tmp", ".m.zip.0123456789abc.tmp",
-                 "..m.zip.0123456789ab.tmp.zip.0123456789ab.tmp", ".m.zip.0123456789AB.tmp", ".m.0123456789ab.tmp"):  # fmt: skip
+                 ".m.zip.0123456789AB.tmp", ".m.0123456789ab.tmp", "..m.zip.0123456789ab.tmp",
+                 "...m.zip.0123456789ab.tmp.0123456789ab.tmp.0123456789ab.tmp"):  # fmt: skip
         assert not pattern.fullmatch(name), name

@@ -166,7 +166,8 @@ def _try_lock(fd: int) -> bool | None:
 def temporary_name_pattern(target: str | pathlib.Path) -> re.Pattern[str]:
     """
     The names of the temporary files of saves to ``target`` (:class:`Temporary`'s, and those of the releases
-    before it: ``.{stem}.{hex}.tmp{suffix}`` of ``experiments.replacing``).
+    before it: ``.{stem}.{hex}.tmp{suffix}`` of ``experiments.replacing``), and of the temporary files of those
+    (``model.save(temporary)`` inside ``experiments.replacing``: the model's own atomic save).
 
     :param target: the file that the saves replace
     :return: a compiled pattern, for ``fullmatch``
@@ -176,7 +177,8 @@ def temporary_name_pattern(target: str | pathlib.Path) -> re.Pattern[str]:
     forms = [rf"\.{name}\.{_TOKEN}\.tmp(?:{suffix})?"]
     if target.suffix:
         forms.append(rf"\.{stem}\.{_TOKEN}\.tmp{suffix}")
-    return re.compile("|".join(forms))
+    own = "|".join(forms)
+    return re.compile(rf"(?:{own})|\.(?:{own})\.{_TOKEN}\.tmp")
 
 
 def remove_stale_temporaries(target: str | pathlib.Path, now: float, keep: pathlib.Path | None = None) -> list[str]:
