@@ -396,7 +396,7 @@ def test_a_save_killed_outright_leaves_a_temporary_file_that_the_next_save_remov
     assert path.read_bytes() == before  # the target is intact
     left = _temporaries(tmp_path)
     assert len(left) == (2 if through_replacing else 1)  # replacing's, and the model's own save's inside it
-    assert all(".m.zip." in name for name in left) and max((tmp_path / n).stat().st_size for n in left) > 0
+    assert all(name.startswith((".m.", "..m.")) for name in left) and max((tmp_path / n).stat().st_size for n in left)
     for name in left:
         _age(tmp_path / name, SINCE_THE_KILL)
     if through_replacing:
