@@ -18,6 +18,7 @@ from test_tuning import EXPLORE, fake_runs
 
 from sb3_tripleqa import compare, experiments, sweep, tuning
 from sb3_tripleqa.cli import MAX_RUNS, build_parser
+from sb3_tripleqa.common import saving
 from sb3_tripleqa.experiments import PARTIAL_RESULTS
 
 optuna = tuning.import_optuna()
@@ -133,8 +134,8 @@ def test_replace_all_puts_back_the_targets_already_replaced_when_a_later_one_fai
     targets[2].write_text("the previous png")
     temporaries = []
     for target in targets:
-        temporary = tmp_path / f"new-{target.name}"
-        temporary.write_text(f"the new {target.suffix}")
+        temporary = saving.Temporary(target, keep_suffix=True)
+        temporary.path.write_text(f"the new {target.suffix}")
         temporaries.append(temporary)
     real_replace = experiments.os.replace
     calls = []
@@ -147,15 +148,18 @@ def test_replace_all_puts_back_the_targets_already_replaced_when_a_later_one_fai
 
     monkeypatch.setattr(experiments.os, "replace", failing_third)
     with pytest.raises(OSError, match="No space left"):
-        experiments._replace_all(list(zip(temporaries, targets, strict=True)))
+        experiments._replace_all(temporaries)
     monkeypatch.setattr(experiments.os, "replace", real_replace)
     assert targets[0].read_text() == "the previous json" and not targets[1].exists()
     assert targets[2].read_text() == "the previous png"
     # no backup left; the temporaries moved before the failure are gone, the one that failed is the caller's
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["curves.png", "new-curves.png", "results.json"]
-    experiments._replace_all([(temporaries[2], targets[2])])  # and it still works
-    assert targets[2].read_text() == "the new .png" and sorted(p.name for p in tmp_path.iterdir()) == [
-        "curves.png", "results.json"]  # fmt: skip
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["curves.png", temporaries[2].path.name, "results.json"]
+    temporaries[2].discard()  # the caller's to remove (write_results does)
+    again = saving.Temporary(targets[2], keep_suffix=True)
+    again.path.write_text("the new .png")
+    experiments._replace_all([again])  # and it still works
+    assert targets[2].read_text() == "the new .png"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["curves.png", "results.json"]
 
 
 def test_a_failed_model_save_is_one_line_after_the_figures(tmp_path, capsys, monkeypatch):
