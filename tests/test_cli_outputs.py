@@ -153,7 +153,9 @@ def test_replace_all_puts_back_the_targets_already_replaced_when_a_later_one_fai
     assert targets[0].read_text() == "the previous json" and not targets[1].exists()
     assert targets[2].read_text() == "the previous png"
     # no backup left; the temporaries moved before the failure are gone, the one that failed is the caller's
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["curves.png", temporaries[2].path.name, "results.json"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        ["curves.png", temporaries[2].path.name, "results.json"]
+    )
     temporaries[2].discard()  # the caller's to remove (write_results does)
     again = saving.Temporary(targets[2], keep_suffix=True)
     again.path.write_text("the new .png")
