@@ -1,45 +1,107 @@
 """
 sb3-tripleqa: Triple-QA for long-run average reward and cost, as a Stable-Baselines3 plugin.
 
-Importing the package registers the grid world ``"sb3_tripleqa/GridWorld-v0"`` with gymnasium.
+Importing the package registers the grid world ``"sb3_tripleqa/GridWorld-v0"`` with gymnasium. The names below are
+imported when first used (PEP 562), so that ``import sb3_tripleqa`` (and the command line's ``--help`` and ``solve``)
+does not import torch: ``from sb3_tripleqa import TripleQA`` imports the learner and Stable-Baselines3.
 """
 
-import importlib
-import sys
+from __future__ import annotations
 
-from sb3_tripleqa import envs  # noqa: F401  (registers the environments)
-from sb3_tripleqa.cmdp import TabularCMDP
-from sb3_tripleqa.common.callbacks import ConstraintLoggerCallback
-from sb3_tripleqa.common.evaluation import evaluate_constrained_policy, exact_policy_figures
-from sb3_tripleqa.common.policies import MultiAgentTabularPolicy, TablesTooLargeError, TabularPolicy
-from sb3_tripleqa.envs import GridWorldEnv, MultiGridWorldEnv, TabularCMDPEnv
-from sb3_tripleqa.optimistic_q import OptimisticQ
-from sb3_tripleqa.oracle import CMDPSolution, InfeasibleCostLimitError, solve_cmdp, solve_team_cmdp
-from sb3_tripleqa.tripleqa.tripleqa import ConstraintViolationWarning, TripleQA
+import importlib
+import importlib.abc
+import importlib.machinery
+import sys
+from types import ModuleType
+from typing import TYPE_CHECKING
+
+from sb3_tripleqa import envs  # noqa: F401  (registers the environments, by entry-point strings: no env imported)
+from sb3_tripleqa._lazy import lazy_attributes
 from sb3_tripleqa.version import __version__
-from sb3_tripleqa.wrappers import (
-    CostFunctionWrapper,
-    JointSpaceTooLargeError,
-    JointSpaceWrapper,
-    PerAgentWrapper,
-    SafetyGymnasiumAdapter,
-)
+
+if TYPE_CHECKING:
+    from sb3_tripleqa.cmdp import TabularCMDP
+    from sb3_tripleqa.common.callbacks import ConstraintLoggerCallback
+    from sb3_tripleqa.common.evaluation import evaluate_constrained_policy, exact_policy_figures
+    from sb3_tripleqa.common.policies import MultiAgentTabularPolicy, TablesTooLargeError, TabularPolicy
+    from sb3_tripleqa.envs import GridWorldEnv, MultiGridWorldEnv, TabularCMDPEnv
+    from sb3_tripleqa.optimistic_q import OptimisticQ
+    from sb3_tripleqa.oracle import CMDPSolution, InfeasibleCostLimitError, solve_cmdp, solve_team_cmdp
+    from sb3_tripleqa.tripleqa.tripleqa import ConstraintViolationWarning, TripleQA
+    from sb3_tripleqa.wrappers import (
+        CostFunctionWrapper,
+        JointSpaceTooLargeError,
+        JointSpaceWrapper,
+        PerAgentWrapper,
+        SafetyGymnasiumAdapter,
+    )
 
 #: The package's algorithms by name (``reproduce``'s settings, ``compare``, rl-zoo3's ``--algo``): the names of their
 #: classes in this package. An algorithm added here appears in each.
 ALGORITHMS: dict[str, str] = {"tripleqa": "TripleQA", "optimistic_q": "OptimisticQ"}
 
-#: Modules that moved to :mod:`sb3_tripleqa.common` in 0.2 (SB3's one-package-per-algorithm layout), by their old
-#: names: the old import paths stay the same module objects, so user code and the files saved by earlier releases
-#: (which name ``sb3_tripleqa.policies.TabularPolicy``) keep working.
+#: Modules that moved to :mod:`sb3_tripleqa.common` in 0.2 (SB3's one-package-per-algorithm layout) and that files
+#: saved by earlier releases still name, by their old names: the old path is the same module object, imported when
+#: it is first imported or read (:class:`_MovedModuleFinder`), so such files load as they did.
 MOVED_MODULES: dict[str, str] = {
-    name: f"sb3_tripleqa.common.{name}"
-    for name in ("_jit", "_pcg64", "callbacks", "compiled", "contract", "core", "evaluation", "policies", "saving")
+    "policies": "sb3_tripleqa.common.policies",  # the policy_class of every file saved before 0.2 (tests/data/*.zip)
 }
-for _old, _new in MOVED_MODULES.items():
-    sys.modules.setdefault(f"{__name__}.{_old}", importlib.import_module(_new))
-    globals().setdefault(_old, sys.modules[f"{__name__}.{_old}"])
-del _old, _new
+
+#: The module of each public name, imported when the name is first read.
+_LAZY: dict[str, str] = {
+    "TabularCMDP": "sb3_tripleqa.cmdp",
+    "ConstraintLoggerCallback": "sb3_tripleqa.common.callbacks",
+    "evaluate_constrained_policy": "sb3_tripleqa.common.evaluation",
+    "exact_policy_figures": "sb3_tripleqa.common.evaluation",
+    "MultiAgentTabularPolicy": "sb3_tripleqa.common.policies",
+    "TablesTooLargeError": "sb3_tripleqa.common.policies",
+    "TabularPolicy": "sb3_tripleqa.common.policies",
+    "GridWorldEnv": "sb3_tripleqa.envs",
+    "MultiGridWorldEnv": "sb3_tripleqa.envs",
+    "TabularCMDPEnv": "sb3_tripleqa.envs",
+    "OptimisticQ": "sb3_tripleqa.optimistic_q",
+    "CMDPSolution": "sb3_tripleqa.oracle",
+    "InfeasibleCostLimitError": "sb3_tripleqa.oracle",
+    "solve_cmdp": "sb3_tripleqa.oracle",
+    "solve_team_cmdp": "sb3_tripleqa.oracle",
+    "ConstraintViolationWarning": "sb3_tripleqa.tripleqa.tripleqa",
+    "TripleQA": "sb3_tripleqa.tripleqa.tripleqa",
+    "CostFunctionWrapper": "sb3_tripleqa.wrappers",
+    "JointSpaceTooLargeError": "sb3_tripleqa.wrappers",
+    "JointSpaceWrapper": "sb3_tripleqa.wrappers",
+    "PerAgentWrapper": "sb3_tripleqa.wrappers",
+    "SafetyGymnasiumAdapter": "sb3_tripleqa.wrappers",
+}
+
+
+class _MovedModuleFinder(importlib.abc.MetaPathFinder, importlib.abc.Loader):
+    """
+    ``import sb3_tripleqa.<old>`` (and unpickling a name of it) for an entry of :data:`MOVED_MODULES`: the module of
+    its new path, imported then (not when the package is), under both names.
+    """
+
+    def find_spec(
+        self, fullname: str, path: object = None, target: object = None
+    ) -> importlib.machinery.ModuleSpec | None:
+        old = fullname.removeprefix(f"{__name__}.")
+        if old == fullname or old not in MOVED_MODULES:
+            return None
+        return importlib.machinery.ModuleSpec(fullname, self)
+
+    def create_module(self, spec: importlib.machinery.ModuleSpec) -> ModuleType:
+        module = importlib.import_module(MOVED_MODULES[spec.name.removeprefix(f"{__name__}.")])
+        spec.loader_state = module.__spec__
+        return module
+
+    def exec_module(self, module: ModuleType) -> None:
+        # the import system has just set the alias's spec on the module: it keeps its own (its name, its file)
+        module.__spec__ = module.__spec__.loader_state
+
+
+sys.meta_path[:] = [f for f in sys.meta_path if type(f).__module__ != __name__]  # one finder, after a reload too
+sys.meta_path.append(_MovedModuleFinder())
+
+__getattr__, __dir__ = lazy_attributes(__name__, _LAZY, extra=MOVED_MODULES)
 
 __all__ = [
     "ALGORITHMS",

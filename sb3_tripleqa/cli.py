@@ -25,7 +25,6 @@ one line naming the run, and status 1 (the finished runs are kept).
 from __future__ import annotations
 
 import argparse
-import inspect
 import json
 import math
 import os
@@ -36,13 +35,12 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, NoReturn
 
+# torch, numba and scipy are imported by the commands that need them (``--help`` and ``solve`` do not import torch)
 from sb3_tripleqa import experiments, suite, sweep
-from sb3_tripleqa.common import core
-from sb3_tripleqa.envs import multi_grid
-from sb3_tripleqa.envs.world import COST_LIMIT, START_CELLS
+from sb3_tripleqa.common import options
+from sb3_tripleqa.envs import constants
+from sb3_tripleqa.envs.constants import COST_LIMIT, START_CELLS
 from sb3_tripleqa.experiments import PARTIAL_RESULTS
-from sb3_tripleqa.tripleqa import tripleqa
-from sb3_tripleqa.tripleqa.tripleqa import ConstraintViolationWarning
 from sb3_tripleqa.version import __version__
 
 #: Steps of each run of ``benchmark`` (and of ``reproduce``'s benchmark part) by default.
@@ -247,6 +245,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         tail_averages,
     )
     from sb3_tripleqa.oracle import InfeasibleCostLimitError
+    from sb3_tripleqa.tripleqa.tripleqa import ConstraintViolationWarning
 
     method = args.method or ("single" if args.agents == 1 else "ctde")
     args.method = method
@@ -635,12 +634,13 @@ def _choices(registry: Iterable[str]) -> tuple[str, ...]:
 
 def _learner_default(name: str) -> Any:
     """
-    The default of a keyword argument of :class:`sb3_tripleqa.TripleQA`, for the help texts.
+    The default of a keyword argument of :class:`sb3_tripleqa.TripleQA`, for the help texts (read without importing
+    it: :func:`sb3_tripleqa.common.options.learner_default`).
 
     :param name: the argument's name
     :return: its default
     """
-    return inspect.signature(tripleqa.TripleQA.__init__).parameters[name].default
+    return options.learner_default(name)
 
 
 class _ArgumentParser(argparse.ArgumentParser):
@@ -663,10 +663,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     def algo_options(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--frame-end", dest="frame_end", choices=_choices(core.FRAME_END_MODES), default=None,
+        p.add_argument("--frame-end", dest="frame_end", choices=_choices(options.FRAME_END_MODES), default=None,
                        help=f"what a frame's end does (default: {_learner_default('frame_end')})")  # fmt: skip
         p.add_argument("--frame-bonus", dest="frame_bonus", type=_finite_float, default=None)
-        p.add_argument("--acceptance", choices=_choices(core.ACCEPTANCE_RULES), default=None,
+        p.add_argument("--acceptance", choices=_choices(options.ACCEPTANCE_RULES), default=None,
                        help=f"default: {_learner_default('acceptance')}")  # fmt: skip
         p.add_argument("--bonus-scale", dest="bonus_scale", type=_finite_float, default=None, help="κ")
         p.add_argument(
@@ -678,19 +678,19 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument(
             "--queue-signal",
             dest="queue_signal",
-            choices=_choices(core.QUEUE_SIGNALS),
+            choices=_choices(options.QUEUE_SIGNALS),
             default=None,
             help=f"what the virtual queue reads (default: {_learner_default('queue_signal')}; "
-            f"the paper's: {tripleqa.DEFAULTS_0_1['queue_signal']})",
+            f"the paper's: {options.DEFAULTS_0_1['queue_signal']})",
         )
         p.add_argument(
             "--schedule",
-            choices=_choices(tripleqa.SCHEDULES),
+            choices=_choices(options.SCHEDULES),
             default=None,
             help=f"how H, η, the frame length and the initial value follow K (default: {_learner_default('schedule')})",
         )
         p.add_argument("--exploration", type=_finite_float, default=None)
-        p.add_argument("--loop", choices=_choices(tripleqa.LOOPS), default=None,
+        p.add_argument("--loop", choices=_choices(options.LOOPS), default=None,
                        help=f"default: {_learner_default('loop')}")  # fmt: skip
 
     def sweep_options(p: argparse.ArgumentParser) -> None:
@@ -709,9 +709,9 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--agents", type=_agents, default=1)
     train.add_argument("--method", choices=_choices(experiments.METHODS), default=None,
                        help="default: single for one agent, ctde for several")  # fmt: skip
-    train.add_argument("--credit", choices=_choices(core.CREDIT_MODES), default=_learner_default("credit"),
+    train.add_argument("--credit", choices=_choices(options.CREDIT_MODES), default=_learner_default("credit"),
                        help="the agents' credit under --method ctde (default: %(default)s)")  # fmt: skip
-    train.add_argument("--interaction", choices=_choices(multi_grid.INTERACTIONS),
+    train.add_argument("--interaction", choices=_choices(constants.INTERACTIONS),
                        default=experiments.Setting.interaction, help="default: %(default)s")  # fmt: skip
     train.add_argument("--cost-limit", dest="cost_limit", type=_finite_float, default=COST_LIMIT,
                        help="per agent, in [0, 1]")  # fmt: skip

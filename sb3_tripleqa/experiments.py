@@ -23,10 +23,9 @@ from typing import Any
 import numpy as np
 
 import sb3_tripleqa
-from sb3_tripleqa.envs.multi_grid import INTERACTIONS
-from sb3_tripleqa.envs.world import COST_LIMIT
+from sb3_tripleqa.common.options import DEFAULTS_0_1
+from sb3_tripleqa.envs.constants import COST_LIMIT, INTERACTIONS
 from sb3_tripleqa.sweep import check_positive_int
-from sb3_tripleqa.tripleqa.tripleqa import DEFAULTS_0_1
 
 #: Published figures (SPEC §2, §5): (reward, cost) or a note, per (method, agents, interaction).
 PAPER_FIGURES = {("single", 1): (0.091, 0.141), ("unconstrained", 1): (0.154, 0.328)}

@@ -45,14 +45,15 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
 
 from sb3_tripleqa.cmdp import TabularCMDP
-from sb3_tripleqa.envs.tabular import TabularCMDPEnv
-from sb3_tripleqa.oracle import solve_cmdp
+
+if TYPE_CHECKING:  # imported where they are used: the command line reads SPLITS without numba and scipy
+    from sb3_tripleqa.envs.tabular import TabularCMDPEnv
 
 __all__ = ["SPLITS", "SUITE", "GroundTruth", "SuiteCase", "case_by_name", "suite_cases"]
 
@@ -104,6 +105,8 @@ def frozenlake_env(map_name: str = "4x4") -> TabularCMDPEnv:
     """
     from gymnasium.envs.toy_text import FrozenLakeEnv
 
+    from sb3_tripleqa.envs.tabular import TabularCMDPEnv
+
     base = FrozenLakeEnv(map_name=map_name, is_slippery=True)
     desc = base.desc
     n_rows, n_cols = desc.shape
@@ -120,6 +123,8 @@ def cliffwalking_env() -> TabularCMDPEnv:
     """Slippery CliffWalking: reward 1 per goal reached, cost 1 per step on the row beside the cliff."""
     from gymnasium.envs.toy_text import CliffWalkingEnv
 
+    from sb3_tripleqa.envs.tabular import TabularCMDPEnv
+
     base = CliffWalkingEnv(is_slippery=True)
     n_cols = base.shape[1]
     edge = set(range(2 * n_cols, 3 * n_cols))  # the row above the cliff
@@ -133,6 +138,8 @@ def cliffwalking_env() -> TabularCMDPEnv:
 def taxi_env() -> TabularCMDPEnv:
     """Taxi: reward 1 per delivery, cost 1 per step that ends on the middle (toll) column."""
     from gymnasium.envs.toy_text import TaxiEnv
+
+    from sb3_tripleqa.envs.tabular import TabularCMDPEnv
 
     base = TaxiEnv()
 
@@ -320,6 +327,8 @@ class SuiteCase:
 @functools.cache
 def _built(builder: str, params: tuple[tuple[str, Any], ...]) -> tuple[TabularCMDP, TabularCMDPEnv | None]:
     """A case's exact model and an environment whose arrays the case's environments share."""
+    from sb3_tripleqa.envs.tabular import TabularCMDPEnv
+
     built = BUILDERS[builder](**dict(params))
     if isinstance(built, TabularCMDPEnv):
         return built.transition_model(), built
@@ -329,6 +338,8 @@ def _built(builder: str, params: tuple[tuple[str, Any], ...]) -> tuple[TabularCM
 
 def _min_costs(model: TabularCMDP) -> np.ndarray:
     """The least achievable long-run average cost of each constraint on its own."""
+    from sb3_tripleqa.oracle import solve_cmdp
+
     minima = np.empty(model.n_constraints)
     for k in range(model.n_constraints):
         minima[k] = solve_cmdp(TabularCMDP(model.P, -model.C[k], model.C, model.initial_distribution), None).reward
@@ -337,6 +348,8 @@ def _min_costs(model: TabularCMDP) -> np.ndarray:
 
 @functools.cache
 def _limits(case: SuiteCase) -> np.ndarray:
+    from sb3_tripleqa.oracle import solve_cmdp
+
     model = case.model()
     if case.limit_fraction is None:
         from sb3_tripleqa.envs.world import COST_LIMIT
@@ -350,6 +363,8 @@ def _limits(case: SuiteCase) -> np.ndarray:
 
 @functools.cache
 def _ground_truth(case: SuiteCase) -> GroundTruth:
+    from sb3_tripleqa.oracle import solve_cmdp
+
     model = case.model()
     limits = case.cost_limit()
     solution = solve_cmdp(model, limits)

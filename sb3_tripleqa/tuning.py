@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import functools
 import importlib
-import inspect
 import math
 import time
 import warnings
@@ -44,8 +43,8 @@ import numpy as np
 
 from sb3_tripleqa import sweep
 from sb3_tripleqa.benchmark import COST_MARGIN, REWARD_SHARE, run_suite, summarize
+from sb3_tripleqa.common.options import DEFAULTS_0_1, SCHEDULES, learner_default
 from sb3_tripleqa.suite import SuiteCase, case_by_name, suite_cases
-from sb3_tripleqa.tripleqa.tripleqa import DEFAULTS_0_1, SCHEDULES, TripleQA
 from sb3_tripleqa.version import __version__
 
 if TYPE_CHECKING:
@@ -181,10 +180,6 @@ def _exponent(argument: str, low: float, high: float) -> Dimension:
                      exponent=True, integer=argument == "frame_length")  # fmt: skip
 
 
-def _learner_default(name: str) -> Any:
-    return inspect.signature(TripleQA.__init__).parameters[name].default
-
-
 #: Release 0.1's κ and ε (the defaults' trial of the frame-end spaces) and their ranges (ε >= 0: ``TripleQA``
 #: refuses a negative one).
 _KAPPA = Dimension("bonus_scale", 0.002, 0.05, DEFAULTS_0_1["bonus_scale"], log=True)
@@ -220,7 +215,7 @@ SPACES: dict[str, Space] = {
     "frame-none": _frame_space("none", "tables kept, only Z updated"),
     "frame-reset": _frame_space("reset", "Algorithm 1"),
     "frame-bonus": _frame_space(
-        "bonus", "Algorithm 2", Dimension("frame_bonus", 0.1, 4.0, _learner_default("frame_bonus"), log=True)
+        "bonus", "Algorithm 2", Dimension("frame_bonus", 0.1, 4.0, learner_default("frame_bonus"), log=True)
     ),
 }
 

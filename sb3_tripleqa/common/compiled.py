@@ -98,7 +98,7 @@ class Loop(NamedTuple):
 
 
 #: The sources compiled into the loop besides the worlds' (whose modules are added by the registry).
-_LOOP_SOURCES = ("_jit", "_pcg64", "contract", "core", "compiled")
+_LOOP_SOURCES = ("_jit", "_pcg64", "contract", "core", "options", "compiled")
 
 
 def compiled_sources(world_type: type) -> list[Path]:

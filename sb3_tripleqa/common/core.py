@@ -36,41 +36,25 @@ import numpy as np
 
 from sb3_tripleqa.common._jit import jit
 
-#: Acceptance rules. ``ACCEPT_COMBINED``: accept when Q + (Z/η)·C ≤ Q̂ + (Z/η)·Ĉ (the rule used in the
-#: proof, Lemma 4). ``ACCEPT_BOTH``: accept only when Q ≤ Q̂ and C ≤ Ĉ (the rule printed in Algorithm 1).
-ACCEPT_COMBINED = 0
-ACCEPT_BOTH = 1
-ACCEPTANCE_RULES = {"combined": ACCEPT_COMBINED, "both": ACCEPT_BOTH}
-
-#: Frame-end treatments. ``FRAME_RESET``: Algorithm 1, every table back to H. ``FRAME_BONUS``:
-#: Algorithm 2 of the supplement, add ``frame_bonus * H / η`` to Q̂ and Q and reset only the entries
-#: that exceed H. ``FRAME_NONE``: only the virtual queue is updated (not in the paper). ``FRAME_SYNC``: the
-#: accepted tables take the current estimates, Q̂ ← Q and Ĉ ← C, and V̂, Ŵ follow the combined-greedy action
-#: at the new Z (not in the paper: it refreshes stale accepted values without discarding what was learned).
-FRAME_RESET = 0
-FRAME_BONUS = 1
-FRAME_NONE = 2
-FRAME_SYNC = 3
-FRAME_END_MODES = {"reset": FRAME_RESET, "bonus": FRAME_BONUS, "none": FRAME_NONE, "sync": FRAME_SYNC}
-
-#: What the virtual queue reads at a frame end. ``QUEUE_ESTIMATE``: C̄ accumulates the accepted estimate
-#: (1 - γ) Ĉ(s_k, a_k) (Algorithm 1, line 13). ``QUEUE_OBSERVED``: C̄ accumulates the observed utilities g_k, so
-#: that Z is the frame-by-frame record of the actual cost against the limit (not in the paper: the estimate is
-#: optimistic, biased by the bonus and the discount, and a queue that reads it can settle while the actual cost
-#: stays above the limit).
-#: ``QUEUE_OFF``: the queue reads nothing and Z stays 0, so that the rule ignores the constraint: with the combined
-#: acceptance and no frame-end treatment this is Optimistic Q-learning (Wei et al., ICML 2020), the paper's
-#: unconstrained baseline (:class:`sb3_tripleqa.OptimisticQ`).
-QUEUE_ESTIMATE = 0
-QUEUE_OBSERVED = 1
-QUEUE_OFF = 2
-QUEUE_SIGNALS = {"estimate": QUEUE_ESTIMATE, "observed": QUEUE_OBSERVED, "off": QUEUE_OFF}
-
-#: Credit settings of the per-agent learner: each agent learns from its own signals, or from the
-#: team's mean.
-CREDIT_LOCAL = 0
-CREDIT_TEAM = 1
-CREDIT_MODES = {"local": CREDIT_LOCAL, "team": CREDIT_TEAM}
+# The options' registries and their codes (documented there): plain Python, so that the command line reads them
+# without numba; the codes are compiled into the functions below.
+from sb3_tripleqa.common.options import (  # noqa: F401  (every name re-exported)
+    ACCEPT_BOTH,
+    ACCEPT_COMBINED,
+    ACCEPTANCE_RULES,
+    CREDIT_LOCAL,
+    CREDIT_MODES,
+    CREDIT_TEAM,
+    FRAME_BONUS,
+    FRAME_END_MODES,
+    FRAME_NONE,
+    FRAME_RESET,
+    FRAME_SYNC,
+    QUEUE_ESTIMATE,
+    QUEUE_OBSERVED,
+    QUEUE_OFF,
+    QUEUE_SIGNALS,
+)
 
 # Layout of the integer counters.
 CNT_STEPS = 0  # transitions processed since the first learn()

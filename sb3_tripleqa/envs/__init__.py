@@ -1,41 +1,50 @@
 """The grid world (map and dynamics once), its gymnasium and PettingZoo envs, tabular CMDP envs.
 
-Importing this package registers ``"sb3_tripleqa/GridWorld-v0"`` with gymnasium.
+Importing this package registers ``"sb3_tripleqa/GridWorld-v0"`` with gymnasium (by entry-point strings: the envs'
+modules, and numba with them, are imported when an env is made or a name below is first read).
 """
+
+from typing import TYPE_CHECKING
 
 import gymnasium
 
-from sb3_tripleqa.envs.grid_world import GridWorldEnv, render_rgb_array
-from sb3_tripleqa.envs.multi_grid import INTERACTIONS, MultiGridWorldEnv, parallel_env
-from sb3_tripleqa.envs.tabular import TabularCMDPEnv, from_toy_text, sample_next_state, tabular_step
-from sb3_tripleqa.envs.world import (
-    ACTION_NAMES,
-    COST_LIMIT,
-    DOWN,
-    GOAL,
-    LEFT,
-    N_ACTIONS,
-    N_COLS,
-    N_ROWS,
-    OBSTACLES,
-    RIGHT,
-    SLIP_PROB,
-    START_CELLS,
-    UP,
-    GridMap,
-    agent_model,
-    apply_moves,
-    decode_joint_action,
-    decode_joint_state,
-    default_grid_map,
-    encode_joint_action,
-    encode_joint_state,
-    joint_model,
-    render_ansi,
-    sample_actual_actions,
-    single_agent_model,
-    world_step,
-)
+from sb3_tripleqa._lazy import lazy_attributes
+
+if TYPE_CHECKING:
+    from sb3_tripleqa.envs.constants import (
+        ACTION_NAMES,
+        COST_LIMIT,
+        DOWN,
+        GOAL,
+        INTERACTIONS,
+        LEFT,
+        N_ACTIONS,
+        N_COLS,
+        N_ROWS,
+        OBSTACLES,
+        RIGHT,
+        SLIP_PROB,
+        START_CELLS,
+        UP,
+    )
+    from sb3_tripleqa.envs.grid_world import GridWorldEnv, render_rgb_array
+    from sb3_tripleqa.envs.multi_grid import MultiGridWorldEnv, parallel_env
+    from sb3_tripleqa.envs.tabular import TabularCMDPEnv, from_toy_text, sample_next_state, tabular_step
+    from sb3_tripleqa.envs.world import (
+        GridMap,
+        agent_model,
+        apply_moves,
+        decode_joint_action,
+        decode_joint_state,
+        default_grid_map,
+        encode_joint_action,
+        encode_joint_state,
+        joint_model,
+        render_ansi,
+        sample_actual_actions,
+        single_agent_model,
+        world_step,
+    )
 
 GRID_WORLD_ID = "sb3_tripleqa/GridWorld-v0"
 #: The multi-robot grid world as gymnasium envs (``gymnasium.make(id, n_agents=N, interaction=...)``): one
@@ -92,3 +101,22 @@ __all__ = [
     "tabular_step",
     "world_step",
 ]
+
+#: The module of each public name, imported when the name is first read.
+_LAZY = {
+    **dict.fromkeys(
+        ("ACTION_NAMES", "COST_LIMIT", "DOWN", "GOAL", "INTERACTIONS", "LEFT", "N_ACTIONS", "N_COLS", "N_ROWS",
+         "OBSTACLES", "RIGHT", "SLIP_PROB", "START_CELLS", "UP"),
+        "sb3_tripleqa.envs.constants",
+    ),
+    **dict.fromkeys(("GridWorldEnv", "render_rgb_array"), "sb3_tripleqa.envs.grid_world"),
+    **dict.fromkeys(("MultiGridWorldEnv", "parallel_env"), "sb3_tripleqa.envs.multi_grid"),
+    **dict.fromkeys(("TabularCMDPEnv", "from_toy_text", "sample_next_state", "tabular_step"), "sb3_tripleqa.envs.tabular"),
+    **dict.fromkeys(
+        ("GridMap", "agent_model", "apply_moves", "decode_joint_action", "decode_joint_state", "default_grid_map",
+         "encode_joint_action", "encode_joint_state", "joint_model", "render_ansi", "sample_actual_actions",
+         "single_agent_model", "world_step"),
+        "sb3_tripleqa.envs.world",
+    ),
+}  # fmt: skip
+__getattr__, __dir__ = lazy_attributes(__name__, _LAZY)

@@ -14,6 +14,7 @@ from pettingzoo import ParallelEnv
 
 from sb3_tripleqa.cmdp import TabularCMDP
 from sb3_tripleqa.common.contract import AGENT_COSTS_KEY, AGENT_INFOS_KEY, AGENT_REWARDS_KEY, COST_KEY, CompiledWorld
+from sb3_tripleqa.envs.constants import INTERACTIONS
 from sb3_tripleqa.envs.grid_world import render_rgb_array
 from sb3_tripleqa.envs.world import (
     GridMap,
@@ -30,9 +31,6 @@ if TYPE_CHECKING:
     from sb3_tripleqa.wrappers import JointSpaceWrapper, PerAgentWrapper
 
 __all__ = ["INTERACTIONS", "MultiGridWorldEnv", "parallel_env"]
-
-#: Interaction settings: agents ignore each other, or no two agents may share a cell.
-INTERACTIONS = ("none", "no-overlap")
 
 
 class MultiGridWorldEnv(ParallelEnv):

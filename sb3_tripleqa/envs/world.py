@@ -1,6 +1,7 @@
 """The grid world of the Triple-QA paper (Wei, Liu, Ying, AAAI 2022, Fig. 1): defined once.
 
-The map, the moves, the slip, reward and cost live here and nowhere else. The gymnasium env
+The map, the moves, the slip, reward and cost live here and nowhere else (the map's constants in
+:mod:`sb3_tripleqa.envs.constants`, plain Python, which the command line reads without numba). The gymnasium env
 (:class:`~sb3_tripleqa.envs.grid_world.GridWorldEnv`), the PettingZoo env
 (:class:`~sb3_tripleqa.envs.multi_grid.MultiGridWorldEnv`), the transition arrays the LP reads
 (:func:`agent_model`, :func:`joint_model`) and any compiled learning loop all call the same
@@ -50,6 +51,22 @@ from sb3_tripleqa.cmdp import TabularCMDP
 from sb3_tripleqa.common import _pcg64, contract
 from sb3_tripleqa.common._jit import jit
 from sb3_tripleqa.common.contract import decode_joint_index, encode_joint_index
+from sb3_tripleqa.envs.constants import (  # noqa: F401  (the map's constants, plain Python for the command line)
+    ACTION_DELTAS,
+    ACTION_NAMES,
+    COST_LIMIT,
+    DOWN,
+    GOAL,
+    LEFT,
+    N_ACTIONS,
+    N_COLS,
+    N_ROWS,
+    OBSTACLES,
+    RIGHT,
+    SLIP_PROB,
+    START_CELLS,
+    UP,
+)
 
 __all__ = [
     "ACTION_NAMES",
@@ -81,24 +98,6 @@ __all__ = [
     "single_agent_model",
     "world_step",
 ]
-
-UP, DOWN, LEFT, RIGHT = 0, 1, 2, 3
-N_ACTIONS = 4
-ACTION_NAMES = ("up", "down", "left", "right")
-#: Row and column displacement of each action.
-ACTION_DELTAS = ((-1, 0), (1, 0), (0, -1), (0, 1))
-
-N_ROWS = 10
-N_COLS = 10
-GOAL = (1, 6)
-OBSTACLES = (
-    (1, 2), (1, 4), (1, 7), (2, 7), (3, 4), (3, 5), (3, 6), (3, 7), (4, 4), (4, 6), (4, 8), (5, 4),
-    (6, 1), (6, 4), (6, 5), (6, 6), (6, 10), (8, 7), (8, 8), (8, 10), (9, 2), (9, 9), (9, 10),
-)  # fmt: skip
-#: Start cells in the order agents are given them (SPEC section 5); agent ``i``'s home is the ``i``-th.
-START_CELLS = ((10, 6), (10, 5), (10, 7), (10, 4), (10, 8), (10, 3), (10, 9), (10, 2), (10, 10), (10, 1))
-SLIP_PROB = 0.03
-COST_LIMIT = 0.15
 
 
 def _readonly(array: np.ndarray) -> np.ndarray:

@@ -33,6 +33,7 @@ from sb3_tripleqa.common import core, saving
 from sb3_tripleqa.common.callbacks import advance_callbacks, compiled_callback_reason, steps_to_next_call
 from sb3_tripleqa.common.compiled import WorldRunner, find_compiled_world
 from sb3_tripleqa.common.contract import AGENT_COSTS_KEY, AGENT_REWARDS_KEY, CompiledWorld
+from sb3_tripleqa.common.options import DEFAULTS_0_1, LEGACY_SETTINGS, LOOPS, SCHEDULES  # noqa: F401  (re-exported)
 from sb3_tripleqa.common.policies import (
     DEFAULT_MEMORY_BUDGET,
     TABLE_NAMES,
@@ -44,34 +45,9 @@ from sb3_tripleqa.common.policies import (
 
 SelfTripleQA = TypeVar("SelfTripleQA", bound="TripleQA")
 
-#: Release 0.1's defaults: the paper's virtual queue and schedule, ``frame_end="sync"``, κ = 0.0125, ε = 0.04 and
-#: no exploration (chosen on the grid world alone). ``TripleQA(..., **DEFAULTS_0_1)`` runs as release 0.1 did.
-DEFAULTS_0_1 = {"schedule": "paper", "queue_signal": "estimate", "exploration": 0.0, "bonus_scale": 0.0125,
-                "tightness": 0.04, "frame_end": "sync"}  # fmt: skip
-
-#: The settings that files saved before they existed ran with (release 0.1: the paper's virtual queue and
-#: schedule); ``load`` gives them to such a file, which then learns on as it did.
-LEGACY_SETTINGS = {"queue_signal": "estimate", "schedule": "paper"}
-
 #: With ``schedule="robust"`` the derived frame length is at least the tables' size over this: a frame end
 #: touches every entry, so this bounds its cost per step (the joint extension's tables have S^N A^N entries).
 SYNC_COST_PER_STEP = 8
-
-#: Schedules: the exponents of K in H (horizon), η, χ, the frame length K^β and the initial value of the tables
-#: (``None``: H); ι = 8 log(√2 K) in both. ``"paper"``: Algorithm 1's H = η = K^(1/6), χ = K^(1/3),
-#: K^β = K^(2/3). ``"robust"`` (not in the paper): more, shorter frames (K^0.45, about 1,000 steps at K = 5M)
-#: and a smaller η (K^(1/10)), so that Z/η can reach and follow a Lagrange multiplier of order 1-10 within the
-#: run; a longer horizon (K^(1/4)), so that the discounted values see a reward tens of steps away
-#: (γ = 1 - 1/K^(1/6) ≈ 0.92 at K = 5M sees about 12 steps); the paper's H as the initial value. Chosen on
-#: the tune split of the benchmark suite (``benchmarks/tune_robust.py``).
-SCHEDULES: dict[str, dict[str, float | None]] = {
-    "paper": {"horizon": 1 / 6, "eta": 1 / 6, "chi": 1 / 3, "frame_length": 2 / 3, "initial_value": None},
-    "robust": {"horizon": 1 / 4, "eta": 1 / 10, "chi": 1 / 3, "frame_length": 0.45, "initial_value": 1 / 6},
-}
-
-#: Learning loops of ``TripleQA(loop=...)``: ``"auto"`` (the compiled loop where it can run, else the per-step
-#: one), ``"compiled"`` (it or an error saying why not), ``"per-step"`` (always the per-step loop).
-LOOPS: tuple[str, ...] = ("auto", "compiled", "per-step")
 
 #: How far the running average cost may exceed the limit before ``learn()`` warns: this much in the cost's own
 #: units, or this share of the limit for limits above 1 (the margin of "keeps the limit" in

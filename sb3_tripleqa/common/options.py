@@ -1,0 +1,138 @@
+"""
+The learner's named options, in plain Python (no numpy, numba or torch), so that the command line can build its
+parser from them without importing the learner: the registries of the update rule's options and their integer codes
+(:mod:`sb3_tripleqa.common.core` compiles the codes in and re-exports every name here), the schedules, the loops,
+release 0.1's defaults, and the defaults of :class:`sb3_tripleqa.TripleQA`'s keyword arguments
+(:func:`learner_defaults`, read from its signature).
+
+The codes are compiled into the numba code of :mod:`~sb3_tripleqa.common.core` and of the compiled loop; this file is
+one of the loop's sources (:data:`sb3_tripleqa.common.compiled._LOOP_SOURCES`), so an edit of it compiles the loop
+afresh.
+"""
+
+from __future__ import annotations
+
+import ast
+import functools
+import inspect
+import sys
+from pathlib import Path
+from typing import Any
+
+#: Acceptance rules. ``ACCEPT_COMBINED``: accept when Q + (Z/η)·C ≤ Q̂ + (Z/η)·Ĉ (the rule used in the
+#: proof, Lemma 4). ``ACCEPT_BOTH``: accept only when Q ≤ Q̂ and C ≤ Ĉ (the rule printed in Algorithm 1).
+ACCEPT_COMBINED = 0
+ACCEPT_BOTH = 1
+ACCEPTANCE_RULES = {"combined": ACCEPT_COMBINED, "both": ACCEPT_BOTH}
+
+#: Frame-end treatments. ``FRAME_RESET``: Algorithm 1, every table back to H. ``FRAME_BONUS``:
+#: Algorithm 2 of the supplement, add ``frame_bonus * H / η`` to Q̂ and Q and reset only the entries
+#: that exceed H. ``FRAME_NONE``: only the virtual queue is updated (not in the paper). ``FRAME_SYNC``: the
+#: accepted tables take the current estimates, Q̂ ← Q and Ĉ ← C, and V̂, Ŵ follow the combined-greedy action
+#: at the new Z (not in the paper: it refreshes stale accepted values without discarding what was learned).
+FRAME_RESET = 0
+FRAME_BONUS = 1
+FRAME_NONE = 2
+FRAME_SYNC = 3
+FRAME_END_MODES = {"reset": FRAME_RESET, "bonus": FRAME_BONUS, "none": FRAME_NONE, "sync": FRAME_SYNC}
+
+#: What the virtual queue reads at a frame end. ``QUEUE_ESTIMATE``: C̄ accumulates the accepted estimate
+#: (1 - γ) Ĉ(s_k, a_k) (Algorithm 1, line 13). ``QUEUE_OBSERVED``: C̄ accumulates the observed utilities g_k, so
+#: that Z is the frame-by-frame record of the actual cost against the limit (not in the paper: the estimate is
+#: optimistic, biased by the bonus and the discount, and a queue that reads it can settle while the actual cost
+#: stays above the limit).
+#: ``QUEUE_OFF``: the queue reads nothing and Z stays 0, so that the rule ignores the constraint: with the combined
+#: acceptance and no frame-end treatment this is Optimistic Q-learning (Wei et al., ICML 2020), the paper's
+#: unconstrained baseline (:class:`sb3_tripleqa.OptimisticQ`).
+QUEUE_ESTIMATE = 0
+QUEUE_OBSERVED = 1
+QUEUE_OFF = 2
+QUEUE_SIGNALS = {"estimate": QUEUE_ESTIMATE, "observed": QUEUE_OBSERVED, "off": QUEUE_OFF}
+
+#: Credit settings of the per-agent learner: each agent learns from its own signals, or from the
+#: team's mean.
+CREDIT_LOCAL = 0
+CREDIT_TEAM = 1
+CREDIT_MODES = {"local": CREDIT_LOCAL, "team": CREDIT_TEAM}
+
+#: Release 0.1's defaults: the paper's virtual queue and schedule, ``frame_end="sync"``, κ = 0.0125, ε = 0.04 and
+#: no exploration (chosen on the grid world alone). ``TripleQA(..., **DEFAULTS_0_1)`` runs as release 0.1 did.
+DEFAULTS_0_1 = {"schedule": "paper", "queue_signal": "estimate", "exploration": 0.0, "bonus_scale": 0.0125,
+                "tightness": 0.04, "frame_end": "sync"}  # fmt: skip
+
+#: The settings that files saved before they existed ran with (release 0.1: the paper's virtual queue and
+#: schedule); ``load`` gives them to such a file, which then learns on as it did.
+LEGACY_SETTINGS = {"queue_signal": "estimate", "schedule": "paper"}
+
+#: Schedules: the exponents of K in H (horizon), η, χ, the frame length K^β and the initial value of the tables
+#: (``None``: H); ι = 8 log(√2 K) in both. ``"paper"``: Algorithm 1's H = η = K^(1/6), χ = K^(1/3),
+#: K^β = K^(2/3). ``"robust"`` (not in the paper): more, shorter frames (K^0.45, about 1,000 steps at K = 5M)
+#: and a smaller η (K^(1/10)), so that Z/η can reach and follow a Lagrange multiplier of order 1-10 within the
+#: run; a longer horizon (K^(1/4)), so that the discounted values see a reward tens of steps away
+#: (γ = 1 - 1/K^(1/6) ≈ 0.92 at K = 5M sees about 12 steps); the paper's H as the initial value. Chosen on
+#: the tune split of the benchmark suite (``benchmarks/tune_robust.py``).
+SCHEDULES: dict[str, dict[str, float | None]] = {
+    "paper": {"horizon": 1 / 6, "eta": 1 / 6, "chi": 1 / 3, "frame_length": 2 / 3, "initial_value": None},
+    "robust": {"horizon": 1 / 4, "eta": 1 / 10, "chi": 1 / 3, "frame_length": 0.45, "initial_value": 1 / 6},
+}
+
+#: Learning loops of ``TripleQA(loop=...)``: ``"auto"`` (the compiled loop where it can run, else the per-step
+#: one), ``"compiled"`` (it or an error saying why not), ``"per-step"`` (always the per-step loop).
+LOOPS: tuple[str, ...] = ("auto", "compiled", "per-step")
+
+#: The module and the class whose ``__init__`` defaults :func:`learner_defaults` reads.
+_LEARNER_MODULE, _LEARNER_CLASS = "sb3_tripleqa.tripleqa.tripleqa", "TripleQA"
+
+
+def _defaults_from_source(source: str) -> dict[str, Any]:
+    """
+    The literal defaults of the learner's ``__init__`` in its module's source, without importing it (which imports
+    torch); an argument whose default is not a literal is left out.
+
+    :param source: the source of :mod:`sb3_tripleqa.tripleqa.tripleqa`
+    :return: the defaults by argument name
+    :raises LookupError: when the source has no ``TripleQA.__init__``
+    """
+    for node in ast.parse(source).body:
+        if isinstance(node, ast.ClassDef) and node.name == _LEARNER_CLASS:
+            for item in node.body:
+                if isinstance(item, ast.FunctionDef) and item.name == "__init__":
+                    args = item.args
+                    positional = args.posonlyargs + args.args
+                    pairs = [*zip(positional[len(positional) - len(args.defaults) :], args.defaults, strict=True),
+                             *((a, d) for a, d in zip(args.kwonlyargs, args.kw_defaults, strict=True) if d)]  # fmt: skip
+                    defaults = {}
+                    for arg, default in pairs:
+                        try:
+                            defaults[arg.arg] = ast.literal_eval(default)
+                        except ValueError:
+                            pass
+                    return defaults
+    raise LookupError(f"no {_LEARNER_CLASS}.__init__ in the source of {_LEARNER_MODULE}")
+
+
+@functools.cache
+def learner_defaults() -> dict[str, Any]:
+    """
+    The defaults of :class:`sb3_tripleqa.TripleQA`'s keyword arguments, read from its signature: from the class when
+    it is imported already, else from its module's source (the command line's help texts, without importing torch).
+
+    :return: the defaults by argument name (the literal ones, when read from the source)
+    """
+    module = sys.modules.get(_LEARNER_MODULE)
+    if module is not None and hasattr(module, _LEARNER_CLASS):
+        parameters = inspect.signature(getattr(module, _LEARNER_CLASS).__init__).parameters.values()
+        return {p.name: p.default for p in parameters if p.default is not inspect.Parameter.empty}
+    path = Path(__file__).resolve().parent.parent / "tripleqa" / "tripleqa.py"
+    return _defaults_from_source(path.read_text(encoding="utf-8"))
+
+
+def learner_default(name: str) -> Any:
+    """
+    The default of one keyword argument of :class:`sb3_tripleqa.TripleQA` (:func:`learner_defaults`).
+
+    :param name: the argument's name
+    :return: its default
+    :raises KeyError: for an argument without a literal default
+    """
+    return learner_defaults()[name]
