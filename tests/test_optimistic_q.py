@@ -141,13 +141,12 @@ def test_a_triple_qa_file_is_not_loaded_as_optimistic_q(tmp_path):
 
 
 def test_the_old_module_paths_still_import():
-    import sb3_tripleqa.core
-    import sb3_tripleqa.policies
+    import sb3_tripleqa.policies  # the one moved module that saved files name (sb3_tripleqa.MOVED_MODULES)
 
-    from sb3_tripleqa.common import core, policies
+    from sb3_tripleqa.common import policies
     from sb3_tripleqa.tripleqa import AGENT_REWARDS_KEY, DEFAULTS_0_1, LIMIT_TOLERANCE, TabularVecEnv  # noqa: F401
 
-    assert sb3_tripleqa.core is core and sb3_tripleqa.policies.TabularPolicy is policies.TabularPolicy
+    assert sb3_tripleqa.policies is policies and sb3_tripleqa.policies.TabularPolicy is policies.TabularPolicy
     assert AGENT_REWARDS_KEY == "agent_rewards"
     with pytest.raises(AttributeError, match="no attribute 'nothing_here'"):
         import sb3_tripleqa.tripleqa as package

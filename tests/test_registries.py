@@ -3,25 +3,29 @@
 from __future__ import annotations
 
 import argparse
+import inspect
+from pathlib import Path
 from types import ModuleType
 
 import pytest
 
 from sb3_tripleqa import cli, experiments, suite, tuning
-from sb3_tripleqa.common import core
-from sb3_tripleqa.envs import multi_grid
+from sb3_tripleqa.common import core, options
+from sb3_tripleqa.envs import constants as grid_constants
+from sb3_tripleqa.envs import multi_grid, world
 from sb3_tripleqa.tripleqa import tripleqa
 
-#: (command, the option's dest, the module of its registry, the registry's name, choices the CLI adds itself).
+#: (command, the option's dest, the module of its registry, the registry's name, choices the CLI adds itself). The
+#: learner's registries and the grid world's live in plain-Python modules (the command line's help imports no torch).
 REGISTRIES = [
-    ("train", "frame_end", core, "FRAME_END_MODES", ()),
-    ("train", "acceptance", core, "ACCEPTANCE_RULES", ()),
-    ("train", "credit", core, "CREDIT_MODES", ()),
-    ("train", "queue_signal", core, "QUEUE_SIGNALS", ()),
-    ("train", "schedule", tripleqa, "SCHEDULES", ()),
-    ("train", "loop", tripleqa, "LOOPS", ()),
+    ("train", "frame_end", options, "FRAME_END_MODES", ()),
+    ("train", "acceptance", options, "ACCEPTANCE_RULES", ()),
+    ("train", "credit", options, "CREDIT_MODES", ()),
+    ("train", "queue_signal", options, "QUEUE_SIGNALS", ()),
+    ("train", "schedule", options, "SCHEDULES", ()),
+    ("train", "loop", options, "LOOPS", ()),
     ("train", "method", experiments, "METHODS", ()),
-    ("train", "interaction", multi_grid, "INTERACTIONS", ()),
+    ("train", "interaction", grid_constants, "INTERACTIONS", ()),
     ("reproduce", "experiment", experiments, "EXPERIMENTS", ()),
     ("benchmark", "split", suite, "SPLITS", ("all",)),
     ("tune", "space", tuning, "SPACES", ()),
@@ -63,6 +67,33 @@ def test_an_entry_added_to_a_registry_is_a_choice_of_the_command_line(monkeypatc
     flag = option(parser, command, dest).option_strings
     argv = [command, *flag[:1], NEW]
     assert getattr(parser.parse_args(argv), dest) == NEW  # accepted, not "invalid choice"
+
+
+#: (module, name) of the registries' old homes, and the light module each is now in: the same object under both names.
+MOVED_REGISTRIES = [
+    *((core, name, options) for name in ("FRAME_END_MODES", "ACCEPTANCE_RULES", "CREDIT_MODES", "QUEUE_SIGNALS")),
+    *((tripleqa, name, options) for name in ("SCHEDULES", "LOOPS", "DEFAULTS_0_1", "LEGACY_SETTINGS")),
+    (multi_grid, "INTERACTIONS", grid_constants),
+    (experiments, "INTERACTIONS", grid_constants),
+    *((world, name, grid_constants) for name in ("COST_LIMIT", "START_CELLS", "OBSTACLES", "GOAL", "SLIP_PROB")),
+]
+
+
+@pytest.mark.parametrize("old, name, new", MOVED_REGISTRIES, ids=[f"{o.__name__}.{n}" for o, n, _ in MOVED_REGISTRIES])
+def test_a_registry_moved_to_a_light_module_keeps_its_old_name(old, name, new):
+    assert getattr(old, name) is getattr(new, name)
+
+
+def test_the_learners_defaults_read_from_its_source_are_its_signatures():
+    # the command line's help reads them from the source, without importing torch (options.learner_defaults)
+    signature = inspect.signature(tripleqa.TripleQA.__init__).parameters
+    source = Path(tripleqa.__file__).read_text(encoding="utf-8")
+    read = options._defaults_from_source(source)
+    assert {"frame_end", "acceptance", "queue_signal", "schedule", "loop", "credit", "frame_bonus"} <= set(read)
+    for name, value in read.items():
+        assert signature[name].default == value, name
+    literal = {n for n, p in signature.items() if p.default is not inspect.Parameter.empty}
+    assert set(read) == literal  # every default of the signature is a literal, and was read
 
 
 def test_the_help_names_the_learners_defaults(capsys):
