@@ -66,7 +66,7 @@ def test_the_digest_covers_the_loop_modules_and_the_worlds_own():
     from sb3_tripleqa.envs.tabular import TabularArrays
     from sb3_tripleqa.envs.world import GridArrays
 
-    loop = {"core.py", "_pcg64.py", "contract.py", "compiled.py", "_jit.py"}
+    loop = {"core.py", "options.py", "_pcg64.py", "contract.py", "compiled.py", "_jit.py"}  # options: the codes
     assert {path.name for path in compiled.compiled_sources(GridArrays)} == loop | {"world.py"}
     assert {path.name for path in compiled.compiled_sources(TabularArrays)} == loop | {"tabular.py"}
     runner = compiled.compiled_runner(GridArrays, contract.VIEW_AGENTS, 1, 1, 1)
