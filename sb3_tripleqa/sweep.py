@@ -279,8 +279,10 @@ def _ray_task(function: Callable[[Any], Any], job: Any, version: str) -> Any:
             f"this Ray worker runs sb3-tripleqa {__version__}, the driver {version}: install the same version on "
             "every node of the cluster"
         )
-    torch = sys.modules.get("torch")  # imported with Stable-Baselines3; numba's code here has no threads
-    if torch is not None and torch.get_num_threads() != 1:
+    torch = sys.modules.get("torch")  # numba's code here has no threads; PyTorch's would take the node's cores
+    if torch is None:  # not imported yet (``import sb3_tripleqa`` does not import it): it will start on one thread
+        os.environ["OMP_NUM_THREADS"] = "1"
+    elif torch.get_num_threads() != 1:
         torch.set_num_threads(1)
     return function(job)
 
