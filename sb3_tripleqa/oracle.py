@@ -302,14 +302,21 @@ def _rows_normalized(weights: np.ndarray, fallback: np.ndarray) -> np.ndarray:
 
 
 def _policy_for_occupancy(
-    model: TabularCMDP, occupancy: np.ndarray, transient: np.ndarray | None, lp_options: dict | None
+    model: TabularCMDP,
+    occupancy: np.ndarray,
+    transient: np.ndarray | None,
+    lp_options: dict | None,
+    duals: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> _BuiltPolicy:
     """A policy whose long-run frequencies from the initial distribution are ``occupancy``.
 
     In turn: the policy ``q(s, a) / q(s)`` (uniform where ``q(s) = 0``); the same with steering
-    actions in the unoccupied states (:func:`_steering_policy`); the two-phase policy of the transient
-    measure ``transient`` (the multichain LP's ``y``, or one found by :func:`_transient_measure`). The
-    first that an exact evaluation confirms is returned.
+    actions in the unoccupied states (:func:`_steering_policy`); with ``duals`` (the LP's multipliers
+    of the cost rows and reduced costs of ``q``), the policy rebuilt from them
+    (:func:`_policy_from_duals`, for the slowly mixing chains whose rare flows the LP's ``q`` does not
+    resolve); the two-phase policy of the transient measure ``transient`` (the multichain LP's ``y``,
+    or one found by :func:`_transient_measure`). The first that an exact evaluation confirms is
+    returned.
 
     :raises RuntimeError: if none is confirmed (which the theory rules out)
     """
@@ -325,6 +332,12 @@ def _policy_for_occupancy(
         figures = policy_long_run_average(model, steered)
         if _agrees(model, figures, reward, costs):
             return _BuiltPolicy(steered, True, figures[0], figures[1])
+    if duals is not None:
+        rebuilt = _policy_from_duals(model, occupancy, costs, *duals, lp_options)
+        if rebuilt is not None:
+            figures = policy_long_run_average(model, rebuilt)
+            if _agrees(model, figures, reward, costs):
+                return _BuiltPolicy(rebuilt, True, figures[0], figures[1])
     y = _transient_measure(model, x, lp_options) if transient is None else np.maximum(transient, 0.0)
     stay, move = x.sum(axis=1), y.sum(axis=1)
     visited = stay + move > 0
@@ -344,6 +357,121 @@ def _policy_for_occupancy(
         stacklevel=3,
     )
     return _BuiltPolicy(recurrent, False, own[0], own[1], first_phase, switch)
+
+
+#: Reduced costs (times the model's largest absolute reward or cost) up to which :func:`_policy_from_duals`
+#: counts an action as optimal for the Lagrangian; multipliers above it count as binding.
+DUAL_ATOL = 1e-9
+
+
+def _policy_from_duals(
+    model: TabularCMDP,
+    occupancy: np.ndarray,
+    costs: np.ndarray,
+    multipliers: np.ndarray,
+    reduced_costs: np.ndarray,
+    lp_options: dict | None,
+) -> np.ndarray | None:
+    """An optimal stationary policy built from the LP's dual solution instead of the values of ``q``.
+
+    On a slowly mixing chain the optimum can split its time between parts joined only through
+    states of stationary mass 7^-40, or through an action taken with such a probability: below the
+    LP's tolerances, so ``q`` says nothing about the policy there, yet these rare flows decide how
+    the time is split. The duals are well determined. The actions of zero reduced cost (``A*``) are
+    those optimal for the Lagrangian ``r - lambda c``, and every policy that takes only them earns
+    ``J_r - lambda J_c = g`` (the LP's gain) from any initial distribution. So a policy that takes
+    them and whose cost is ``costs[k]`` where ``lambda_k > 0`` (one binding constraint at most) earns
+    the optimum. Two such deterministic policies, of the least and of the largest cost (restricted
+    LPs over ``A*``, read again through their duals), are combined state by state (bisection, as
+    in :meth:`_DualSearch.randomize`) to two that differ in one state and whose costs lie on either
+    side of the target; their exact limiting occupations ``q_1``, ``q_2``, mixed to the target
+    cost, give the randomization in that state as a ratio of exact masses
+    (``w q_1(s, a) / (w q_1(s) + (1 - w) q_2(s))``, correct to its last digits even when it is 1e-30).
+
+    :param model: the CMDP (not multichain)
+    :param occupancy: the LP's occupation measure (breaks ties between optimal actions)
+    :param costs: the target costs, ``q``'s, shape ``(m,)``
+    :param multipliers: the LP's multipliers of the cost rows, shape ``(m,)``
+    :param reduced_costs: the LP's reduced costs of the ``q`` variables (of the minimization of
+        ``-r``: nonnegative), shape ``(S, A)``
+    :param lp_options: options of the restricted LPs
+    :return: the policy, shape ``(S, A)``, or ``None`` if this construction does not apply (then the
+        caller goes on to the next)
+    """
+    n_states, n_actions = model.n_states, model.n_actions
+    scale = max(1.0, float(np.abs(model.R).max()), float(np.abs(model.C).max()))
+    binding = np.flatnonzero(multipliers > DUAL_ATOL * scale)
+    if binding.size > 1:
+        return None
+    optimal = _tight_actions(reduced_costs, DUAL_ATOL * scale)
+
+    def pick(allowed: np.ndarray) -> np.ndarray:
+        """In each state the allowed action that ``q`` uses most (the first allowed one where ``q(s) = 0``)."""
+        return np.argmax(np.where(allowed, occupancy + 1e-300, -1.0), axis=1)
+
+    if binding.size == 0:
+        return _onehot(pick(optimal), n_actions)
+    k = int(binding[0])
+    cost = model.C[k]
+    extremes = []
+    for sign in (1.0, -1.0):  # the least cost, then the largest, over the policies that take only A*
+        columns = np.flatnonzero(optimal.ravel())
+        a_eq, b_eq = _occupancy_rows(model)
+        res = _solve_lp(sign * cost.ravel()[columns], None, None, a_eq[:, columns], b_eq, lp_options)
+        if res.status != 0:
+            return None
+        within = np.full(n_states * n_actions, np.inf)
+        within[columns] = res.lower.marginals
+        extremes.append(pick(optimal & _tight_actions(within.reshape(n_states, n_actions), DUAL_ATOL * scale)))
+    low, high = extremes
+    mu0 = model.initial_distribution
+
+    def occupation(actions: np.ndarray) -> np.ndarray:
+        onehot = _onehot(actions, n_actions)
+        return _limiting_distribution(_policy_chain(model, onehot), mu0)[:, None] * onehot
+
+    target = float(costs[k])
+    tol = POLICY_CHECK_ATOL * scale
+    q_high, q_low = occupation(high), occupation(low)
+    c_high, c_low = float(q_high.ravel() @ cost.ravel()), float(q_low.ravel() @ cost.ravel())
+    if not c_low - tol <= target <= c_high + tol:
+        return None
+    differ = np.flatnonzero(low != high)
+
+    def hybrid(j: int) -> np.ndarray:
+        actions = high.copy()
+        actions[differ[:j]] = low[differ[:j]]
+        return actions
+
+    lo, hi = 0, differ.size  # hybrid(lo) costs at least the target, hybrid(hi) at most
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        q_mid = occupation(hybrid(mid))
+        c_mid = float(q_mid.ravel() @ cost.ravel())
+        if c_mid >= target:
+            lo, q_high, c_high = mid, q_mid, c_mid
+        else:
+            hi, q_low, c_low = mid, q_mid, c_mid
+    if abs(c_high - target) <= tol * 1e-3 or c_high == c_low:
+        return _onehot(hybrid(lo), n_actions)
+    if abs(c_low - target) <= tol * 1e-3:
+        return _onehot(hybrid(hi), n_actions)
+    w = (target - c_low) / (c_high - c_low)
+    mixture = w * q_high + (1.0 - w) * q_low
+    return _rows_normalized(mixture, _onehot(hybrid(lo), n_actions))
+
+
+def _tight_actions(reduced_costs: np.ndarray, atol: float) -> np.ndarray:
+    """The actions of reduced cost at most ``atol`` (shape ``(S, A)``, boolean), or, in a state with none,
+    its actions of the least reduced cost."""
+    least = reduced_costs.min(axis=1, keepdims=True)
+    return (reduced_costs <= atol) | (reduced_costs <= least)
+
+
+def _onehot(actions: np.ndarray, n_actions: int) -> np.ndarray:
+    policy = np.zeros((actions.size, n_actions))
+    policy[np.arange(actions.size), actions] = 1.0
+    return policy
 
 
 def _policy_chain(model: TabularCMDP, pi: np.ndarray) -> sp.csr_matrix:
@@ -487,7 +615,10 @@ def solve_cmdp(
     else:
         # HiGHS reports d(objective)/d(b_ub) of the minimization of -reward: <= 0 for <= rows.
         duals = np.maximum(-np.asarray(res.ineqlin.marginals, dtype=np.float64), 0.0)
-    built = _policy_for_occupancy(model, occupancy, transient, lp_options)
+    duals_of_q = None
+    if transient is None:  # the LP over q alone: its reduced costs of q (nonnegative, as it minimizes -r)
+        duals_of_q = (duals, np.asarray(res.lower.marginals, dtype=np.float64).reshape(n_states, n_actions))
+    built = _policy_for_occupancy(model, occupancy, transient, lp_options, duals_of_q)
     return CMDPSolution(
         reward=float(occupancy.ravel() @ model.R.ravel()),
         costs=model.C.reshape(n_constraints, n_pairs) @ occupancy.ravel(),
@@ -550,6 +681,11 @@ def solve_team_cmdp(
     if res.status != 0:
         raise RuntimeError(f"the team occupation-measure LP failed (status {res.status}): {res.message}")
     solution = np.maximum(res.x, 0.0)
+    if limits is None:
+        duals = np.zeros(n_constraints)
+    else:
+        duals = np.maximum(-np.asarray(res.ineqlin.marginals, dtype=np.float64), 0.0)
+    reduced_costs = np.asarray(res.lower.marginals, dtype=np.float64)
     occupancies, built = [], []
     agent_rewards = np.empty(len(models))
     agent_costs = np.empty((len(models), n_constraints))
@@ -559,14 +695,16 @@ def solve_team_cmdp(
         q = block[:n_pairs].reshape(m.n_states, m.n_actions)
         q = q / q.sum()
         transient = block[n_pairs:].reshape(m.n_states, m.n_actions) if block.size > n_pairs else None
+        # each agent's Lagrangian r_i - lambda c_i (the team's multipliers) and its own reduced costs
+        agent_duals = (
+            None
+            if transient is not None
+            else (duals, reduced_costs[offsets[i] : offsets[i] + n_pairs].reshape(m.n_states, m.n_actions))
+        )
         occupancies.append(q)
-        built.append(_policy_for_occupancy(m, q, transient, lp_options))
+        built.append(_policy_for_occupancy(m, q, transient, lp_options, agent_duals))
         agent_rewards[i] = q.ravel() @ m.R.ravel()
         agent_costs[i] = m.C.reshape(n_constraints, -1) @ q.ravel()
-    if limits is None:
-        duals = np.zeros(n_constraints)
-    else:
-        duals = np.maximum(-np.asarray(res.ineqlin.marginals, dtype=np.float64), 0.0)
     return TeamSolution(
         reward=float(agent_rewards.sum()),
         costs=agent_costs.sum(axis=0),
@@ -773,6 +911,51 @@ def _power_iteration(
 
 #: Power steps that pick the reference state of a recurrent class's exact solve (:func:`_limiting_distribution`).
 REFERENCE_POWER_STEPS = 200
+#: Recurrent classes of up to this many states whose sparse solve fails the balance check of :func:`_balanced`
+#: are solved again by state reduction (:func:`_gth_stationary`, dense: about a second at this size).
+GTH_MAX_STATES = 1_000
+#: The relative imbalance of each state's flows that :func:`_balanced` accepts.
+BALANCE_RTOL = 1e-8
+
+
+def _balanced(block: sp.csr_matrix, stationary: np.ndarray) -> bool:
+    """Whether ``stationary`` balances the flows into and out of each state of ``block`` to :data:`BALANCE_RTOL`
+    of the flows themselves (not of the total mass).
+
+    The flows are the off-diagonal ones, the outflow of a state the sum of its off-diagonal row (not
+    ``1 - P(s | s)``, which has no digits left when the state is left with probability 1e-17). A vector
+    that passes is the stationary distribution of the class up to a small relative error in each
+    state however slowly the class mixes (O'Cinneide 1993); one that spreads the mass wrongly
+    between two rarely connected parts has residuals of the size of the rare flows, tiny in the
+    total but not relative to those flows.
+    """
+    off = block.tocoo()
+    keep = off.row != off.col
+    rows, cols, data = off.row[keep], off.col[keep], off.data[keep]
+    outflow = stationary * np.bincount(rows, data, block.shape[0])
+    inflow = np.bincount(cols, stationary[rows] * data, block.shape[0])
+    return bool(np.all(np.abs(inflow - outflow) <= BALANCE_RTOL * (inflow + outflow)))
+
+
+def _gth_stationary(block: np.ndarray) -> np.ndarray:
+    """Stationary distribution of an irreducible stochastic matrix (dense) by state reduction.
+
+    The Grassmann-Taksar-Heyman algorithm (1985): eliminate the states one by one, each state's
+    outflow being the sum of its off-diagonal entries. No subtraction anywhere, so every entry of
+    the result has a small relative error, on chains whose rare transitions (1e-30, say) make the
+    usual solves lose every digit of how the mass is split.
+    """
+    a = np.array(block, dtype=np.float64)
+    n = a.shape[0]
+    for k in range(n - 1, 0, -1):
+        out = a[k, :k].sum()
+        a[:k, k] /= out
+        a[:k, :k] += np.outer(a[:k, k], a[k, :k])
+    x = np.zeros(n)
+    x[0] = 1.0
+    for j in range(1, n):
+        x[j] = x[:j] @ a[:j, j]
+    return x / x.sum()
 
 
 def _limiting_distribution(chain: sp.csr_matrix, initial: np.ndarray) -> np.ndarray:
@@ -820,6 +1003,10 @@ def _limiting_distribution(chain: sp.csr_matrix, initial: np.ndarray) -> np.ndar
         others = block[1:, 1:]
         visits = spsolve((sp.identity(members.size - 1, format="csc") - others).T.tocsc(), block[0, 1:].toarray()[0])
         stationary = np.r_[1.0, np.maximum(np.atleast_1d(visits), 0.0)]
+        if members.size <= GTH_MAX_STATES and not _balanced(block, stationary):
+            # a nearly decomposable class (parts joined by rare transitions): the solve above gets the split of
+            # the mass between the parts wrong by far more than its residual shows; state reduction does not
+            stationary = _gth_stationary(block.toarray())
         limit[members] = mass * stationary / stationary.sum()
     residual = np.abs(chain.T @ limit - limit).sum() + abs(limit.sum() - initial.sum())
     if not residual <= 1e-9:
