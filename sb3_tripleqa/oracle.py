@@ -911,11 +911,14 @@ def _power_iteration(
 
 #: Power steps that pick the reference state of a recurrent class's exact solve (:func:`_limiting_distribution`).
 REFERENCE_POWER_STEPS = 200
-#: Recurrent classes of up to this many states whose sparse solve fails the balance check of :func:`_balanced`
-#: are solved again by state reduction (:func:`_gth_stationary`, dense: about a second at this size).
+#: Recurrent classes of up to this many states are solved by state reduction (:func:`_gth_stationary`, dense;
+#: at this size as fast as the sparse solve).
+GTH_ALWAYS_STATES = 150
+#: Larger recurrent classes, of up to this many states, whose sparse solve fails the balance check of
+#: :func:`_balanced` are solved again by state reduction (about a second at this size).
 GTH_MAX_STATES = 1_000
 #: The relative imbalance of each state's flows that :func:`_balanced` accepts.
-BALANCE_RTOL = 1e-8
+BALANCE_RTOL = 1e-12
 
 
 def _balanced(block: sp.csr_matrix, stationary: np.ndarray) -> bool:
@@ -989,11 +992,15 @@ def _limiting_distribution(chain: sp.csr_matrix, initial: np.ndarray) -> np.ndar
         if members.size == 1:
             limit[members] = mass
             continue
+        block = chain[members][:, members]
+        if members.size <= GTH_ALWAYS_STATES:
+            # small: state reduction, exact to the last digits however slowly the class mixes, and fast
+            limit[members] = mass * _gth_stationary(block.toarray())
+            continue
         # relative to a member r: pi_rest = P[r, rest] (I - P[rest, rest])^-1, the expected visits to the other
         # members between two visits to r (a sparse system, unlike replacing a row by ones). r is a frequently
         # visited member (a few power steps from uniform tell): relative to a rarely visited one (1e-8 of the time)
         # the system is nearly singular and the solve loses every digit
-        block = chain[members][:, members]
         guess = np.full(members.size, 1.0 / members.size)
         block_t = block.T.tocsr()
         for _ in range(REFERENCE_POWER_STEPS):
