@@ -22,7 +22,10 @@ solves the multichain LP (Hordijk and Kallenberg 1984), with the transient varia
 
 whose optimum is the best reachable from the initial distribution ``mu0``. The optimal policy is
 built from the solution and checked by its exact evaluation from ``mu0``; it is stationary except
-in the models where no stationary policy reaches the optimum (see :class:`CMDPSolution`).
+in the models where no stationary policy reaches the optimum (see :class:`CMDPSolution`). On slowly
+mixing chains, whose optimum takes actions or passes through states with probabilities far below
+the LP's tolerances (7^-40 on a RiverSwim of 40 states), the policy is rebuilt from the LP's dual
+solution (:func:`_policy_from_duals`) and evaluated by state reduction (:func:`_gth_stationary`).
 
 Three solvers:
 
@@ -132,7 +135,10 @@ class CMDPSolution(_FirstConstraint):
     :param policy: the optimal stationary policy ``pi(a | s)``, shape ``(S, A)``, when ``stationary``
         (else the second phase's policy): ``q(s, a) / sum_b q(s, b)`` in states of positive
         occupation; in the others, actions that bring the process to the optimum's recurrent classes
-        in the optimum's proportions, or uniform where that does not matter
+        in the optimum's proportions, or uniform where that does not matter. Where that policy misses
+        the optimum because the LP's ``q`` does not resolve the rare flows of a slowly mixing chain,
+        the policy rebuilt from the LP's dual solution (actions optimal for ``r - lambda c``,
+        randomized in one state with the exact probability, which may be 1e-33)
     :param occupancy: optimal occupation measure ``q(s, a)``, shape ``(S, A)``, sums to one
     :param duals: Lagrange multipliers of the cost rows, nonnegative, shape ``(m,)``: the increase
         of the optimal reward per unit increase of each cost limit (zero when unconstrained)
@@ -842,7 +848,10 @@ def policy_long_run_average(
     ``model.initial_distribution``. ``method="direct"`` computes it by sparse linear algebra: the
     recurrent classes (closed strongly connected components), the stationary distribution of each, and
     the probability of reaching each from the initial distribution; exact up to rounding, on any
-    chain (several classes, periodic, slowly mixing), but the sparse factorizations grow fast with
+    chain (several classes, periodic, slowly mixing: each class of up to :data:`GTH_ALWAYS_STATES`
+    states, and each of up to :data:`GTH_MAX_STATES` whose sparse solve does not balance every state's
+    flows, by state reduction, which keeps every digit of how a nearly decomposable class splits its
+    time between parts joined by transitions of 1e-30), but the sparse factorizations grow fast with
     the size of chains such as the joint grid worlds. ``method="power"`` uses power iteration on the
     aperiodicity transform of the chain (``tol``, ``max_iterations``, ``aperiodicity``): fast on
     large chains that mix well, but it stops early on slowly mixing ones (it warns if it runs out of
@@ -966,8 +975,10 @@ def _limiting_distribution(chain: sp.csr_matrix, initial: np.ndarray) -> np.ndar
 
     The recurrent classes are the closed strongly connected components. The transient states'
     expected visits ``v = initial_T (I - Q)^-1`` give the mass that enters each class; it spreads
-    over the class as the class's stationary distribution (in proportion to the expected visits
-    between two returns to one of its states).
+    over the class as the class's stationary distribution: by state reduction (:func:`_gth_stationary`)
+    in a small class, else in proportion to the expected visits between two returns to one of its
+    states, checked by :func:`_balanced` (and redone by state reduction if it fails, up to
+    :data:`GTH_MAX_STATES` states). The transient part is a plain sparse solve.
     """
     n_states = chain.shape[0]
     n_components, labels = connected_components(chain, directed=True, connection="strong")
