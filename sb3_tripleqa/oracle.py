@@ -282,6 +282,9 @@ AUTO_POWER_STEPS = 20_000
 POLICY_CHECK_ATOL = 1e-7
 #: Occupation below this is read as zero when a policy is built from an LP solution.
 _SUPPORT_ATOL = 1e-12
+#: A policy ``q(s, a) / q(s)`` further than this (relative, as :data:`POLICY_CHECK_ATOL`) from the LP's figures is
+#: compared with the one rebuilt from the duals (the LP's own accuracy is about 1e-11 on the grid worlds).
+_TIGHT_ATOL = 1e-9
 
 
 @dataclass
@@ -296,9 +299,15 @@ class _BuiltPolicy:
     switch_probability: np.ndarray | None = None
 
 
+def _gap(model: TabularCMDP, figures: tuple[float, np.ndarray], reward: float, costs: np.ndarray) -> float:
+    """The largest difference between ``figures`` and ``(reward, costs)``, over the model's largest
+    absolute reward or cost (at least 1)."""
+    scale = max(1.0, float(np.abs(model.R).max()), float(np.abs(model.C).max()))
+    return max(abs(figures[0] - reward), float(np.abs(figures[1] - costs).max(initial=0.0))) / scale
+
+
 def _agrees(model: TabularCMDP, figures: tuple[float, np.ndarray], reward: float, costs: np.ndarray) -> bool:
-    tol = POLICY_CHECK_ATOL * max(1.0, float(np.abs(model.R).max()), float(np.abs(model.C).max()))
-    return abs(figures[0] - reward) <= tol and bool(np.all(np.abs(figures[1] - costs) <= tol))
+    return _gap(model, figures, reward, costs) <= POLICY_CHECK_ATOL
 
 
 def _rows_normalized(weights: np.ndarray, fallback: np.ndarray) -> np.ndarray:
@@ -331,19 +340,33 @@ def _policy_for_occupancy(
     x = np.where(occupancy > _SUPPORT_ATOL, occupancy, 0.0)
     recurrent = _policy_from_occupancy(x)
     own = policy_long_run_average(model, recurrent)
-    if _agrees(model, own, reward, costs):
-        return _BuiltPolicy(recurrent, True, own[0], own[1])
+    own_gap = _gap(model, own, reward, costs)
+
+    def rebuilt_policy(within: float) -> _BuiltPolicy | None:
+        """The policy rebuilt from the duals, if its figures are within ``within`` of the LP's."""
+        if duals is None:
+            return None
+        rebuilt = _policy_from_duals(model, occupancy, costs, *duals, lp_options)
+        if rebuilt is None:
+            return None
+        figures = policy_long_run_average(model, rebuilt)
+        if _gap(model, figures, reward, costs) >= within:
+            return None
+        return _BuiltPolicy(rebuilt, True, figures[0], figures[1])
+
+    if own_gap <= POLICY_CHECK_ATOL:
+        # within the check but loose (a slowly mixing chain: uniform in states whose mass q does not
+        # resolve, 4e-9 off on a RiverSwim of 24 states): the rebuilt policy, if it is closer
+        closer = rebuilt_policy(own_gap) if own_gap > _TIGHT_ATOL else None
+        return closer or _BuiltPolicy(recurrent, True, own[0], own[1])
     steered = _steering_policy(model, x, recurrent, lp_options)
     if steered is not None:
         figures = policy_long_run_average(model, steered)
         if _agrees(model, figures, reward, costs):
             return _BuiltPolicy(steered, True, figures[0], figures[1])
-    if duals is not None:
-        rebuilt = _policy_from_duals(model, occupancy, costs, *duals, lp_options)
-        if rebuilt is not None:
-            figures = policy_long_run_average(model, rebuilt)
-            if _agrees(model, figures, reward, costs):
-                return _BuiltPolicy(rebuilt, True, figures[0], figures[1])
+    rebuilt = rebuilt_policy(POLICY_CHECK_ATOL)
+    if rebuilt is not None:
+        return rebuilt
     y = _transient_measure(model, x, lp_options) if transient is None else np.maximum(transient, 0.0)
     stay, move = x.sum(axis=1), y.sum(axis=1)
     visited = stay + move > 0

@@ -18,7 +18,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from sb3_tripleqa import solve_cmdp
+from sb3_tripleqa import solve_cmdp, solve_team_cmdp
 from sb3_tripleqa.cmdp import TabularCMDP
 from sb3_tripleqa.oracle import policy_long_run_average
 
@@ -289,6 +289,10 @@ def test_riverswim_chains_reach_the_independent_optimum(n_states):
     model = riverswim(n_states)
     solution, optimum = _check_solution(model, 0.5)
     assert 0.0 < solution.policy[0, 1] < 1e-12
+    # unconstrained: swim everywhere (the policy q(s, a) / q(s), uniform where q(s) < 1e-12, was 4e-9 off at 24)
+    free = solve_cmdp(model, None)
+    assert policy_long_run_average(model, free.policy)[0] == pytest.approx(free.reward, abs=ATOL)
+    assert free.reward == pytest.approx(float(mp_figures(model, np.ones(n_states, dtype=np.int64))[0]), abs=ATOL)
 
 
 def test_exact_evaluation_of_a_nearly_decomposable_chain():
@@ -341,3 +345,20 @@ def test_two_blocks_joined_by_rare_transitions_reach_the_independent_optimum(see
         least = float(mp_figures(model, cheapest)[1])
     free = solve_cmdp(model, None)
     _check_solution(model, least + fraction * (free.cost - least), atol=ATOL if link >= 1e-6 else 1e-8)
+
+
+def test_team_of_riverswim_agents_reach_their_figures():
+    """The team LP's policies are built the same way, each agent's from its own reduced costs: under the
+    team limit 1.5 the 16-state agent splits its time between the ends (RuntimeError before)."""
+    models = [riverswim(16), riverswim(24)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        team = solve_team_cmdp(models, 1.5)
+        for model, policy, reward, costs in zip(
+            models, team.policies, team.agent_rewards, team.agent_costs, strict=True
+        ):
+            achieved = policy_long_run_average(model, policy)
+            assert achieved[0] == pytest.approx(reward, abs=ATOL)
+            assert achieved[1][0] == pytest.approx(costs[0], abs=ATOL)
+    assert team.stationary and team.costs[0] <= 1.5 + ATOL
+    assert team.agent_costs[0, 0] == pytest.approx(0.5, abs=ATOL)  # the mixing agent
