@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import warnings
 
+import mpmath as mp
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -21,8 +22,6 @@ from hypothesis import strategies as st
 from sb3_tripleqa import solve_cmdp, solve_team_cmdp
 from sb3_tripleqa.cmdp import TabularCMDP
 from sb3_tripleqa.oracle import policy_long_run_average
-
-mp = pytest.importorskip("mpmath")
 
 #: Digits of the independent computations: the chains' rare transitions (7^-40 ~ 1e-34) need more than
 #: the 34 that a solve relative to them can lose.
