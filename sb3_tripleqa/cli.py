@@ -18,8 +18,8 @@ in its registries (:data:`sb3_tripleqa.common.core.FRAME_END_MODES`, :data:`sb3_
 and the experiment sets of ``reproduce`` are :data:`sb3_tripleqa.experiments.EXPERIMENTS`.
 
 A bad argument ends the command before any work with one line on stderr,
-``sb3-tripleqa <command>: error: ...``, and exit status 2; Ctrl-C ends it with status 130; a run that fails ends it with
-one line naming the run, and status 1 (the finished runs are kept).
+``sb3-tripleqa <command>: error: ...``, and exit status 2; Ctrl-C ends it with status 130 (SIGTERM the same way,
+with status 143); a run that fails ends it with one line naming the run, and status 1 (the finished runs are kept).
 """
 
 from __future__ import annotations
@@ -29,10 +29,12 @@ import inspect
 import json
 import math
 import os
+import signal
 import sys
 import time
 import warnings
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -816,21 +818,76 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: Exit status of a command ended by Ctrl-C (SIGINT): 128 + 2, as a shell reports a process ended by that signal.
+INTERRUPTED = 130
+
+#: Exit status of a command ended by SIGTERM (``kill``, ``timeout``, ``docker stop``, systemd, batch schedulers):
+#: 128 + 15, as a shell reports a process ended by that signal; otherwise it ends as on Ctrl-C.
+TERMINATED = 143
+
+
+@contextmanager
+def _sigterm_as_ctrl_c() -> Iterator[Callable[[], bool]]:
+    """
+    For the block, SIGTERM does what Ctrl-C does: ``KeyboardInterrupt`` is raised in the main thread, so that a
+    sweep ends its worker processes and keeps its finished runs, and a file being written is removed. The handler
+    that was there before is put back at the end (``main`` may be called from Python code). Outside the main
+    thread (where no handler can be set) nothing changes.
+
+    :return: (as the block's value) whether a SIGTERM came
+    """
+    came: list[int] = []
+
+    def on_sigterm(signum: int, frame: Any) -> None:
+        came.append(signum)
+        raise KeyboardInterrupt("SIGTERM")
+
+    try:
+        previous = signal.signal(signal.SIGTERM, on_sigterm)
+    except ValueError:  # not the main thread
+        yield lambda: False
+        return
+    try:
+        yield lambda: bool(came)
+    finally:  # a handler set outside Python (None) cannot be put back: the default then
+        signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``sb3-tripleqa`` console script and of ``python -m sb3_tripleqa``."""
+    """
+    Entry point of the ``sb3-tripleqa`` console script and of ``python -m sb3_tripleqa``.
+
+    Errors end a command with one line on stderr: a bad argument (also a Ray address where no cluster answers)
+    with status 2, a failed run with status 1. Ctrl-C ends it with status :data:`INTERRUPTED` (130) and SIGTERM,
+    handled the same way (the workers are ended, the finished runs kept), with :data:`TERMINATED` (143).
+
+    :param argv: the arguments (default: the process's)
+    :return: the exit status
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except UsageError as error:
-        print(f"{parser.prog} {args.command}: error: {error}", file=sys.stderr)
-        return 2
-    except RunFailedError as error:
-        print(f"{parser.prog} {args.command}: error: {' '.join(str(error).split())}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+
+    def error_line(text: str) -> None:
+        print(f"{parser.prog} {args.command}: error: {' '.join(text.split())}", file=sys.stderr)
+
+    with _sigterm_as_ctrl_c() as terminated:
+        try:
+            status = int(args.func(args) or 0)
+        except UsageError as error:
+            print(f"{parser.prog} {args.command}: error: {error}", file=sys.stderr)
+            return 2
+        except sweep.ClusterUnreachableError as error:  # --backend ray --address with no cluster there
+            error_line(f"--address {args.address}: {error}")
+            return 2
+        except (RunFailedError, sweep.JobError) as error:  # a JobError: of a command that does not say more (tune)
+            error_line(str(error))
+            return 1
+        except KeyboardInterrupt:
+            print("terminated (SIGTERM)" if terminated() else "interrupted", file=sys.stderr)
+            status = INTERRUPTED
+        if terminated() and status == INTERRUPTED:  # the command has said what it kept
+            status = TERMINATED
+    return status
 
 
 if __name__ == "__main__":

@@ -9,7 +9,6 @@ import re
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numba
@@ -402,26 +401,30 @@ def test_results_are_replaced_together_or_not_at_all(tmp_path, monkeypatch):
 
 
 def test_ctrl_c_in_a_parallel_reproduce_keeps_the_finished_seeds(tmp_path):
-    """A real SIGINT to the parent of two worker processes, once the first seed has finished."""
-    out_dir = tmp_path / "results"
-    command = [sys.executable, "-m", "sb3_tripleqa", "reproduce", "single", "--only", "single", "--seeds", "6", "--steps", "60000000",
-               "--workers", "2", "--out", str(out_dir)]  # fmt: skip
-    process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    """
+    A real SIGINT to the parent of two worker processes once the first seed has finished and the two others run:
+    they block until ended (``sweep_helpers``), so the moment of the signal does not depend on timing.
+    """
+    from sweep_helpers import READY_TIMEOUT_S, is_gone, kill_all, start_blocking_cli, wait_until_busy
+
+    out_dir, marks = tmp_path / "results", tmp_path / "marks"
+    argv = ["reproduce", "single", "--only", "single", "--seeds", "3", "--steps", "20000", "--workers", "2",
+            "--out", str(out_dir)]  # fmt: skip
+    process = start_blocking_cli(argv, marks, ROOT)
+    busy: dict[int, int] = {}
     try:
-        deadline = time.monotonic() + 300
-        while not (out_dir / "results.partial.json").exists():
-            assert process.poll() is None and time.monotonic() < deadline, process.communicate()
-            time.sleep(0.05)
+        busy = wait_until_busy(process, out_dir / "results.partial.json", marks, 2)
         process.send_signal(signal.SIGINT)
-        _, err = process.communicate(timeout=120)
+        _, err = process.communicate(timeout=READY_TIMEOUT_S)
+        left = [pid for pid in busy.values() if not is_gone(pid)]
     finally:
-        if process.poll() is None:
-            process.kill()
+        kill_all(process, busy.values())
     assert process.returncode == 130, err
     kept = json.loads((out_dir / "results.partial.json").read_text())
-    assert 1 <= len(kept) < 6 and f"kept the {len(kept)} finished run(s) of 6" in err
-    assert all(r["steps"] == 60_000_000 and r["lp_optimum"] > 0 for r in kept)
+    assert [r["seed"] for r in kept] == [0] and "kept the 1 finished run(s) of 3" in err
+    assert kept[0]["steps"] == 20_000 and kept[0]["lp_optimum"] > 0
     assert not (out_dir / "results.json").exists()
+    assert left == [], f"workers still running after the command ended: {left}"
 
 
 def test_solve_reports_an_uncertified_solution_in_one_line(capsys, monkeypatch):

@@ -178,6 +178,7 @@ def test_ray_is_started_or_connected_once_and_only_what_was_started_is_shut_down
         ray_instance, "init", lambda **kwargs: (calls.append(("init", kwargs)), connected.update(now=True))
     )
     monkeypatch.setattr(ray_instance, "shutdown", lambda: (calls.append(("shutdown",)), connected.update(now=False)))
+    monkeypatch.setattr(sweep, "check_address", lambda address: calls.append(("check", address)))  # no cluster there
     quiet = {"log_to_driver": False, "logging_level": logging.ERROR}
     assert run_jobs(failing_job, [0, 1], backend="ray", workers=1) == [0, 10]
     assert calls == [("init", {"address": "local", "num_cpus": 1, "include_dashboard": False, **quiet}), ("shutdown",)]
@@ -185,7 +186,7 @@ def test_ray_is_started_or_connected_once_and_only_what_was_started_is_shut_down
     with sweep.session("ray", address="10.0.0.1:6379"):  # once for both calls; no CPUs asked of a cluster
         assert run_jobs(failing_job, [0], backend="ray", address="10.0.0.1:6379") == [0]
         assert run_jobs(failing_job, [1], backend="ray") == [10]
-        assert calls == [("init", {"address": "10.0.0.1:6379", **quiet})]
+        assert calls == [("check", "10.0.0.1:6379"), ("init", {"address": "10.0.0.1:6379", **quiet})]
     assert calls[1:] == [("shutdown",)]
     calls.clear()
     connected["now"] = True  # a connection of the caller's: used, kept

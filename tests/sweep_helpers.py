@@ -1,0 +1,154 @@
+"""
+Helpers of ``test_sweep_failures.py`` that the sweep's worker processes import (they are started with ``spawn``, so
+a job's function must be importable by its module's name: this module has nothing but the standard library).
+
+Run as a script, it is ``sb3-tripleqa`` (``cli.main``) with :func:`sb3_tripleqa.experiments.run_seed` replaced so
+that seed 0 runs for real and every other seed blocks until its process is ended, after writing
+``$SWEEP_MARKS/seed-<seed>-<pid>``: the tests then know that a run has finished and that every worker is busy, and
+signal the command at a moment that does not depend on timing. The replacement is made at import, so that it also
+holds in the workers (``spawn`` imports the parent's main script in them as ``__mp_main__``).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+#: Seconds that a job or a test waits for a readiness file before it gives up (generous: a busy 2-core machine,
+#: where starting a worker process, which imports PyTorch, can take half a minute).
+READY_TIMEOUT_S = 300.0
+
+
+def wait_for(path: Path, timeout: float = READY_TIMEOUT_S) -> None:
+    """Wait until ``path`` exists (a readiness signal written by another process), at most ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while not path.exists():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"{path} did not appear in {timeout:g} s")
+        time.sleep(0.01)
+
+
+def block_forever() -> None:
+    """Wait until this process is ended by a signal."""
+    while True:
+        signal.pause() if hasattr(signal, "pause") else time.sleep(3600)
+
+
+def end_worker(job: tuple[str, int, str]) -> int:
+    """
+    ``(how, value, folder)``: write ``folder/pid-<value>`` (this process's pid), then by ``how``: ``"ok"``: return
+    ``value``; ``"block"``: block until the process is ended; otherwise wait for ``folder/release`` (written by the
+    test once job 0's result has come) and end in that way: ``"SIGKILL"`` (as the OOM killer), ``"segfault"``,
+    ``"os._exit"`` (status 7), ``"sys.exit"`` (status 7).
+    """
+    how, value, folder = job
+    (Path(folder) / f"pid-{value}").write_text(str(os.getpid()))
+    if how == "ok":
+        return value
+    if how == "block":
+        block_forever()
+    wait_for(Path(folder) / "release")
+    if how == "SIGKILL":
+        os.kill(os.getpid(), signal.SIGKILL)
+    elif how == "segfault":
+        ctypes.string_at(0)  # reads address 0: SIGSEGV
+    elif how == "os._exit":
+        os._exit(7)
+    elif how == "sys.exit":
+        sys.exit(7)
+    raise ValueError(f"unknown way to end: {how!r}")
+
+
+def start_blocking_cli(argv: list[str], marks: Path, root: Path) -> subprocess.Popen:
+    """
+    This module as a script (``sb3-tripleqa`` with seed 0 real and the other seeds blocking, see the module's
+    documentation), its stdout and stderr captured as text.
+
+    :param argv: the command line after ``sb3-tripleqa``
+    :param marks: the folder of the busy seeds' marker files (created)
+    :param root: the repository's root (the working directory, first on ``PYTHONPATH``)
+    """
+    marks.mkdir(parents=True, exist_ok=True)
+    path = os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])
+    env = dict(os.environ, SWEEP_MARKS=str(marks), PYTHONPATH=path)
+    command = [sys.executable, str(Path(__file__).resolve()), *argv]
+    return subprocess.Popen(command, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def wait_until_busy(process: subprocess.Popen, partial: Path, marks: Path, busy: int) -> dict[int, int]:
+    """
+    Wait (at most :data:`READY_TIMEOUT_S`) until seed 0's run is in ``partial`` and ``busy`` seeds block.
+
+    :return: the blocked seeds' process ids, by seed
+    :raises AssertionError: when the process ends first (with its output) or the wait times out
+    """
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    while not (partial.exists() and len(list(marks.glob("seed-*"))) >= busy):
+        if process.poll() is not None:
+            raise AssertionError(f"the command ended first, with {process.returncode}: {process.communicate()}")
+        if time.monotonic() > deadline:
+            raise AssertionError(f"not ready in {READY_TIMEOUT_S:g} s")
+        time.sleep(0.01)
+    return {int(m.name.split("-")[1]): int(m.name.split("-")[2]) for m in marks.glob("seed-*")}
+
+
+def is_gone(pid: int) -> bool:
+    """Whether the process ``pid`` has ended (or is a zombie: it computes nothing)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except OSError:
+        return True
+
+
+def wait_until_gone(pids: Iterable[int], timeout: float = READY_TIMEOUT_S) -> list[int]:
+    """
+    Wait until the processes ``pids`` have ended (a signal sent to them takes effect soon, not at once), at most
+    ``timeout`` s.
+
+    :return: those still there then
+    """
+    pids, deadline = list(pids), time.monotonic() + timeout
+    while (left := [pid for pid in pids if not is_gone(pid)]) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return left
+
+
+def kill_all(process: subprocess.Popen, pids: Iterable[int]) -> None:
+    """Clean up after a test: SIGKILL to ``process`` and to the processes ``pids`` that are still there."""
+    if process.poll() is None:
+        process.kill()
+        process.communicate()
+    for pid in pids:
+        if not is_gone(pid):
+            os.kill(pid, signal.SIGKILL)
+
+
+def _run_seed_blocking_after_seed_0(setting: Any, seed: int, **kwargs: Any) -> dict:
+    if seed == 0:
+        return _real_run_seed(setting, seed, **kwargs)
+    (Path(os.environ["SWEEP_MARKS"]) / f"seed-{seed}-{os.getpid()}").write_text("")
+    block_forever()
+    raise AssertionError("unreachable")
+
+
+if __name__ in ("__main__", "__mp_main__"):
+    from sb3_tripleqa import experiments
+
+    _real_run_seed = experiments.run_seed
+    experiments.run_seed = _run_seed_blocking_after_seed_0
+
+if __name__ == "__main__":
+    from sb3_tripleqa.cli import main
+
+    sys.exit(main(sys.argv[1:]))
