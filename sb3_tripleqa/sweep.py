@@ -488,6 +488,8 @@ def _run_pool(
                         process.join(_GRACE_S)
                         died = WorkerDiedError(process.exitcode)
                         raise _job_error(index, jobs, died) from died
+                    except Exception as error:  # a reply that cannot be unpickled here
+                        raise _job_error(index, jobs, error) from error
                     del busy[connection]
                     if not ok:
                         error, text = value
@@ -505,6 +507,9 @@ def _run_pool(
                 with suppress(Exception):
                     process.terminate()
         for process, connection in started:
+            if process.pid is None:  # interrupted before it started
+                connection.close()
+                continue
             process.join(_GRACE_S)
             if process.is_alive():
                 process.kill()

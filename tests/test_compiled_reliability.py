@@ -77,6 +77,12 @@ print(json.dumps({"same": fingerprint(model) == fingerprint(reference), "steps":
 """
 
 
+#: Seconds after which a child of :func:`_interrupt` counts as hung and is killed. Generous: the three children
+#: import PyTorch, load or compile the loop and learn 100k-step chunks at once on a busy 2-core machine, where
+#: 120 s was once not enough; a child that works ends long before, since each SIGINT waits for its "go" line.
+WATCHDOG_S = 900
+
+
 def _interrupt(seed: int, count: int, results: dict) -> None:
     """Run :data:`CHILD`, send it ``count`` SIGINTs at random moments, record how it ended."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
@@ -85,7 +91,7 @@ def _interrupt(seed: int, count: int, results: dict) -> None:
         child = subprocess.Popen(
             [sys.executable, "-c", CHILD, str(seed), str(count)], stdout=subprocess.PIPE, stderr=err, text=True, env=env
         )
-        watchdog = threading.Timer(120, child.kill)  # a hung child: killed, its output then ends
+        watchdog = threading.Timer(WATCHDOG_S, child.kill)  # a hung child: killed, its output then ends
         watchdog.start()
         try:
             lines = []

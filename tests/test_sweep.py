@@ -187,7 +187,7 @@ def test_ray_is_started_or_connected_once_and_only_what_was_started_is_shut_down
         assert run_jobs(failing_job, [0], backend="ray", address="10.0.0.1:6379") == [0]
         assert run_jobs(failing_job, [1], backend="ray") == [10]
         assert calls == [("check", "10.0.0.1:6379"), ("init", {"address": "10.0.0.1:6379", **quiet})]
-    assert calls[1:] == [("shutdown",)]
+    assert calls[2:] == [("shutdown",)]
     calls.clear()
     connected["now"] = True  # a connection of the caller's: used, kept
     assert run_jobs(failing_job, [1], backend="ray") == [10]
