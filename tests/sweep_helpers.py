@@ -66,39 +66,6 @@ def end_worker(job: tuple[str, int, str]) -> int:
     raise ValueError(f"unknown way to end: {how!r}")
 
 
-def start_blocking_cli(argv: list[str], marks: Path, root: Path) -> subprocess.Popen:
-    """
-    This module as a script (``sb3-tripleqa`` with seed 0 real and the other seeds blocking, see the module's
-    documentation), its stdout and stderr captured as text.
-
-    :param argv: the command line after ``sb3-tripleqa``
-    :param marks: the folder of the busy seeds' marker files (created)
-    :param root: the repository's root (the working directory, first on ``PYTHONPATH``)
-    """
-    marks.mkdir(parents=True, exist_ok=True)
-    path = os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])
-    env = dict(os.environ, SWEEP_MARKS=str(marks), PYTHONPATH=path)
-    command = [sys.executable, str(Path(__file__).resolve()), *argv]
-    return subprocess.Popen(command, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
-def wait_until_busy(process: subprocess.Popen, partial: Path, marks: Path, busy: int) -> dict[int, int]:
-    """
-    Wait (at most :data:`READY_TIMEOUT_S`) until seed 0's run is in ``partial`` and ``busy`` seeds block.
-
-    :return: the blocked seeds' process ids, by seed
-    :raises AssertionError: when the process ends first (with its output) or the wait times out
-    """
-    deadline = time.monotonic() + READY_TIMEOUT_S
-    while not (partial.exists() and len(list(marks.glob("seed-*"))) >= busy):
-        if process.poll() is not None:
-            raise AssertionError(f"the command ended first, with {process.returncode}: {process.communicate()}")
-        if time.monotonic() > deadline:
-            raise AssertionError(f"not ready in {READY_TIMEOUT_S:g} s")
-        time.sleep(0.01)
-    return {int(m.name.split("-")[1]): int(m.name.split("-")[2]) for m in marks.glob("seed-*")}
-
-
 def is_gone(pid: int) -> bool:
     """Whether the process ``pid`` has ended (or is a zombie: it computes nothing)."""
     try:
@@ -124,14 +91,65 @@ def wait_until_gone(pids: Iterable[int], timeout: float = READY_TIMEOUT_S) -> li
     return left
 
 
-def kill_all(process: subprocess.Popen, pids: Iterable[int]) -> None:
-    """Clean up after a test: SIGKILL to ``process`` and to the processes ``pids`` that are still there."""
-    if process.poll() is None:
-        process.kill()
-        process.communicate()
-    for pid in pids:
-        if not is_gone(pid):
-            os.kill(pid, signal.SIGKILL)
+class BlockingCli:
+    """
+    This module as a script (``sb3-tripleqa`` with seed 0 real and the other seeds blocking, see the module's
+    documentation), its stdout and stderr written to files (not pipes: a worker left behind would hold a pipe
+    open, and reading it to its end would hang).
+
+    :param argv: the command line after ``sb3-tripleqa``
+    :param folder: where the marker files (``folder/marks``) and the output (``folder/out.txt``, ``err.txt``) go
+    :param root: the repository's root (the working directory, first on ``PYTHONPATH``)
+    """
+
+    def __init__(self, argv: list[str], folder: Path, root: Path):
+        self.marks, self.out, self.err = folder / "marks", folder / "out.txt", folder / "err.txt"
+        self.marks.mkdir(parents=True, exist_ok=True)
+        path = os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])
+        env = dict(os.environ, SWEEP_MARKS=str(self.marks), PYTHONPATH=path)
+        command = [sys.executable, str(Path(__file__).resolve()), *argv]
+        with open(self.out, "w") as out, open(self.err, "w") as err:
+            self.process = subprocess.Popen(command, cwd=root, env=env, stdout=out, stderr=err, text=True)
+        self.busy: dict[int, int] = {}
+
+    def wait_until_busy(self, partial: Path, busy: int) -> dict[int, int]:
+        """
+        Wait (at most :data:`READY_TIMEOUT_S`) until seed 0's run is in ``partial`` and ``busy`` seeds block.
+
+        :return: the blocked seeds' process ids, by seed (also kept, for :meth:`clean_up`)
+        :raises AssertionError: when the command ends first (with its output) or the wait times out
+        """
+        deadline = time.monotonic() + READY_TIMEOUT_S
+        while not (partial.exists() and len(list(self.marks.glob("seed-*"))) >= busy):
+            if self.process.poll() is not None:
+                raise AssertionError(f"the command ended first, with {self.process.returncode}: {self.stderr()}")
+            if time.monotonic() > deadline:
+                raise AssertionError(f"not ready in {READY_TIMEOUT_S:g} s: {self.stderr()}")
+            time.sleep(0.01)
+        self.busy = {int(m.name.split("-")[1]): int(m.name.split("-")[2]) for m in self.marks.glob("seed-*")}
+        return self.busy
+
+    def wait(self) -> str:
+        """
+        Wait (at most :data:`READY_TIMEOUT_S`) for the command to end.
+
+        :return: its stderr
+        """
+        self.process.wait(timeout=READY_TIMEOUT_S)
+        return self.stderr()
+
+    def stderr(self) -> str:
+        """What the command has written to stderr so far."""
+        return self.err.read_text()
+
+    def clean_up(self) -> None:
+        """SIGKILL to the blocked workers that are still there, then to the command if it is."""
+        for pid in self.busy.values():
+            if not is_gone(pid):
+                os.kill(pid, signal.SIGKILL)
+        if self.process.poll() is None:
+            self.process.kill()
+            self.process.wait()
 
 
 def _run_seed_blocking_after_seed_0(setting: Any, seed: int, **kwargs: Any) -> dict:

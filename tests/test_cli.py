@@ -405,21 +405,19 @@ def test_ctrl_c_in_a_parallel_reproduce_keeps_the_finished_seeds(tmp_path):
     A real SIGINT to the parent of two worker processes once the first seed has finished and the two others run:
     they block until ended (``sweep_helpers``), so the moment of the signal does not depend on timing.
     """
-    from sweep_helpers import READY_TIMEOUT_S, is_gone, kill_all, start_blocking_cli, wait_until_busy
+    from sweep_helpers import BlockingCli, is_gone
 
-    out_dir, marks = tmp_path / "results", tmp_path / "marks"
-    argv = ["reproduce", "single", "--only", "single", "--seeds", "3", "--steps", "20000", "--workers", "2",
-            "--out", str(out_dir)]  # fmt: skip
-    process = start_blocking_cli(argv, marks, ROOT)
-    busy: dict[int, int] = {}
+    out_dir = tmp_path / "results"
+    cli = BlockingCli(["reproduce", "single", "--only", "single", "--seeds", "3", "--steps", "20000", "--workers",
+                       "2", "--out", str(out_dir)], tmp_path, ROOT)  # fmt: skip
     try:
-        busy = wait_until_busy(process, out_dir / "results.partial.json", marks, 2)
-        process.send_signal(signal.SIGINT)
-        _, err = process.communicate(timeout=READY_TIMEOUT_S)
+        busy = cli.wait_until_busy(out_dir / "results.partial.json", 2)
+        cli.process.send_signal(signal.SIGINT)
+        err = cli.wait()
         left = [pid for pid in busy.values() if not is_gone(pid)]
     finally:
-        kill_all(process, busy.values())
-    assert process.returncode == 130, err
+        cli.clean_up()
+    assert cli.process.returncode == 130, err
     kept = json.loads((out_dir / "results.partial.json").read_text())
     assert [r["seed"] for r in kept] == [0] and "kept the 1 finished run(s) of 3" in err
     assert kept[0]["steps"] == 20_000 and kept[0]["lp_optimum"] > 0

@@ -18,16 +18,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from sweep_helpers import (
-    READY_TIMEOUT_S,
-    end_worker,
-    is_gone,
-    kill_all,
-    start_blocking_cli,
-    wait_for,
-    wait_until_busy,
-    wait_until_gone,
-)
+from sweep_helpers import READY_TIMEOUT_S, BlockingCli, end_worker, is_gone, wait_for, wait_until_gone
 from test_cli import assert_one_line_error, run
 
 from sb3_tripleqa import experiments, sweep
@@ -138,19 +129,18 @@ def test_a_killed_worker_ends_reproduce_with_one_line_and_keeps_the_finished_run
     ``reproduce --workers 2`` of 3 seeds: seed 0 finishes, seeds 1 and 2 block; SIGKILL to seed 1's worker (as the
     OOM killer): one line naming the run and how its worker ended, status 1, seed 0 kept, no worker left.
     """
-    out, marks = tmp_path / "results", tmp_path / "marks"
-    argv = ["reproduce", "single", "--only", "single", "--seeds", "3", "--steps", "20000", "--workers", "2",
-            "--out", str(out)]  # fmt: skip
-    process = start_blocking_cli(argv, marks, ROOT)
-    busy: dict[int, int] = {}
+    out = tmp_path / "results"
+    cli = BlockingCli(["reproduce", "single", "--only", "single", "--seeds", "3", "--steps", "20000", "--workers",
+                       "2", "--out", str(out)], tmp_path, ROOT)  # fmt: skip
     try:
-        busy = wait_until_busy(process, out / experiments.PARTIAL_RESULTS, marks, 2)
+        busy = cli.wait_until_busy(out / experiments.PARTIAL_RESULTS, 2)
         os.kill(busy[1], signal.SIGKILL)
-        _, err = process.communicate(timeout=READY_TIMEOUT_S)
+        err = cli.wait()
+        left = [pid for pid in busy.values() if not is_gone(pid)]
     finally:
-        kill_all(process, busy.values())
+        cli.clean_up()
     lines = err.strip().splitlines()
-    assert process.returncode == 1 and len(lines) == 1, err
+    assert cli.process.returncode == 1 and len(lines) == 1, err
     assert lines[0].startswith(
         "sb3-tripleqa reproduce: error: job 1 of 3 failed: the worker process died (signal 9, SIGKILL; out of "
         "memory?); the job: ({"
@@ -159,7 +149,7 @@ def test_a_killed_worker_ends_reproduce_with_one_line_and_keeps_the_finished_run
     kept = json.loads((out / experiments.PARTIAL_RESULTS).read_text())
     assert [r["seed"] for r in kept] == [0] and kept[0]["steps"] == 20_000
     assert not (out / "results.json").exists()
-    assert all(is_gone(pid) for pid in busy.values()), busy
+    assert left == [], f"workers still running after the command ended: {left}"
 
 
 def test_sigterm_ends_a_parallel_reproduce_like_ctrl_c_and_leaves_no_worker(tmp_path):
@@ -167,19 +157,17 @@ def test_sigterm_ends_a_parallel_reproduce_like_ctrl_c_and_leaves_no_worker(tmp_
     SIGTERM to ``reproduce --workers 2`` once seed 0 is in and seeds 1 and 2 block: the finished run kept and said,
     status 143, and both workers ended (before: the command died of the signal and its workers computed on).
     """
-    out, marks = tmp_path / "results", tmp_path / "marks"
-    argv = ["reproduce", "single", "--only", "single", "--seeds", "3", "--steps", "20000", "--workers", "2",
-            "--out", str(out)]  # fmt: skip
-    process = start_blocking_cli(argv, marks, ROOT)
-    busy: dict[int, int] = {}
+    out = tmp_path / "results"
+    cli = BlockingCli(["reproduce", "single", "--only", "single", "--seeds", "3", "--steps", "20000", "--workers",
+                       "2", "--out", str(out)], tmp_path, ROOT)  # fmt: skip
     try:
-        busy = wait_until_busy(process, out / experiments.PARTIAL_RESULTS, marks, 2)
-        process.send_signal(signal.SIGTERM)
-        _, err = process.communicate(timeout=READY_TIMEOUT_S)
+        busy = cli.wait_until_busy(out / experiments.PARTIAL_RESULTS, 2)
+        cli.process.send_signal(signal.SIGTERM)
+        err = cli.wait()
         left = [pid for pid in busy.values() if not is_gone(pid)]
     finally:
-        kill_all(process, busy.values())
-    assert process.returncode == TERMINATED == 143, err
+        cli.clean_up()
+    assert cli.process.returncode == TERMINATED == 143, err
     assert f"interrupted: kept the 1 finished run(s) of 3 in {out / experiments.PARTIAL_RESULTS}" in err
     assert [r["seed"] for r in json.loads((out / experiments.PARTIAL_RESULTS).read_text())] == [0]
     assert left == [], f"workers still running after the command ended: {left}"
@@ -311,16 +299,14 @@ def test_an_address_without_a_port_is_refused(monkeypatch):
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
 def test_the_local_workers_die_with_their_parent(tmp_path):
     """PR_SET_PDEATHSIG: the command killed by SIGKILL (no handler of its runs) takes its workers with it."""
-    out, marks = tmp_path / "results", tmp_path / "marks"
-    argv = ["reproduce", "single", "--only", "single", "--seeds", "3", "--steps", "20000", "--workers", "2",
-            "--out", str(out)]  # fmt: skip
-    process = start_blocking_cli(argv, marks, ROOT)
-    busy: dict[int, int] = {}
+    out = tmp_path / "results"
+    cli = BlockingCli(["reproduce", "single", "--only", "single", "--seeds", "3", "--steps", "20000", "--workers",
+                       "2", "--out", str(out)], tmp_path, ROOT)  # fmt: skip
     try:
-        busy = wait_until_busy(process, out / experiments.PARTIAL_RESULTS, marks, 2)
-        process.kill()
-        process.communicate(timeout=READY_TIMEOUT_S)
+        busy = cli.wait_until_busy(out / experiments.PARTIAL_RESULTS, 2)
+        cli.process.kill()
+        cli.wait()
         left = wait_until_gone(busy.values())
     finally:
-        kill_all(process, busy.values())
+        cli.clean_up()
     assert left == [], f"workers still running after their parent was killed: {left}"
