@@ -877,7 +877,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{parser.prog} {args.command}: error: {error}", file=sys.stderr)
             return 2
         except sweep.ClusterUnreachableError as error:  # --backend ray --address with no cluster there
-            error_line(f"--address {args.address}: {error}")
+            error_line(f"--address {getattr(args, 'address', None)}: {error}")
             return 2
         except (RunFailedError, sweep.JobError) as error:  # a JobError: of a command that does not say more (tune)
             error_line(str(error))
