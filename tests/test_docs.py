@@ -41,7 +41,10 @@ def python_blocks(page: Path) -> list[tuple[int, str]]:
     return [(text.count("\n", 0, match.start()) + 2, match.group(1)) for match in _FENCE.finditer(text)]
 
 
-PAGES = sorted(page for page in DOCS.rglob("*.md") if "_build" not in page.parts and python_blocks(page))
+#: The pages whose Python blocks run: the site's, and the README (the landing page's quick start).
+PAGES = sorted(page for page in DOCS.rglob("*.md") if "_build" not in page.parts and python_blocks(page)) + [
+    ROOT / "README.md"
+]
 
 
 def test_docs_build_with_warnings_as_errors(tmp_path: Path) -> None:
@@ -60,11 +63,12 @@ def test_docs_build_with_warnings_as_errors(tmp_path: Path) -> None:
 
 def test_every_page_with_code_is_found() -> None:
     """The pages whose examples the next test runs (a renamed fence or folder would silently test nothing)."""
-    names = {page.relative_to(DOCS).as_posix() for page in PAGES}
-    assert {"getting_started.md", "own_env.md", "multi_agent.md", "algorithms/tripleqa.md"} <= names
+    names = {page.relative_to(ROOT).as_posix() for page in PAGES}
+    assert {"docs/getting_started.md", "docs/own_env.md", "docs/multi_agent.md", "docs/algorithms/tripleqa.md"} <= names
+    assert python_blocks(ROOT / "README.md"), "the README's quick start has no Python block"
 
 
-@pytest.mark.parametrize("page", PAGES, ids=[page.relative_to(DOCS).as_posix() for page in PAGES])
+@pytest.mark.parametrize("page", PAGES, ids=[page.relative_to(ROOT).as_posix() for page in PAGES])
 def test_docs_code_examples_run(page: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """A page's Python blocks run in order in one namespace, as a reader would paste them, in an empty directory."""
     monkeypatch.chdir(tmp_path)
