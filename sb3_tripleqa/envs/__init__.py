@@ -28,6 +28,8 @@ if TYPE_CHECKING:
         UP,
     )
     from sb3_tripleqa.envs.grid_world import GridWorldEnv, render_rgb_array
+    from sb3_tripleqa.envs.lifelong import LifelongWarehouseEnv, make_lifelong
+    from sb3_tripleqa.envs.maps import TaskMap, read_movingai, text_map, warehouse_map
     from sb3_tripleqa.envs.multi_grid import MultiGridWorldEnv, parallel_env
     from sb3_tripleqa.envs.tabular import TabularCMDPEnv, from_toy_text, sample_next_state, tabular_step
     from sb3_tripleqa.envs.world import (
@@ -52,11 +54,15 @@ GRID_WORLD_ID = "sb3_tripleqa/GridWorld-v0"
 #: The PettingZoo ``ParallelEnv`` itself is :class:`MultiGridWorldEnv` (or :func:`parallel_env`).
 MULTI_GRID_CTDE_ID = "sb3_tripleqa/MultiGridWorldCTDE-v0"
 MULTI_GRID_JOINT_ID = "sb3_tripleqa/MultiGridWorldJoint-v0"
+#: The lifelong multi-robot world for CTDE (``gymnasium.make(id, preset="32x32", n_robots=16, ...)``); the
+#: PettingZoo ``ParallelEnv`` itself is :class:`LifelongWarehouseEnv` (or :func:`make_lifelong`).
+LIFELONG_CTDE_ID = "sb3_tripleqa/LifelongWarehouseCTDE-v0"
 
 for _id, _entry in (
     (GRID_WORLD_ID, "sb3_tripleqa.envs.grid_world:GridWorldEnv"),
     (MULTI_GRID_CTDE_ID, "sb3_tripleqa.envs.multi_grid:make_ctde_grid"),
     (MULTI_GRID_JOINT_ID, "sb3_tripleqa.envs.multi_grid:make_joint_grid"),
+    (LIFELONG_CTDE_ID, "sb3_tripleqa.envs.lifelong:make_lifelong_ctde"),
 ):
     if _id not in gymnasium.registry:
         gymnasium.register(id=_id, entry_point=_entry, max_episode_steps=None)
@@ -71,6 +77,7 @@ __all__ = [
     "MULTI_GRID_JOINT_ID",
     "INTERACTIONS",
     "LEFT",
+    "LIFELONG_CTDE_ID",
     "N_ACTIONS",
     "N_COLS",
     "N_ROWS",
@@ -81,8 +88,10 @@ __all__ = [
     "UP",
     "GridMap",
     "GridWorldEnv",
+    "LifelongWarehouseEnv",
     "MultiGridWorldEnv",
     "TabularCMDPEnv",
+    "TaskMap",
     "agent_model",
     "apply_moves",
     "decode_joint_action",
@@ -92,13 +101,17 @@ __all__ = [
     "encode_joint_state",
     "from_toy_text",
     "joint_model",
+    "make_lifelong",
     "parallel_env",
+    "read_movingai",
     "render_ansi",
     "render_rgb_array",
     "sample_actual_actions",
     "sample_next_state",
     "single_agent_model",
     "tabular_step",
+    "text_map",
+    "warehouse_map",
     "world_step",
 ]
 
@@ -111,6 +124,8 @@ _LAZY = {
     ),
     **dict.fromkeys(("GridWorldEnv", "render_rgb_array"), "sb3_tripleqa.envs.grid_world"),
     **dict.fromkeys(("MultiGridWorldEnv", "parallel_env"), "sb3_tripleqa.envs.multi_grid"),
+    **dict.fromkeys(("LifelongWarehouseEnv", "make_lifelong"), "sb3_tripleqa.envs.lifelong"),
+    **dict.fromkeys(("TaskMap", "read_movingai", "text_map", "warehouse_map"), "sb3_tripleqa.envs.maps"),
     **dict.fromkeys(("TabularCMDPEnv", "from_toy_text", "sample_next_state", "tabular_step"), "sb3_tripleqa.envs.tabular"),
     **dict.fromkeys(
         ("GridMap", "agent_model", "apply_moves", "decode_joint_action", "decode_joint_state", "default_grid_map",
