@@ -148,6 +148,45 @@ def test_arrival_gives_reward_one_and_a_new_goal_among_the_other_task_cells():
         assert rewards[0] == 0.0
 
 
+def test_pickup_then_delivery_rewards_the_delivery_only():
+    world = lifelong_arrays(text_map(["TT.D"]), 1, pickup_delivery=True)  # pickups 0, 1; delivery 3
+    assert world.pickups.tolist() == [0, 1] and world.deliveries.tolist() == [3]
+    pos, goal = np.array([2]), np.array([1])
+    rewards, costs, state = np.zeros(1), np.zeros((1, 2)), rng_state(0)
+    lifelong_step(world, pos, goal, np.array([LEFT]), state, rewards, costs)
+    assert pos[0] == 1 and rewards[0] == 0.0 and goal[0] == 3  # picked up: now carrying to the delivery cell
+    lifelong_step(world, pos, goal, np.array([RIGHT]), state, rewards, costs)
+    assert rewards[0] == 0.0 and goal[0] == 3
+    lifelong_step(world, pos, goal, np.array([RIGHT]), state, rewards, costs)
+    assert pos[0] == 3 and rewards[0] == 1.0 and goal[0] in (0, 1)  # delivered: a new pickup
+
+
+def test_pickup_delivery_env_alternates_goals_and_counts_deliveries():
+    env = make_lifelong("tiny", n_robots=6, pickup_delivery=True, render_mode="rgb_array")
+    env.reset(seed=2)
+    world = env.world
+    assert not world.is_delivery[env.goals].any()  # the first goals are pickups
+    rng = np.random.default_rng(1)
+    deliveries = pickups = 0
+    for _ in range(3000):
+        before_goals = env.goals.copy()
+        _, rewards, _, _, _ = env.step({a: int(rng.integers(5)) for a in env.agents})
+        for i, agent in enumerate(env.possible_agents):
+            arrived = env.positions[i] == before_goals[i]
+            delivered = arrived and world.is_delivery[before_goals[i]]
+            assert rewards[agent] == float(delivered)
+            if arrived:
+                assert world.is_delivery[env.goals[i]] != world.is_delivery[before_goals[i]]  # the kinds alternate
+                pickups += not delivered
+                deliveries += delivered
+            else:
+                assert env.goals[i] == before_goals[i]
+    assert deliveries > 0 and pickups > deliveries
+    assert env.render().shape == (11 * 16, 10 * 16, 3)
+    with pytest.raises(ValueError, match="pickup_delivery needs a map with delivery cells"):
+        make_lifelong(task_map=text_map(["...", "..."]), n_robots=2, pickup_delivery=True)
+
+
 def goal_sequence(seed: int, steps: int = 400) -> list[int]:
     env = make_lifelong("tiny", n_robots=4, observation="own-cell")
     env.reset(seed=seed)
@@ -312,6 +351,9 @@ def test_text_map_marks_and_errors():
     task_map = text_map(["T.R", "#@.", "T.R"])
     assert task_map.task_cells.tolist() == [0, 6] and task_map.start_cells.tolist() == [2, 8]
     assert text_map(["...", ".@."]).n_tasks == 5
+    delivery = text_map(["T.D", "T.D"])
+    assert delivery.task_cells.tolist() == [0, 2, 3, 5] and delivery.delivery_cells.tolist() == [2, 5]
+    assert delivery.pickup_cells.tolist() == [0, 3]
     with pytest.raises(MapFormatError, match="row 1: 2 characters"):
         text_map(["...", ".."])
     with pytest.raises(MapFormatError, match="row 0, column 1: unknown character 'x'"):
@@ -338,6 +380,7 @@ def test_warehouse_presets_sizes_and_connectivity(preset):
     assert free[h - 1].all() and free[:, 0].all() and free[0].all()  # delivery row and border aisles
     assert (~free).sum() > 0.2 * free.size  # there are shelves
     assert set(range(h * w - w, h * w)) <= set(task_map.task_cells.tolist())  # the delivery row is tasks
+    assert task_map.delivery_cells.tolist() == list(range(h * w - w, h * w))
     # every free cell in one component (the start cells are those reachable from the tasks)
     assert len(task_map.allowed_starts()) == task_map.n_free
     # every task cell is free and is on the delivery row or beside a shelf

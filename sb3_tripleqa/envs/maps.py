@@ -62,13 +62,17 @@ class TaskMap:
     :param free: bool ``(H, W)``, passable cells
     :param task_cells: int64 ``(T,)``, sorted grid indices (``row * W + col``) of the cells goals are drawn from
     :param start_cells: int64 ``(n,)`` sorted grid indices robots may start on, or ``None`` for every free cell
+        connected to the task cells
     :param name: a label for messages and rendering
+    :param delivery_cells: int64 ``(D,)`` sorted grid indices, a subset of the task cells, where pickup -> delivery
+        tasks end (the other task cells are the pickup cells); ``None`` for a map without them
     """
 
     free: np.ndarray
     task_cells: np.ndarray
     start_cells: np.ndarray | None = None
     name: str = "map"
+    delivery_cells: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         free = np.array(self.free, dtype=bool)
@@ -76,7 +80,7 @@ class TaskMap:
             raise ValueError(f"map {self.name!r}: the free mask must be a non-empty 2-d array, got shape {free.shape}")
         free.setflags(write=False)
         object.__setattr__(self, "free", free)
-        for field in ("task_cells", "start_cells"):
+        for field in ("task_cells", "start_cells", "delivery_cells"):
             value = getattr(self, field)
             if value is None:
                 continue
@@ -90,6 +94,10 @@ class TaskMap:
             raise ValueError(
                 f"map {self.name!r}: a goal stream needs at least 2 task cells, got {len(self.task_cells)}"
             )
+        if self.delivery_cells is not None:
+            outside = np.setdiff1d(self.delivery_cells, self.task_cells)
+            if len(outside):
+                raise ValueError(f"map {self.name!r}: delivery cells {outside[:5].tolist()} are not task cells")
         self._check_reachable()
 
     @property
@@ -106,6 +114,14 @@ class TaskMap:
     def n_free(self) -> int:
         """F, the number of free cells."""
         return int(self.free.sum())
+
+    @property
+    def pickup_cells(self) -> np.ndarray | None:
+        """int64 grid indices of the pickup cells: the task cells that are not delivery cells (``None`` without
+        delivery cells)."""
+        if self.delivery_cells is None:
+            return None
+        return np.setdiff1d(self.task_cells, self.delivery_cells)
 
     @property
     def n_tasks(self) -> int:
@@ -251,8 +267,9 @@ def read_movingai(path: str | Path) -> TaskMap:
 def text_map(desc: Sequence[str], name: str = "text") -> TaskMap:
     """
     A map from rows of text, as FrozenLake's ``desc``: ``.`` free, ``@`` or ``#`` blocked, ``T`` a free task cell,
-    ``R`` a free cell robots may start on. Without any ``T`` every free cell is a task cell; without any ``R``
-    robots may start on any free cell.
+    ``D`` a free delivery cell (a task cell where pickup -> delivery tasks end), ``R`` a free cell robots may start
+    on. Without any ``T`` or ``D`` every free cell is a task cell; without any ``R`` robots may start on any free
+    cell connected to the task cells.
 
     :param desc: the rows, all of one length
     :param name: a label
@@ -265,6 +282,7 @@ def text_map(desc: Sequence[str], name: str = "text") -> TaskMap:
     width = len(rows[0])
     free = np.zeros((len(rows), width), dtype=bool)
     tasks: list[int] = []
+    deliveries: list[int] = []
     starts: list[int] = []
     for r, row in enumerate(rows):
         if len(row) != width:
@@ -272,17 +290,25 @@ def text_map(desc: Sequence[str], name: str = "text") -> TaskMap:
         for c, ch in enumerate(row):
             if ch in "@#":
                 continue
-            if ch not in ".TR":
-                raise MapFormatError(f"{name}: row {r}, column {c}: unknown character {ch!r} (use . @ # T R)")
+            if ch not in ".TDR":
+                raise MapFormatError(f"{name}: row {r}, column {c}: unknown character {ch!r} (use . @ # T D R)")
             free[r, c] = True
-            if ch == "T":
+            if ch in "TD":
                 tasks.append(r * width + c)
+            if ch == "D":
+                deliveries.append(r * width + c)
             elif ch == "R":
                 starts.append(r * width + c)
     if not free.any():
         raise MapFormatError(f"{name}: the map has no free cell")
     task_cells = np.array(tasks, dtype=np.int64) if tasks else np.flatnonzero(free)
-    return TaskMap(free=free, task_cells=task_cells, start_cells=np.array(starts) if starts else None, name=name)
+    return TaskMap(
+        free=free,
+        task_cells=task_cells,
+        start_cells=np.array(starts) if starts else None,
+        name=name,
+        delivery_cells=np.array(deliveries) if deliveries else None,
+    )
 
 
 def warehouse_map(
@@ -295,8 +321,9 @@ def warehouse_map(
     Layout, on an ``H x W`` grid: row 0, column 0, column ``W - 1`` and row ``H - 2`` are aisles; row ``H - 1`` is
     the delivery row; in between (rows ``1 .. H - 3``, columns ``1 .. W - 2``) column ``c`` is an aisle when
     ``(c - 1) % 3 == 2`` and row ``r`` is a cross aisle when ``(r - 1) % (shelf_length + 1) == shelf_length``; every
-    other cell there is a shelf (blocked). The task cells are the free cells beside a shelf (the pick faces) and the
-    delivery row. Every free cell is connected (the border aisles join every aisle).
+    other cell there is a shelf (blocked). The task cells are the free cells beside a shelf (the pick faces, the
+    pickup cells) and the delivery row (the :attr:`TaskMap.delivery_cells`). Every free cell is connected (the
+    border aisles join every aisle).
 
     :param preset: one of :data:`WAREHOUSE_PRESETS` (``tiny``, ``small``, ``medium``, ``large``, ``32x32``,
         ``64x64``), or ``None`` to give ``height`` and ``width``
@@ -333,4 +360,5 @@ def warehouse_map(
     task = free & beside
     task[height - 1, :] = True
     name = preset if preset is not None else f"warehouse-{height}x{width}"
-    return TaskMap(free=free, task_cells=np.flatnonzero(task), name=name)
+    delivery = np.arange((height - 1) * width, height * width)
+    return TaskMap(free=free, task_cells=np.flatnonzero(task), name=name, delivery_cells=delivery)
