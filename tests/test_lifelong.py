@@ -12,6 +12,7 @@ from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 from pettingzoo.utils import parallel_to_aec
 
 from sb3_tripleqa.common import _pcg64
+from sb3_tripleqa.common.contract import TablesTooLargeError
 from sb3_tripleqa.envs import LIFELONG_CTDE_ID
 from sb3_tripleqa.envs.lifelong import (
     DOWN,
@@ -465,6 +466,10 @@ def test_ctde_registration_steps_with_team_costs():
     env.reset(seed=0)
     _, _, _, _, info = env.step(env.action_space.sample())
     assert info["cost"].shape == (2,) and info["agent_costs"].shape == (3, 2)
+    big = gymnasium.make(LIFELONG_CTDE_ID, preset="64x64", n_robots=64)  # next-move-local: small tables
+    assert (big.observation_space.nvec == 80).all()
+    with pytest.raises(TablesTooLargeError, match="memory_budget=1,000,000 bytes"):
+        gymnasium.make(LIFELONG_CTDE_ID, preset="32x32", observation="own-cell-goal", memory_budget=10**6)
 
 
 def test_render_shows_robots_goals_and_conflicts(tmp_path):

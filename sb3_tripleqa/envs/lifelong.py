@@ -26,7 +26,11 @@ no two robots share a cell.
 
 **Goal stream.** Each robot has a goal, a task cell. A robot that ends a step on its goal gets reward 1 and a new
 goal, uniform over the other task cells, drawn from the world's PCG64 state (``rng_state``, numpy's generator
-:mod:`sb3_tripleqa.common._pcg64` as plain integers): the same seed gives the same goals.
+:mod:`sb3_tripleqa.common._pcg64` as plain integers): the same seed gives the same goals. With
+``pickup_delivery=True`` (a map with :attr:`~sb3_tripleqa.envs.maps.TaskMap.delivery_cells`) a task is a pickup
+cell then a delivery cell: a robot whose goal is a pickup cell gets, on arrival, a delivery cell as its goal (no
+reward; it now carries), and on arriving there reward 1 and a new pickup cell. Whether a robot carries is whether
+its goal is a delivery cell, so the state is still positions and goals.
 
 **Costs** (``costs[i, k]``): type 0, 1 when robot i's move was cancelled by a conflict; type 1 (congestion, on when
 ``congestion_radius > 0``), 1 when more than ``congestion_threshold`` other robots are within Manhattan distance
@@ -86,6 +90,10 @@ class LifelongArrays(NamedTuple):
     task_of: np.ndarray  # int64 (F,): each free cell's task index, -1 when not a task cell
     congestion_radius: int  # Manhattan radius of the congestion cost; 0: off
     congestion_threshold: int  # more than this many other robots within the radius costs 1
+    pickup_delivery: bool  # tasks are pickup -> delivery pairs
+    is_delivery: np.ndarray  # bool (F,): delivery cells
+    pickups: np.ndarray  # int64 (P,): the pickup cells' free indices (empty without pickup_delivery)
+    deliveries: np.ndarray  # int64 (D,): the delivery cells' free indices (empty without pickup_delivery)
     occupant: np.ndarray  # int64 (F,) scratch: the robot on each cell, -1 (all -1 between steps)
     claims: np.ndarray  # int64 (F,) scratch: robots targeting each cell (all 0 between steps)
     target: np.ndarray  # int64 (N,) scratch: each robot's target this round
@@ -94,7 +102,11 @@ class LifelongArrays(NamedTuple):
 
 
 def lifelong_arrays(
-    task_map: TaskMap, n_robots: int, congestion_radius: int = 0, congestion_threshold: int = 0
+    task_map: TaskMap,
+    n_robots: int,
+    congestion_radius: int = 0,
+    congestion_threshold: int = 0,
+    pickup_delivery: bool = False,
 ) -> LifelongArrays:
     """
     The arrays of the lifelong world on a map for N robots.
@@ -103,8 +115,19 @@ def lifelong_arrays(
     :param n_robots: N
     :param congestion_radius: Manhattan radius of the congestion cost (type 1); 0 turns it off
     :param congestion_threshold: more than this many other robots within the radius costs 1
+    :param pickup_delivery: tasks are pickup -> delivery pairs (the map's delivery cells, and its other task cells
+        as pickups)
     :return: the record :func:`lifelong_step` reads
+    :raises ValueError: ``pickup_delivery`` on a map without delivery cells, or with fewer than 2 pickup cells
     """
+    if pickup_delivery:
+        pickups = task_map.pickup_cells
+        if pickups is None or len(pickups) < 2:
+            raise ValueError(
+                f"pickup_delivery needs a map with delivery cells and at least 2 other task cells (pickups); map "
+                f"{task_map.name!r} has {0 if task_map.delivery_cells is None else len(task_map.delivery_cells)} "
+                f"delivery cells and {0 if pickups is None else len(pickups)} pickups"
+            )
     h, w = task_map.shape
     cells = task_map.free_cells
     index = np.full(h * w, -1, dtype=np.int64)
@@ -119,6 +142,12 @@ def lifelong_arrays(
     task_cells = index[task_map.task_cells]
     task_of = np.full(len(cells), -1, dtype=np.int64)
     task_of[task_cells] = np.arange(len(task_cells))
+    is_delivery = np.zeros(len(cells), dtype=np.bool_)
+    no_cells = np.zeros(0, dtype=np.int64)
+    if task_map.delivery_cells is not None:
+        is_delivery[index[task_map.delivery_cells]] = True
+    pickups = index[task_map.pickup_cells] if pickup_delivery else no_cells
+    deliveries = index[task_map.delivery_cells] if pickup_delivery else no_cells
     return LifelongArrays(
         move=move,
         rows=rows.astype(np.int64),
@@ -127,6 +156,10 @@ def lifelong_arrays(
         task_of=task_of,
         congestion_radius=int(congestion_radius),
         congestion_threshold=int(congestion_threshold),
+        pickup_delivery=bool(pickup_delivery),
+        is_delivery=is_delivery,
+        pickups=pickups,
+        deliveries=deliveries,
         occupant=np.full(len(cells), -1, dtype=np.int64),
         claims=np.zeros(len(cells), dtype=np.int64),
         target=np.zeros(n_robots, dtype=np.int64),
@@ -149,6 +182,13 @@ def _draw_goal(world: LifelongArrays, current_task: int, rng_state: np.ndarray) 
 
 
 @jit
+def _draw_from(cells: np.ndarray, rng_state: np.ndarray) -> int:
+    # uniform over ``cells``
+    n = cells.shape[0]
+    return cells[min(int(_pcg64.next_double(rng_state) * n), n - 1)]
+
+
+@jit
 def lifelong_step(
     world: LifelongArrays,
     positions: np.ndarray,
@@ -166,7 +206,8 @@ def lifelong_step(
     :param goals: int64 ``(N,)`` each robot's goal (a task cell's free index), replaced on arrival
     :param actions: int64 ``(N,)`` in ``0 .. 4``
     :param rng_state: uint64 ``(4,)`` PCG64 state (:mod:`sb3_tripleqa.common._pcg64`), advanced by each new goal
-    :param rewards: float64 ``(N,)`` written: 1 for a robot that reached its goal, else 0
+    :param rewards: float64 ``(N,)`` written: 1 for a robot that completed a task (reached its goal; with
+        ``pickup_delivery``, its delivery cell), else 0
     :param costs: float64 ``(N, 2)`` written: the conflict and congestion costs
     """
     n = positions.shape[0]
@@ -205,11 +246,16 @@ def lifelong_step(
         positions[i] = target[i]
         costs[i, 0] = 1.0 if world.cancelled[i] else 0.0
         costs[i, 1] = 0.0
+        rewards[i] = 0.0
         if positions[i] == goals[i]:
-            rewards[i] = 1.0
-            goals[i] = _draw_goal(world, world.task_of[goals[i]], rng_state)
-        else:
-            rewards[i] = 0.0
+            if not world.pickup_delivery:
+                rewards[i] = 1.0
+                goals[i] = _draw_goal(world, world.task_of[goals[i]], rng_state)
+            elif world.is_delivery[goals[i]]:
+                rewards[i] = 1.0
+                goals[i] = _draw_from(world.pickups, rng_state)
+            else:
+                goals[i] = _draw_from(world.deliveries, rng_state)
     radius = world.congestion_radius
     if radius > 0:
         for i in range(n):
@@ -444,12 +490,14 @@ class LifelongWarehouseEnv(ParallelEnv):
                       connected to the task cells), each with a goal drawn from the task cells
     Transitions       :func:`lifelong_step`: moves, MAPF conflicts cancelled to a fixed point
                       (the module's rule), a new goal on arrival
-    Reward            per agent: 1 for reaching its goal (team throughput: the sum)
+    Reward            per agent: 1 for reaching its goal (team throughput: the sum); with
+                      ``pickup_delivery``, for reaching its delivery cell after its pickup cell
     Cost              ``infos[agent]["cost"]``: float64 ``(2,)``: a cancelled move (conflict), and
                       congestion (0 unless ``congestion_radius > 0``)
     Episode end       never terminates; truncated after ``max_steps`` steps if it is not ``None``
     Rendering         ``"rgb_array"``: blocked cells dark, task cells tinted, each robot a disc and
-                      its goal a square in its colour, a robot whose move was cancelled ringed red
+                      its goal a square in its colour, a robot whose move was cancelled ringed red,
+                      a carrying robot (pickup -> delivery) with a white centre
     ================= ==========================================================================
 
     Randomness: ``reset(seed)`` seeds ``self.np_random``, which draws the start cells and first goals; the world's
@@ -462,6 +510,7 @@ class LifelongWarehouseEnv(ParallelEnv):
     :param neighbourhood: ``"von-neumann"`` or ``"moore"`` for ``"next-move-local"``
     :param congestion_radius: Manhattan radius of the congestion cost; 0 turns it off
     :param congestion_threshold: more than this many other robots within the radius costs 1
+    :param pickup_delivery: tasks are pickup -> delivery pairs (a map with delivery cells, e.g. a warehouse)
     :param max_steps: truncate after this many steps; ``None`` never truncates
     :param table_budget: bytes the distance table of ``"next-move-local"`` may take
     :param render_mode: ``None`` or ``"rgb_array"``
@@ -483,6 +532,7 @@ class LifelongWarehouseEnv(ParallelEnv):
         neighbourhood: str = "von-neumann",
         congestion_radius: int = 0,
         congestion_threshold: int = 2,
+        pickup_delivery: bool = False,
         max_steps: int | None = None,
         table_budget: int = DEFAULT_TABLE_BUDGET,
         render_mode: str | None = None,
@@ -507,7 +557,8 @@ class LifelongWarehouseEnv(ParallelEnv):
                 f"got {n_robots}"
             )
         self.n_robots = n_robots
-        self.world = lifelong_arrays(self.task_map, n_robots, congestion_radius, congestion_threshold)
+        self.world = lifelong_arrays(self.task_map, n_robots, congestion_radius, congestion_threshold, pickup_delivery)
+        self.pickup_delivery = pickup_delivery
         free_index = np.full(self.task_map.free.size, -1, dtype=np.int64)
         free_index[self.task_map.free_cells] = np.arange(self.task_map.n_free)
         self._start_cells = free_index[starts]
@@ -564,9 +615,12 @@ class LifelongWarehouseEnv(ParallelEnv):
         if seed is not None or self.np_random is None:
             self.np_random, self.np_random_seed = seeding.np_random(seed)
         self.positions[:] = self.np_random.choice(self._start_cells, size=self.n_robots, replace=False)
-        tasks = self.world.task_cells
+        tasks = self.world.pickups if self.pickup_delivery else self.world.task_cells  # sorted
         for i in range(self.n_robots):
-            current = int(self.world.task_of[self.positions[i]])
+            # uniform over the first goals other than the robot's own cell
+            current = int(np.searchsorted(tasks, self.positions[i]))
+            if current >= len(tasks) or tasks[current] != self.positions[i]:
+                current = -1
             k = int(self.np_random.integers(len(tasks) - (current >= 0)))
             if current >= 0 and k >= current:
                 k += 1
@@ -643,7 +697,8 @@ def render_lifelong(
 ) -> np.ndarray:
     """
     The picture of the lifelong world: blocked cells dark, free cells light, task cells tinted, each robot's goal a
-    small square and each robot a disc in its colour, a robot whose last move was cancelled ringed in red.
+    small square and each robot a disc in its colour (with a white centre while it carries, under pickup -> delivery:
+    its goal is a delivery cell), a robot whose last move was cancelled ringed in red.
 
     :param task_map: the map
     :param world: the world's arrays (``cancelled`` read)
@@ -676,6 +731,8 @@ def render_lifelong(
         if world.cancelled[i]:
             block[(distance <= 0.48 * c) & (distance > 0.36 * c)] = (220, 30, 30)
         block[distance <= 0.33 * c] = colors[i]
+        if world.pickup_delivery and world.is_delivery[goals[i]]:
+            block[distance <= 0.12 * c] = (255, 255, 255)
     return image
 
 
@@ -698,16 +755,24 @@ def make_lifelong(
     return LifelongWarehouseEnv(task_map=task_map, n_robots=n_robots, **kwargs)
 
 
-def make_lifelong_ctde(preset: str | None = "32x32", n_robots: int = 16, **kwargs: Any) -> Any:
+def make_lifelong_ctde(
+    preset: str | None = "32x32", n_robots: int = 16, observation: str = "next-move-local", **kwargs: Any
+) -> Any:
     """
     The lifelong world for CTDE, as registered under ``"sb3_tripleqa/LifelongWarehouseCTDE-v0"``:
-    ``PerAgentWrapper(make_lifelong(preset, n_robots, **kwargs))`` (the team's costs in ``info["cost"]``, float64
-    ``(2,)``; each robot's in ``info["agent_costs"]``, ``(N, 2)``).
+    ``PerAgentWrapper(make_lifelong(preset, n_robots, observation=observation, **kwargs))`` (the team's costs in
+    ``info["cost"]``, float64 ``(2,)``; each robot's in ``info["agent_costs"]``, ``(N, 2)``). The default
+    observation, ``"next-move-local"`` (80 values at radius 1), keeps dense per-robot tables small on any map;
+    ``"own-cell-goal"`` (F·T values) is refused by the wrapper's memory budget on large maps. The tables are sized
+    for the two cost types (``n_constraints=2``).
 
     :param preset: a warehouse preset, used when ``task_map`` is not given
     :param n_robots: N
-    :param kwargs: further arguments of :func:`make_lifelong`
+    :param observation: the robots' observation (:class:`LifelongWarehouseEnv`)
+    :param kwargs: further arguments of :func:`make_lifelong` (``memory_budget`` goes to the wrapper)
     """
     from sb3_tripleqa.wrappers import PerAgentWrapper  # above the envs: the wrappers know no env
 
-    return PerAgentWrapper(make_lifelong(preset, n_robots, **kwargs))
+    wrapper_kwargs = {"memory_budget": kwargs.pop("memory_budget")} if "memory_budget" in kwargs else {}
+    par_env = make_lifelong(preset, n_robots, observation=observation, **kwargs)
+    return PerAgentWrapper(par_env, n_constraints=N_COST_TYPES, **wrapper_kwargs)
