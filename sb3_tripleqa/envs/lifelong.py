@@ -4,7 +4,11 @@ MAPF's conflict rules, and two per-robot costs; its decentralized observations a
 ``ParallelEnv`` :class:`LifelongWarehouseEnv`.
 
 **The world is one numba step over arrays** (:func:`lifelong_step`, over a :class:`LifelongArrays` record made by
-:func:`lifelong_arrays`): the env calls it, and a compiled loop can call it as it is.
+:func:`lifelong_arrays`): the env calls it, and a compiled loop can call it as it is. It is not registered with the
+compiled-world protocol (:mod:`sb3_tripleqa.common.contract`) yet: that protocol's loop reads the world's state
+array as the learner's states, while here the state is positions and goals and the learner sees an encoder's
+index of them; the adapter (a record holding positions, goals and an encoder, whose step writes the encoded
+observations into the state) belongs with the learner's support for these worlds.
 
 **Moves.** Actions 0 wait, 1 up, 2 down, 3 left, 4 right (:data:`LIFELONG_ACTION_NAMES`). A move into a blocked cell
 or off the map leaves the robot where it is, at no cost (the robot does not move; no other robot is involved).
@@ -204,7 +208,7 @@ def lifelong_step(
     :param world: the map's arrays (:func:`lifelong_arrays`)
     :param positions: int64 ``(N,)`` each robot's free cell, distinct, advanced in place
     :param goals: int64 ``(N,)`` each robot's goal (a task cell's free index), replaced on arrival
-    :param actions: int64 ``(N,)`` in ``0 .. 4``
+    :param actions: int64 ``(N,)`` in ``0 .. 4`` (not checked here: the caller checks, as the env's ``step()`` does)
     :param rng_state: uint64 ``(4,)`` PCG64 state (:mod:`sb3_tripleqa.common._pcg64`), advanced by each new goal
     :param rewards: float64 ``(N,)`` written: 1 for a robot that completed a task (reached its goal; with
         ``pickup_delivery``, its delivery cell), else 0
