@@ -451,6 +451,22 @@ def test_spaces_are_cached_and_costs_are_two_types():
     assert state.shape == (6,) and env.state_space.contains(state)
 
 
+def test_step_infos_are_not_overwritten_by_the_next_step():
+    env = LifelongWarehouseEnv(text_map(["...", "..."]), 2, observation="own-cell")
+    env.reset(seed=0)
+    env.positions[:] = [0, 1]
+    *_, first = env.step({"robot_0": RIGHT, "robot_1": LEFT})  # a swap: both pay
+    *_, second = env.step({"robot_0": WAIT, "robot_1": WAIT})
+    assert first["robot_0"]["cost"].tolist() == [1.0, 0.0] and second["robot_0"]["cost"].tolist() == [0.0, 0.0]
+
+
+def test_render_without_a_mode_returns_none():
+    env = make_lifelong("tiny", n_robots=2)
+    env.reset(seed=0)
+    with pytest.warns(UserWarning, match="without a render mode"):
+        assert env.render() is None
+
+
 def test_truncation_only_at_max_steps():
     env = make_lifelong("tiny", n_robots=2, max_steps=3)
     env.reset(seed=0)
