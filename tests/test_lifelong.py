@@ -188,6 +188,38 @@ def test_pickup_delivery_env_alternates_goals_and_counts_deliveries():
         make_lifelong(task_map=text_map(["...", "..."]), n_robots=2, pickup_delivery=True)
 
 
+def test_shaping_rewards_the_drop_in_distance_and_telescopes():
+    world = lifelong_arrays(text_map(["T..T"]), 1, shaping=0.5)  # tasks 0 and 3
+    pos, goal = np.array([1]), np.array([3])
+    rewards, costs, state = np.zeros(1), np.zeros((1, 2)), rng_state(0)
+    for action, reward in ((RIGHT, 0.5), (WAIT, 0.0), (LEFT, -0.5), (RIGHT, 0.5)):
+        lifelong_step(world, pos, goal, np.array([action]), state, rewards, costs)
+        assert rewards[0] == reward
+    # arrival at 3 (distance 1 -> 0 to the old goal) and a new goal 0, 3 away: 1 + 0.5 * (1 - 3)
+    lifelong_step(world, pos, goal, np.array([RIGHT]), state, rewards, costs)
+    assert pos[0] == 3 and goal[0] == 0 and rewards[0] == 1.0 + 0.5 * (1 - 3)
+    env = make_lifelong("tiny", n_robots=6, observation="next-move-local", shaping=0.25)
+    env.reset(seed=4)
+    table = distance_table(env.world)
+    assert (env.world.distances == table).all() and env.encoder.distances is env.world.distances  # one table
+
+    def potential() -> np.ndarray:
+        return table[env.world.task_of[env.goals], env.positions].astype(float)
+
+    first = potential()
+    total, arrivals = np.zeros(6), np.zeros(6)
+    rng = np.random.default_rng(2)
+    for _ in range(2000):
+        goals = env.goals.copy()
+        _, rewards, *_ = env.step({a: int(rng.integers(5)) for a in env.agents})
+        total += [rewards[a] for a in env.possible_agents]
+        arrivals += env.goals != goals
+    np.testing.assert_allclose(total - arrivals, 0.25 * (first - potential()))
+    assert arrivals.sum() > 0
+    with pytest.raises(ValueError, match="shaping must be a finite number >= 0"):
+        make_lifelong("tiny", n_robots=2, shaping=-1.0)
+
+
 def goal_sequence(seed: int, steps: int = 400) -> list[int]:
     env = make_lifelong("tiny", n_robots=4, observation="own-cell")
     env.reset(seed=seed)

@@ -36,6 +36,11 @@ cell then a delivery cell: a robot whose goal is a pickup cell gets, on arrival,
 reward; it now carries), and on arriving there reward 1 and a new pickup cell. Whether a robot carries is whether
 its goal is a delivery cell, so the state is still positions and goals.
 
+**Shaping** (optional, ``shaping > 0``): each robot's reward also gets ``shaping * (d - d')``, the drop of its
+shortest-path distance to its goal over the step (:func:`distance_table`; after an arrival ``d'`` is to the new
+goal). It is potential-based (the potential ``-shaping * d``), so it telescopes: over a run it adds
+``shaping * (d_first - d_last)``, bounded, and leaves every policy's long-run average reward unchanged.
+
 **Costs** (``costs[i, k]``): type 0, 1 when robot i's move was cancelled by a conflict; type 1 (congestion, on when
 ``congestion_radius > 0``), 1 when more than ``congestion_threshold`` other robots are within Manhattan distance
 ``congestion_radius`` of robot i after the step.
@@ -98,6 +103,9 @@ class LifelongArrays(NamedTuple):
     is_delivery: np.ndarray  # bool (F,): delivery cells
     pickups: np.ndarray  # int64 (P,): the pickup cells' free indices (empty without pickup_delivery)
     deliveries: np.ndarray  # int64 (D,): the delivery cells' free indices (empty without pickup_delivery)
+    shaping: float  # weight of the potential-based shaping term; 0: off
+    distances: np.ndarray  # int32 (T, F): shortest-path distances to each task cell ((0, 0) without shaping)
+    dist_before: np.ndarray  # int64 (N,) scratch: each robot's distance to its goal before the step
     occupant: np.ndarray  # int64 (F,) scratch: the robot on each cell, -1 (all -1 between steps)
     claims: np.ndarray  # int64 (F,) scratch: robots targeting each cell (all 0 between steps)
     target: np.ndarray  # int64 (N,) scratch: each robot's target this round
@@ -111,6 +119,8 @@ def lifelong_arrays(
     congestion_radius: int = 0,
     congestion_threshold: int = 0,
     pickup_delivery: bool = False,
+    shaping: float = 0.0,
+    table_budget: int | None = None,
 ) -> LifelongArrays:
     """
     The arrays of the lifelong world on a map for N robots.
@@ -121,9 +131,14 @@ def lifelong_arrays(
     :param congestion_threshold: more than this many other robots within the radius costs 1
     :param pickup_delivery: tasks are pickup -> delivery pairs (the map's delivery cells, and its other task cells
         as pickups)
+    :param shaping: weight of the potential-based shaping term (the module's docstring); 0 turns it off
+    :param table_budget: bytes the distance table of the shaping term may take (default 512 MiB)
     :return: the record :func:`lifelong_step` reads
-    :raises ValueError: ``pickup_delivery`` on a map without delivery cells, or with fewer than 2 pickup cells
+    :raises ValueError: ``pickup_delivery`` on a map without delivery cells, or with fewer than 2 pickup cells; a
+        negative or non-finite ``shaping``; a distance table over the budget
     """
+    if not (np.isfinite(shaping) and shaping >= 0):
+        raise ValueError(f"shaping must be a finite number >= 0, got {shaping}")
     if pickup_delivery:
         pickups = task_map.pickup_cells
         if pickups is None or len(pickups) < 2:
@@ -152,7 +167,7 @@ def lifelong_arrays(
         is_delivery[index[task_map.delivery_cells]] = True
     pickups = index[task_map.pickup_cells] if pickup_delivery else no_cells
     deliveries = index[task_map.delivery_cells] if pickup_delivery else no_cells
-    return LifelongArrays(
+    world = LifelongArrays(
         move=move,
         rows=rows.astype(np.int64),
         cols=cols.astype(np.int64),
@@ -164,12 +179,20 @@ def lifelong_arrays(
         is_delivery=is_delivery,
         pickups=pickups,
         deliveries=deliveries,
+        shaping=float(shaping),
+        distances=np.zeros((0, 0), dtype=np.int32),
+        dist_before=np.zeros(n_robots, dtype=np.int64),
         occupant=np.full(len(cells), -1, dtype=np.int64),
         claims=np.zeros(len(cells), dtype=np.int64),
         target=np.zeros(n_robots, dtype=np.int64),
         cancel=np.zeros(n_robots, dtype=np.bool_),
         cancelled=np.zeros(n_robots, dtype=np.bool_),
     )
+    if shaping > 0:
+        world = world._replace(
+            distances=distance_table(world, DEFAULT_TABLE_BUDGET if table_budget is None else table_budget)
+        )
+    return world
 
 
 @jit
@@ -211,7 +234,7 @@ def lifelong_step(
     :param actions: int64 ``(N,)`` in ``0 .. 4`` (not checked here: the caller checks, as the env's ``step()`` does)
     :param rng_state: uint64 ``(4,)`` PCG64 state (:mod:`sb3_tripleqa.common._pcg64`), advanced by each new goal
     :param rewards: float64 ``(N,)`` written: 1 for a robot that completed a task (reached its goal; with
-        ``pickup_delivery``, its delivery cell), else 0
+        ``pickup_delivery``, its delivery cell), else 0; plus the shaping term when ``world.shaping > 0``
     :param costs: float64 ``(N, 2)`` written: the conflict and congestion costs
     """
     n = positions.shape[0]
@@ -221,6 +244,10 @@ def lifelong_step(
         target[i] = world.move[positions[i], actions[i]]
         claims[target[i]] += 1
         world.cancelled[i] = False
+    shaping = world.shaping
+    if shaping > 0:
+        for i in range(n):
+            world.dist_before[i] = world.distances[world.task_of[goals[i]], positions[i]]
     while True:
         any_cancel = False
         for i in range(n):
@@ -260,6 +287,8 @@ def lifelong_step(
                 goals[i] = _draw_from(world.pickups, rng_state)
             else:
                 goals[i] = _draw_from(world.deliveries, rng_state)
+        if shaping > 0:
+            rewards[i] += shaping * (world.dist_before[i] - world.distances[world.task_of[goals[i]], positions[i]])
     radius = world.congestion_radius
     if radius > 0:
         for i in range(n):
@@ -417,7 +446,7 @@ class NextMoveLocalObservation:
         self.size = N_LIFELONG_ACTIONS * 2**self.n_bits
         self.height, self.width = h, w
         self.world = world
-        self.distances = distance_table(world, table_budget)
+        self.distances = world.distances if world.distances.size else distance_table(world, table_budget)
         index = np.full(h * w, -1, dtype=np.int64)
         index[world.rows * w + world.cols] = np.arange(len(world.rows))
         self.grid_index = index
@@ -495,7 +524,8 @@ class LifelongWarehouseEnv(ParallelEnv):
     Transitions       :func:`lifelong_step`: moves, MAPF conflicts cancelled to a fixed point
                       (the module's rule), a new goal on arrival
     Reward            per agent: 1 for reaching its goal (team throughput: the sum); with
-                      ``pickup_delivery``, for reaching its delivery cell after its pickup cell
+                      ``pickup_delivery``, for reaching its delivery cell after its pickup cell;
+                      plus ``shaping * (d - d')`` (potential-based) when ``shaping > 0``
     Cost              ``infos[agent]["cost"]``: float64 ``(2,)``: a cancelled move (conflict), and
                       congestion (0 unless ``congestion_radius > 0``)
     Episode end       never terminates; truncated after ``max_steps`` steps if it is not ``None``
@@ -515,8 +545,10 @@ class LifelongWarehouseEnv(ParallelEnv):
     :param congestion_radius: Manhattan radius of the congestion cost; 0 turns it off
     :param congestion_threshold: more than this many other robots within the radius costs 1
     :param pickup_delivery: tasks are pickup -> delivery pairs (a map with delivery cells, e.g. a warehouse)
+    :param shaping: weight of the potential-based shaping term added to the reward (:mod:`lifelong`'s docstring);
+        0 turns it off
     :param max_steps: truncate after this many steps; ``None`` never truncates
-    :param table_budget: bytes the distance table of ``"next-move-local"`` may take
+    :param table_budget: bytes the distance table of ``"next-move-local"`` and of the shaping term may take
     :param render_mode: ``None`` or ``"rgb_array"``
     """
 
@@ -537,6 +569,7 @@ class LifelongWarehouseEnv(ParallelEnv):
         congestion_radius: int = 0,
         congestion_threshold: int = 2,
         pickup_delivery: bool = False,
+        shaping: float = 0.0,
         max_steps: int | None = None,
         table_budget: int = DEFAULT_TABLE_BUDGET,
         render_mode: str | None = None,
@@ -561,7 +594,9 @@ class LifelongWarehouseEnv(ParallelEnv):
                 f"got {n_robots}"
             )
         self.n_robots = n_robots
-        self.world = lifelong_arrays(self.task_map, n_robots, congestion_radius, congestion_threshold, pickup_delivery)
+        self.world = lifelong_arrays(
+            self.task_map, n_robots, congestion_radius, congestion_threshold, pickup_delivery, shaping, table_budget
+        )
         self.pickup_delivery = pickup_delivery
         free_index = np.full(self.task_map.free.size, -1, dtype=np.int64)
         free_index[self.task_map.free_cells] = np.arange(self.task_map.n_free)
