@@ -4,7 +4,7 @@ loop that draws random actions (from the world's own PCG64 state) and steps N ro
 and the PettingZoo env's ``step()`` for comparison.
 
     python benchmarks/lifelong_speed.py                  # N = 16 on the 32x32 warehouse, 64 on the 64x64 one
-    python benchmarks/lifelong_speed.py --steps 200000   # more steps
+    python benchmarks/lifelong_speed.py --steps 100000   # fewer steps (about half a minute by default)
 """
 
 from __future__ import annotations
@@ -60,7 +60,7 @@ def env_rate(preset: str, n_robots: int, n_steps: int, observation: str) -> floa
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
-    parser.add_argument("--steps", type=int, default=100_000, help="world steps of the bare loop")
+    parser.add_argument("--steps", type=int, default=1_000_000, help="world steps of the bare loop")
     parser.add_argument("--env-steps", type=int, default=2_000, help="steps of the PettingZoo env")
     args = parser.parse_args()
     for preset, n_robots in (("32x32", 16), ("64x64", 64)):
