@@ -19,8 +19,8 @@ waits), and this is repeated to a fixed point, since a robot that now waits hold
 
 1. each robot's target is the cell its action leads to (its own cell when it waits or bumps into a wall);
 2. a moving robot is cancelled when another robot targets its target cell (both movers are cancelled; a waiting
-   robot, whose target is its own cell, keeps it and the mover into it is cancelled), or when the robot in its
-   target cell targets its own cell (a swap: both cancelled);
+   robot, whose target is its own cell, keeps it and the mover into it is cancelled), or when the robot on its
+   target cell is moving into the cell it leaves (a swap: both cancelled);
 3. cancellations of one round are decided on the targets of the round before (the rule does not depend on the
    robots' order); rounds repeat until none is cancelled (at most N rounds).
 
@@ -41,9 +41,10 @@ shortest-path distance to its goal over the step (:func:`distance_table`; after 
 goal). It is potential-based (the potential ``-shaping * d``), so it telescopes: over a run it adds
 ``shaping * (d_first - d_last)``, bounded, and leaves every policy's long-run average reward unchanged.
 
-**Costs** (``costs[i, k]``): type 0, 1 when robot i's move was cancelled by a conflict; type 1 (congestion, on when
-``congestion_radius > 0``), 1 when more than ``congestion_threshold`` other robots are within Manhattan distance
-``congestion_radius`` of robot i after the step.
+**Costs** (``costs[i, k]``): ``k = 0`` (cost type 1, conflicts), 1 when robot i's move was cancelled by a conflict
+(the robot that waits in place pays nothing); ``k = 1`` (cost type 2, congestion, on when ``congestion_radius > 0``),
+1 when more than ``congestion_threshold`` other robots are within Manhattan distance ``congestion_radius`` of robot
+i after the step (an O(N^2) count).
 """
 
 from __future__ import annotations
