@@ -297,7 +297,7 @@ MAX_COMPRESSION_RATIO = 100
 #: See :data:`MAX_COMPRESSION_RATIO`.
 COMPRESSION_CHECK_BYTES = 1024**2
 #: The parameters' member, and the one of the torch variables (none for these algorithms): the only ``.pth`` members
-#: the safe load lets SB3 read (SB3 ``torch.load``s every one).
+#: the safe load lets SB3 read (SB3 calls ``torch.load`` on every one).
 PARAMETERS_MEMBER = "policy.pth"
 TORCH_VARIABLES_MEMBER = "pytorch_variables.pth"
 #: The member that SB3's ``load(print_system_info=True)`` prints.
