@@ -40,7 +40,7 @@ def main(steps: int, eval_steps: int) -> dict:
     model.learn(total_timesteps=steps)
     figures = model.constraint_figures()
     limit = float(model.cost_limit[0])
-    optimum = solve_team_cmdp([agent_model(home_index=i) for i in range(N_AGENTS)], team_cost_limit=limit)
+    optimum = solve_team_cmdp([agent_model(home_index=i) for i in range(N_AGENTS)], cost_limit=limit)
     reward, cost = deploy(model.policy.action_probabilities(), eval_steps)
     print(f"{N_AGENTS} robots, team limit {limit:.2f}, {steps:,} steps ({model.last_loop} loop)")
     print(f"learned (running):  team reward {figures['avg_reward']:.4f} at team cost {figures['avg_cost'][0]:.4f}")

@@ -282,9 +282,21 @@ def _save_target(save: str | None, setting: Any, seed: int) -> Path:
     configuration inside ``--save`` when it is a directory (existing, or ending with a separator), or
     inside ``runs/`` without ``--save``. Its directory is created and checked now.
     """
-    from sb3_tripleqa.experiments import model_file_name, model_path
+    from sb3_tripleqa.experiments import model_file_name
 
-    name = model_file_name(setting, seed) + ".zip"
+    return _save_target_named(save, model_file_name(setting, seed) + ".zip")
+
+
+def _save_target_named(save: str | None, name: str) -> Path:
+    """
+    :func:`_save_target` with the file name given: ``name`` inside ``--save`` (a directory) or inside ``runs/``.
+
+    :param save: ``--save``
+    :param name: the file's name when ``--save`` is a directory or not given
+    :return: the file
+    """
+    from sb3_tripleqa.experiments import model_path
+
     if save is not None and not save.strip():
         raise UsageError("--save needs a file or directory, got an empty path")
     if save is None:
@@ -326,19 +338,13 @@ def cmd_train(args: argparse.Namespace) -> int:
     :param args: the parsed command line
     :return: the exit status (1 for a broken limit under ``--strict``)
     """
-    from sb3_tripleqa.experiments import (
-        Setting,
-        deployed_figures,
-        lp_optimum,
-        make_env,
-        make_model,
-        numba_compile_timer,
-        replacing,
-        tail_averages,
-    )
+    from sb3_tripleqa.experiments import Setting, deployed_figures, lp_optimum, make_env, make_model
     from sb3_tripleqa.oracle import InfeasibleCostLimitError
-    from sb3_tripleqa.tripleqa.tripleqa import ConstraintViolationWarning
 
+    if args.env is not None:
+        return _train_on_env(args)
+    if args.cost_limit is None:
+        args.cost_limit = COST_LIMIT
     method = args.method or ("single" if args.agents == 1 else "ctde")
     args.method = method
     try:
@@ -363,11 +369,96 @@ def cmd_train(args: argparse.Namespace) -> int:
         model = make_model(setting, args.seed, tensorboard_log=log_dir, verbose=args.verbose, env=env)
     except ValueError as error:
         raise UsageError(_table_error(error, setting)) from None
+    banner = (f"Triple-QA on the grid world: {method}, {args.agents} agent(s), interaction {args.interaction}, "
+              f"{args.steps:,} steps, seed {args.seed}, team cost limit {setting.team_limit:g}")  # fmt: skip
+    return _learn_and_report(args, model, save, log_dir, banner, optimum, optimum_error,
+                             lambda: deployed_figures(model, setting))  # fmt: skip
+
+
+def _train_on_env(args: argparse.Namespace) -> int:
+    """
+    ``sb3-tripleqa train --env ID``: one TripleQA learner on a gymnasium id or a case of the benchmark suite, resolved
+    as ``compare --env`` resolves it (:func:`sb3_tripleqa.compare.compare_env`), with the LP optimum where the env's
+    model is known.
+
+    :param args: the parsed command line
+    :return: the exit status
+    """
+    import sb3_tripleqa
+    from sb3_tripleqa import compare
+    from sb3_tripleqa.common.evaluation import exact_policy_figures
+
+    grid_only = [option for option, given in (("--agents", args.agents != 1), ("--method", args.method is not None),
+                 ("--interaction", args.interaction != experiments.Setting.interaction)) if given]  # fmt: skip
+    if grid_only:
+        raise UsageError(f"{', '.join(grid_only)}: the grid world's options; --env {args.env} trains one learner on it")
+    try:
+        env = compare.compare_env(args.env)
+    except ValueError as error:
+        raise UsageError(f"--env: {error}") from None
+    try:
+        env = compare.with_cost_limit(env, args.cost_limit)
+    except ValueError as error:  # a limit no policy keeps
+        raise UsageError(f"--cost-limit {args.cost_limit:g}: {error}") from None
+    if not env.tabular:
+        raise UsageError(f"--env: TripleQA needs Discrete observation and action spaces, and {args.env}'s are not")
+    name = "".join(c if c.isalnum() or c in "-." else "-" for c in args.env)
+    save = _save_target_named(args.save, f"tripleqa_{name}_seed{args.seed}_{args.steps}-steps.zip")
+    log_dir = None if args.no_tensorboard else str(_directory(args.log_dir, "--log-dir"))
+    kwargs = _algo_kwargs(args)
+    kwargs.pop("credit", None)
+    try:
+        model = sb3_tripleqa.TripleQA("TabularPolicy", env.make(), seed=args.seed, cost_limit=env.cost_limit.tolist(),
+                                      tensorboard_log=log_dir, verbose=args.verbose,
+                                      policy_kwargs={"memory_budget": args.memory_budget}, **kwargs)  # fmt: skip
+    except ValueError as error:
+        raise UsageError(str(error)) from None
+
+    def deployed() -> dict[str, Any]:
+        if env.model is None:
+            return {"deployed_reward": None}
+        stochastic = exact_policy_figures(model, env.model)
+        mode = exact_policy_figures(model, env.model, deterministic=True)
+        return {"deployed_reward": stochastic["reward"], "deployed_cost": float(stochastic["costs"][0]),
+                "mode_reward": mode["reward"], "mode_cost": float(mode["costs"][0])}  # fmt: skip
+
+    banner = (f"Triple-QA on {args.env}: {args.steps:,} steps, seed {args.seed}, cost limit "
+              f"{' / '.join(f'{v:g}' for v in env.cost_limit)}")  # fmt: skip
+    missing = None if env.model is not None else f"{args.env} has no transition_model()"
+    return _learn_and_report(args, model, save, log_dir, banner, env.lp_optimum, missing, deployed)
+
+
+def _learn_and_report(
+    args: argparse.Namespace,
+    model: Any,
+    save: Path,
+    log_dir: str | None,
+    banner: str,
+    optimum: float | None,
+    optimum_error: str | None,
+    deployed_figures: Callable[[], dict[str, Any]],
+) -> int:
+    """
+    The learning and the figures of ``train``: the run, its long-run averages beside the LP optimum, the policy
+    handed back, the limit's verdict, the wall time; then the model saved.
+
+    :param args: the parsed command line
+    :param model: the model to train
+    :param save: its file
+    :param log_dir: TensorBoard's folder, or ``None``
+    :param banner: the first line
+    :param optimum: the exact LP optimum under the limit, or ``None``
+    :param optimum_error: why it is not known, or ``None`` (then: the joint model is too large)
+    :param deployed_figures: the exact figures of the policy handed back and its mode (``deployed_reward`` ``None``
+        where the model is not known)
+    :return: the exit status (1 for a broken limit under ``--strict``)
+    """
+    from sb3_tripleqa.experiments import numba_compile_timer, replacing, tail_averages
+    from sb3_tripleqa.tripleqa.tripleqa import ConstraintViolationWarning
+
     replaces = save.exists()
-    print(
-        f"Triple-QA on the grid world: {method}, {args.agents} agent(s), interaction {args.interaction}, "
-        f"{args.steps:,} steps, seed {args.seed}, team cost limit {setting.team_limit:g}"
-    )
+    limit_text = " / ".join(f"{v:g}" for v in model.cost_limit)
+    print(banner)
     print(f"model file: {save}" + ("  (an existing file: it will be replaced)" if replaces else ""), flush=True)
     start = time.perf_counter()
     with numba_compile_timer() as compiled:
@@ -382,8 +473,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     tail_r, tail_c = tail_averages(model)
     team = " (team sums)" if args.agents > 1 else ""
     print(f"loop: {model.last_loop}" + (f" ({model.last_loop_reason})" if model.last_loop_reason else ""))
-    print(f"long-run average reward{team}: {figures['avg_reward']:.4f}   cost: {figures['avg_cost'][0]:.4f}"
-          f"   (limit {setting.team_limit:g})")  # fmt: skip
+    print(f"long-run average reward{team}: {figures['avg_reward']:.4f}   cost: "
+          f"{' / '.join(f'{c:.4f}' for c in figures['avg_cost'])}   (limit {limit_text})")  # fmt: skip
     print(f"last 20% of the steps:        reward {tail_r:.4f}   cost {tail_c:.4f}")
     if optimum is not None:
         print(f"exact LP optimum under the limit: {optimum:.4f}  (learned {100 * figures['avg_reward'] / optimum:.0f}%, "
@@ -397,7 +488,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             print(f"  agent {i}: reward {r:.4f}  cost {c:.4f}")
     print(f"virtual queue Z: {figures['virtual_queue'][0]:.3f}   Z/eta (Lagrange multiplier): "
           f"{figures['lagrange_multiplier'][0]:.4f}")  # fmt: skip
-    deployed = deployed_figures(model, setting)
+    deployed = deployed_figures()
     if deployed["deployed_reward"] is not None:
         print(f"policy handed back (the actions' frequencies), exact: reward {deployed['deployed_reward']:.4f}   "
               f"cost {deployed['deployed_cost']:.4f};  its mode (deterministic): {deployed['mode_reward']:.4f} at "
@@ -614,6 +705,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
         env = compare.compare_env(args.env)
     except ValueError as error:
         raise UsageError(f"--env: {error}") from None
+    try:
+        env = compare.with_cost_limit(env, args.cost_limit)
+    except ValueError as error:  # a count other than 1 or m, or a limit no policy keeps
+        raise UsageError(f"--cost-limit {' '.join(f'{v:g}' for v in args.cost_limit)}: {error}") from None
     methods = compare.default_methods(env) if args.methods is None else list(dict.fromkeys(args.methods))
     if env.multipliers is None and any(compare.METHODS[m].kind == "penalty" for m in methods):
         raise UsageError(f"--methods: the fixed penalties need the LP's λ*, and the model of {args.env} is not known")
@@ -622,8 +717,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
     runs = len(methods) * args.seeds
     _check_runs(runs, f"{len(methods)} method(s) × {args.seeds} seed(s)")
     out = _directory(args.out, "--out", compare.COMPARE_PLOT)
+    optimum = "not known" if env.lp_optimum is None else f"{env.lp_optimum:.4f}"
     print(f"compare on {args.env}: {len(methods)} method(s) × {args.seeds} seed(s) × {args.steps:,} steps, {where}; "
-          f"limit {env.cost_limit.tolist()}, LP optimum {env.lp_optimum}", flush=True)  # fmt: skip
+          f"limit {' / '.join(f'{v:g}' for v in env.cost_limit)}"
+          f"{' (--cost-limit)' if args.cost_limit is not None else ''}, LP optimum {optimum}", flush=True)  # fmt: skip
     start = time.perf_counter()
 
     def progress(keep: Callable[[list[dict[str, Any]]], None]) -> Callable[[list[dict[str, Any]], int, dict], None]:
@@ -640,7 +737,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     records = _keeping_finished(
         lambda keep: compare.run_compare(args.env, methods, args.steps, args.seeds, eval_steps=args.eval_steps,
                                          workers=args.workers, backend=args.backend, address=args.address,
-                                         on_record=progress(keep)),
+                                         on_record=progress(keep), cost_limit=args.cost_limit),
         out, runs,
     )  # fmt: skip
     if records is None:
@@ -852,8 +949,12 @@ def build_parser() -> argparse.ArgumentParser:
                        help="the agents' credit under --method ctde (default: %(default)s)")  # fmt: skip
     train.add_argument("--interaction", choices=_choices(constants.INTERACTIONS),
                        default=experiments.Setting.interaction, help="default: %(default)s")  # fmt: skip
-    train.add_argument("--cost-limit", dest="cost_limit", type=_finite_float, default=COST_LIMIT,
-                       help="per agent, in [0, 1]")  # fmt: skip
+    train.add_argument("--env", default=None, metavar="ID",
+                       help="train on this gymnasium id (with info['cost'] and a cost_limit, Discrete spaces) or case "
+                            "of the benchmark suite, as compare --env (default: the grid world)")  # fmt: skip
+    train.add_argument("--cost-limit", dest="cost_limit", type=_finite_float, default=None,
+                       help=f"per agent, in [0, 1] (default: {COST_LIMIT:g}; with --env: every constraint's limit, "
+                            "default the env's)")  # fmt: skip
     train.add_argument("--memory-budget", dest="memory_budget", type=parse_bytes, default=2 * 2**30,
                        help="largest size of the learner's tables, e.g. 4GiB (default 2GiB)")  # fmt: skip
     train.add_argument("--log-dir", dest="log_dir", default="runs/tensorboard")
@@ -912,6 +1013,9 @@ def build_parser() -> argparse.ArgumentParser:
     comp.add_argument("--env", default=compare.DEFAULT_ENV,
                       help="a gymnasium id with info['cost'] and a cost_limit, or a case of the benchmark suite "
                            "(default: %(default)s)")  # fmt: skip
+    comp.add_argument("--cost-limit", dest="cost_limit", type=_finite_float, nargs="+", default=None, metavar="LIMIT",
+                      help="the limit in place of the env's: one value for every constraint, or one per constraint "
+                           "(default: the env's cost_limit)")  # fmt: skip
     comp.add_argument("--steps", type=_steps, default=2_500_000, help="every method's budget (default: %(default)s)")
     comp.add_argument("--seeds", type=_seeds, default=5)
     comp.add_argument("--methods", nargs="+", choices=_choices(compare.METHODS), default=None,

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -102,15 +102,55 @@ class CompareEnv:
     tabular: bool = True
 
 
-def compare_env(name: str) -> CompareEnv:
+def with_cost_limit(env: CompareEnv, cost_limit: float | Sequence[float] | None) -> CompareEnv:
+    """
+    The environment of a comparison under another limit (``--cost-limit``): one value for every constraint or one
+    per constraint; the LP optimum and λ* are solved again under it where the model is known.
+
+    :param env: the environment (:func:`compare_env`)
+    :param cost_limit: the limit(s); ``None``: the env's own, ``env`` unchanged
+    :return: the environment with the limit
+    :raises ValueError: for a count of values other than 1 or the env's number of constraints, a value that is not
+        finite, or a limit no policy keeps (:class:`sb3_tripleqa.oracle.InfeasibleCostLimitError`)
+    """
+    if cost_limit is None:
+        return env
+    m = len(env.cost_limit)
+    values = np.atleast_1d(np.asarray(cost_limit, dtype=np.float64)).reshape(-1)
+    if values.size not in (1, m):
+        raise ValueError(
+            f"{env.name} has {m} constraint(s): give one limit for all or one per constraint, got {values.size}"
+        )
+    if not np.all(np.isfinite(values)):
+        raise ValueError(f"the limits must be finite numbers, got {values.tolist()}")
+    limit = np.broadcast_to(values, (m,)).copy()
+    if env.model is None:
+        return replace(env, cost_limit=limit)
+    from sb3_tripleqa.oracle import solve_cmdp
+
+    solution = solve_cmdp(env.model, limit)
+    return replace(env, cost_limit=limit, lp_optimum=float(solution.reward),
+                   multipliers=np.asarray(solution.duals, dtype=np.float64))  # fmt: skip
+
+
+def compare_env(name: str, cost_limit: float | Sequence[float] | None = None) -> CompareEnv:
     """
     Resolve ``--env``: a case of the benchmark suite by name, else a gymnasium id (``import sb3_tripleqa`` registers
-    the grid world). Its limit is the env's ``cost_limit``; its exact model is the env's ``transition_model()`` where
-    it has one (the package's envs), and the LP (:func:`sb3_tripleqa.oracle.solve_cmdp`) gives the optimum and λ*.
+    the grid world). Its limit is the env's ``cost_limit`` (or ``cost_limit``, :func:`with_cost_limit`); its exact
+    model is the env's ``transition_model()`` where it has one (the package's envs), and the LP
+    (:func:`sb3_tripleqa.oracle.solve_cmdp`) gives the optimum and λ*.
 
     :param name: the case or the id
-    :raises ValueError: for an unknown name, or an environment that states no ``cost_limit``
+    :param cost_limit: a limit in place of the env's (one for all constraints or one per constraint); ``None``: the
+        env's
+    :raises ValueError: for an unknown name, an environment that states no ``cost_limit``, or a bad ``cost_limit``
     """
+    env = _resolve_env(name)
+    return with_cost_limit(env, cost_limit)
+
+
+def _resolve_env(name: str) -> CompareEnv:
+    """:func:`compare_env` at the env's own limit."""
     import gymnasium as gym
 
     from sb3_tripleqa import suite
@@ -277,7 +317,13 @@ def _each_constraint(values: Any, m: int) -> np.ndarray:
 
 
 def run_method(
-    env_name: str, method: str, seed: int, steps: int, log_points: int = 100, eval_steps: int = 50_000
+    env_name: str,
+    method: str,
+    seed: int,
+    steps: int,
+    log_points: int = 100,
+    eval_steps: int = 50_000,
+    cost_limit: float | Sequence[float] | None = None,
 ) -> dict[str, Any]:
     """
     Train one method for one seed and measure it (the ``results.json`` record of ``compare``).
@@ -288,6 +334,7 @@ def run_method(
     :param steps: the budget K
     :param log_points: points of the running curves
     :param eval_steps: steps of the long continuing run of the deployed policy
+    :param cost_limit: a limit in place of the env's (:func:`with_cost_limit`); ``None``: the env's
     :return: method, kind, seed, env, steps, cost_limit (a float for one constraint, a list of the limits for
         several), avg_reward, avg_cost (running, over the training run), tail_avg_reward and tail_avg_cost (last 20%),
         deployed_reward and deployed_cost (exact, ``None`` without a model), mode_reward and mode_cost, sim_reward and
@@ -306,7 +353,7 @@ def run_method(
 
     torch.set_num_threads(1)
     spec = METHODS[method]
-    env = compare_env(env_name)
+    env = compare_env(env_name, cost_limit)
     log_interval = max(1, steps // log_points)
     start = time.perf_counter()
     model, curve, multiplier = _train(spec, env, seed, steps, log_interval)
@@ -376,7 +423,7 @@ def run_method(
     return record
 
 
-def _run_job(job: tuple[str, str, int, int, int, int]) -> dict[str, Any]:
+def _run_job(job: tuple[str, str, int, int, int, int, list[float] | None]) -> dict[str, Any]:
     return run_method(*job)
 
 
@@ -391,6 +438,7 @@ def run_compare(
     backend: str = "local",
     address: str | None = None,
     on_record: Callable[[list[dict[str, Any]], int, dict[str, Any]], None] | None = None,
+    cost_limit: float | Sequence[float] | None = None,
 ) -> list[dict[str, Any]]:
     """
     Every method × seed on one environment with one budget (through :func:`sb3_tripleqa.sweep.run_jobs`).
@@ -406,6 +454,9 @@ def run_compare(
     :param address: the Ray cluster's address (``backend="ray"``); ``None``: a local Ray
     :param on_record: called after each finished run with the records so far (in the order of the result), the
         number of runs in all and the record just finished (progress, partial results)
+    :param cost_limit: a limit in place of the env's, one for all constraints or one per constraint
+        (:func:`with_cost_limit`; the records' ``cost_limit`` and ``cost_limits`` are the limits run); ``None``: the
+        env's
     :return: the records, method by method and seed by seed
     """
     from sb3_tripleqa import sweep
@@ -414,7 +465,8 @@ def run_compare(
         sweep.check_positive_int(value, name)
     if isinstance(methods, str):
         raise TypeError(f"methods must be a sequence of names of METHODS, got the string {methods!r}")
-    env = compare_env(env_name)
+    env = compare_env(env_name, cost_limit)
+    limit = None if cost_limit is None else env.cost_limit.tolist()
     methods = default_methods(env) if methods is None else list(dict.fromkeys(methods))
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
@@ -423,7 +475,7 @@ def run_compare(
         raise ValueError(f"the fixed penalties need the LP's λ*, and the model of {env_name} is not known")
     if not env.tabular and any(METHODS[m].kind == "tabular" for m in methods):
         raise ValueError(f"the tabular methods need Discrete spaces, and {env_name}'s are not: leave them out")
-    jobs = [(env_name, m, seed, steps, log_points, eval_steps) for m in methods for seed in range(seeds)]
+    jobs = [(env_name, m, seed, steps, log_points, eval_steps, limit) for m in methods for seed in range(seeds)]
     finished: dict[int, dict[str, Any]] = {}
 
     def finish(index: int, record: dict[str, Any]) -> None:

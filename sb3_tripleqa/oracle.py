@@ -664,10 +664,16 @@ def solve_cmdp(
     )
 
 
+#: The default of an argument that must be given (under its name or its deprecated one).
+_UNSET: object = object()
+
+
 def solve_team_cmdp(
     models: Sequence[TabularCMDP],
-    team_cost_limit: float | Sequence[float] | None,
+    cost_limit: float | Sequence[float] | None | object = _UNSET,
     lp_options: dict | None = None,
+    *,
+    team_cost_limit: float | Sequence[float] | None | object = _UNSET,
 ) -> TeamSolution:
     """Exact team optimum of independent agents that share team cost limits (SPEC section 5).
 
@@ -679,19 +685,33 @@ def solve_team_cmdp(
     exact evaluation.
 
     :param models: one CMDP per agent (sizes may differ; every model has the same ``m``)
-    :param team_cost_limit: limit on the team's summed long-run average cost, one per constraint;
-        ``None`` for the unconstrained team problem
+    :param cost_limit: limit on the team's summed long-run average cost, one per constraint;
+        ``None`` for the unconstrained team problem (the same name as :func:`solve_cmdp`'s)
     :param lp_options: extra options passed to ``scipy.optimize.linprog(method="highs")``, merged
         over :data:`DEFAULT_LP_OPTIONS`
     :return: team and per-agent rewards, costs and policies, and the team Lagrange multipliers
+    :param team_cost_limit: the former name of ``cost_limit``, deprecated (a ``DeprecationWarning``)
     :raises InfeasibleCostLimitError: if no joint policy meets the team limit
     """
+    if team_cost_limit is not _UNSET:
+        if cost_limit is not _UNSET:
+            raise TypeError(
+                "solve_team_cmdp got both cost_limit and its deprecated name team_cost_limit: pass cost_limit"
+            )
+        warnings.warn(
+            "solve_team_cmdp(team_cost_limit=) is deprecated: pass cost_limit=, as to solve_cmdp",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        cost_limit = team_cost_limit
+    if cost_limit is _UNSET:
+        raise TypeError("solve_team_cmdp() missing the argument 'cost_limit' (None for the unconstrained team problem)")
     if len(models) == 0:
         raise ValueError("solve_team_cmdp needs at least one agent model")
     n_constraints = models[0].n_constraints
     if any(m.n_constraints != n_constraints for m in models):
         raise ValueError("every agent model must have the same number of constraints")
-    limits = _limits(team_cost_limit, n_constraints)
+    limits = _limits(cost_limit, n_constraints)  # type: ignore[arg-type]
     blocks = [_occupancy_rows(m) for m in models]
     sizes = [rows.shape[1] for rows, _ in blocks]
     offsets = np.concatenate([[0], np.cumsum(sizes)])
