@@ -901,10 +901,14 @@ def build_parser() -> argparse.ArgumentParser:
     def algo_options(p: argparse.ArgumentParser) -> None:
         p.add_argument("--frame-end", dest="frame_end", choices=_choices(options.FRAME_END_MODES), default=None,
                        help=f"what a frame's end does (default: {_learner_default('frame_end')})")  # fmt: skip
-        p.add_argument("--frame-bonus", dest="frame_bonus", type=_finite_float, default=None)
+        p.add_argument("--frame-bonus", dest="frame_bonus", type=_finite_float, default=None,
+                       help=f"the multiple of H/η added at a frame end with --frame-end bonus (default: "
+                            f"{_learner_default('frame_bonus')})")  # fmt: skip
         p.add_argument("--acceptance", choices=_choices(options.ACCEPTANCE_RULES), default=None,
-                       help=f"default: {_learner_default('acceptance')}")  # fmt: skip
-        p.add_argument("--bonus-scale", dest="bonus_scale", type=_finite_float, default=None, help="κ")
+                       help=f"when a new estimate is accepted: combined (the proof's rule) or both (Algorithm 1's) "
+                            f"(default: {_learner_default('acceptance')})")  # fmt: skip
+        p.add_argument("--bonus-scale", dest="bonus_scale", type=_finite_float, default=None,
+                       help=f"κ, the scale of the exploration bonus (default: {_learner_default('bonus_scale')})")  # fmt: skip
         p.add_argument(
             "--tightness",
             type=_tightness,
@@ -925,9 +929,12 @@ def build_parser() -> argparse.ArgumentParser:
             default=None,
             help=f"how H, η, the frame length and the initial value follow K (default: {_learner_default('schedule')})",
         )
-        p.add_argument("--exploration", type=_finite_float, default=None)
+        p.add_argument("--exploration", type=_finite_float, default=None,
+                       help=f"probability of a uniformly random action at each step (default: "
+                            f"{_learner_default('exploration')})")  # fmt: skip
         p.add_argument("--loop", choices=_choices(options.LOOPS), default=None,
-                       help=f"default: {_learner_default('loop')}")  # fmt: skip
+                       help=f"the learning loop: auto (compiled where the env and callbacks allow, else per-step), "
+                            f"compiled or per-step; the line 'loop:' says which ran (default: {_learner_default('loop')})")  # fmt: skip
 
     def sweep_options(p: argparse.ArgumentParser) -> None:
         p.add_argument("--workers", type=_workers, default=None,
@@ -940,9 +947,10 @@ def build_parser() -> argparse.ArgumentParser:
                             "needs sb3-tripleqa installed); default: start Ray on this machine")  # fmt: skip
 
     train = sub.add_parser("train", help="train Triple-QA on the grid world and print its figures")
-    train.add_argument("--steps", type=_steps, default=2_500_000)
-    train.add_argument("--seed", type=_seed, default=0)
-    train.add_argument("--agents", type=_agents, default=1)
+    train.add_argument("--steps", type=_steps, default=2_500_000, help="steps K of the run (default: %(default)s)")
+    train.add_argument("--seed", type=_seed, default=0, help="the seed (default: %(default)s)")
+    train.add_argument("--agents", type=_agents, default=1,
+                       help="robots sharing the grid world and a team cost limit (default: %(default)s)")  # fmt: skip
     train.add_argument("--method", choices=_choices(experiments.METHODS), default=None,
                        help="default: single for one agent, ctde for several")  # fmt: skip
     train.add_argument("--credit", choices=_choices(options.CREDIT_MODES), default=_learner_default("credit"),
@@ -957,14 +965,19 @@ def build_parser() -> argparse.ArgumentParser:
                             "default the env's)")  # fmt: skip
     train.add_argument("--memory-budget", dest="memory_budget", type=parse_bytes, default=2 * 2**30,
                        help="largest size of the learner's tables, e.g. 4GiB (default 2GiB)")  # fmt: skip
-    train.add_argument("--log-dir", dest="log_dir", default="runs/tensorboard")
-    train.add_argument("--run-name", dest="run_name", default="TripleQA")
-    train.add_argument("--no-tensorboard", dest="no_tensorboard", action="store_true")
+    train.add_argument("--log-dir", dest="log_dir", default="runs/tensorboard",
+                       help="TensorBoard's log folder (default: %(default)s)")  # fmt: skip
+    train.add_argument("--run-name", dest="run_name", default="TripleQA",
+                       help="the TensorBoard run's name, SB3's tb_log_name (default: %(default)s)")  # fmt: skip
+    train.add_argument("--no-tensorboard", dest="no_tensorboard", action="store_true",
+                       help="write no TensorBoard logs")  # fmt: skip
     train.add_argument("--save", default=None,
                        help=f"model file, or a directory for a file named after the configuration "
                             f"(default: {DEFAULT_SAVE_DIR}/ with that name); an existing file is replaced")  # fmt: skip
-    train.add_argument("--progress-bar", dest="progress_bar", action="store_true")
-    train.add_argument("--verbose", type=int, default=0)
+    train.add_argument("--progress-bar", dest="progress_bar", action="store_true",
+                       help="show SB3's progress bar (needs tqdm and rich)")  # fmt: skip
+    train.add_argument("--verbose", type=int, default=0,
+                       help="SB3's verbosity: 0 quiet, 1 the logger's tables, 2 debug (default: %(default)s)")  # fmt: skip
     train.add_argument("--strict", action="store_true",
                        help="exit with status 1 when the run ends over its cost limit")  # fmt: skip
     algo_options(train)
@@ -974,7 +987,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("experiment", nargs="?", default=None, choices=_choices(experiments.EXPERIMENTS),
                      help="the experiment set (sb3_tripleqa.experiments.EXPERIMENTS); none: every set, each into "
                           "--out/NAME, then the benchmark suite into --out/benchmark")  # fmt: skip
-    rep.add_argument("--seeds", type=_seeds, default=5)
+    rep.add_argument("--seeds", type=_seeds, default=5, help="seeds 0 .. N-1 of every setting (default: %(default)s)")
     rep.add_argument("--steps", type=_steps, default=None, help="default: the experiment's own")
     rep.add_argument("--out", default="results",
                      help=f"directory of results.json, results.md, curves.png (the runs finished so far are kept in "
@@ -991,8 +1004,9 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"which part of the suite: all (the default) or one of {', '.join(suite.SPLITS)} (constants may be "
         "chosen on tune; heldout is only reported)",
     )
-    bench.add_argument("--steps", type=_steps, default=BENCHMARK_STEPS)
-    bench.add_argument("--seeds", type=_seeds, default=5)
+    bench.add_argument("--steps", type=_steps, default=BENCHMARK_STEPS,
+                       help="steps of every run (default: %(default)s)")  # fmt: skip
+    bench.add_argument("--seeds", type=_seeds, default=5, help="seeds 0 .. N-1 of every case (default: %(default)s)")
     bench.add_argument("--cases", nargs="+", default=None, metavar="CASE", help="only these cases")
     bench.add_argument(
         "--out",
@@ -1017,7 +1031,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="the limit in place of the env's: one value for every constraint, or one per constraint "
                            "(default: the env's cost_limit)")  # fmt: skip
     comp.add_argument("--steps", type=_steps, default=2_500_000, help="every method's budget (default: %(default)s)")
-    comp.add_argument("--seeds", type=_seeds, default=5)
+    comp.add_argument("--seeds", type=_seeds, default=5, help="seeds 0 .. N-1 of every method (default: %(default)s)")
     comp.add_argument("--methods", nargs="+", choices=_choices(compare.METHODS), default=None,
                       help="default: all (the fixed penalties where the env's model is known)")  # fmt: skip
     comp.add_argument("--eval-steps", dest="eval_steps", type=_eval_steps, default=50_000,
@@ -1034,9 +1048,10 @@ def build_parser() -> argparse.ArgumentParser:
                                        "tune extra)")  # fmt: skip
     tune.add_argument("space", choices=_choices(SPACES), help="the setting and constants searched "
                       "(sb3_tripleqa.tuning.SPACES)")  # fmt: skip
-    tune.add_argument("--trials", type=_trials, default=20)
-    tune.add_argument("--seeds", type=_seeds, default=3)
-    tune.add_argument("--steps", type=_steps, default=1_000_000)
+    tune.add_argument("--trials", type=_trials, default=20, help="trials of the study (default: %(default)s)")
+    tune.add_argument("--seeds", type=_seeds, default=3,
+                      help="seeds 0 .. N-1 of every case in each trial (default: %(default)s)")  # fmt: skip
+    tune.add_argument("--steps", type=_steps, default=1_000_000, help="steps of every run (default: %(default)s)")
     tune.add_argument("--cases", nargs="+", default=None, metavar="CASE",
                       help="cases of the tune part (default: the space's own)")  # fmt: skip
     tune.add_argument("--sampler-seed", dest="sampler_seed", type=_seed, default=0,
@@ -1053,8 +1068,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     solve = sub.add_parser("solve", help="the exact LP optimum of the grid world")
     solve.add_argument("--cost-limit", dest="cost_limit", type=_finite_float, default=COST_LIMIT, help="per agent")
-    solve.add_argument("--agents", type=_agents, default=1)
-    solve.add_argument("--json", action="store_true")
+    solve.add_argument("--agents", type=_agents, default=1,
+                       help="robots without interaction; the team limit is N times --cost-limit (default: %(default)s)")  # fmt: skip
+    solve.add_argument("--json", action="store_true", help="print the figures as one JSON object")
     solve.set_defaults(func=cmd_solve)
     return parser
 
