@@ -17,17 +17,13 @@ from sb3_tripleqa.envs.world import agent_model
 N_AGENTS = 2
 
 
-def deploy(policies: list[np.ndarray], n_steps: int, seed: int = 0) -> tuple[float, float]:
-    """Each robot draws its action from its own policy's row of its own cell, in the PettingZoo env itself."""
+def deploy(model: TripleQA, n_steps: int, seed: int = 0) -> tuple[float, float]:
+    """Each robot acts on its own cell with its own policy, in the PettingZoo env itself."""
     env = MultiGridWorldEnv(n_agents=N_AGENTS)
-    rng = np.random.default_rng(seed)
     observations, _ = env.reset(seed=seed)
     team_reward = team_cost = 0.0
     for _ in range(n_steps):
-        actions = {}
-        for i, agent in enumerate(env.possible_agents):
-            row = policies[i][observations[agent]]
-            actions[agent] = int(rng.choice(len(row), p=row))
+        actions = model.policy.predict_agents(observations, env.possible_agents)  # {agent: action}, as PettingZoo's
         observations, rewards, _, _, infos = env.step(actions)
         team_reward += sum(rewards.values())
         team_cost += sum(info["cost"] for info in infos.values())
@@ -41,7 +37,7 @@ def main(steps: int, eval_steps: int) -> dict:
     figures = model.constraint_figures()
     limit = float(model.cost_limit[0])
     optimum = solve_team_cmdp([agent_model(home_index=i) for i in range(N_AGENTS)], cost_limit=limit)
-    reward, cost = deploy(model.policy.action_probabilities(), eval_steps)
+    reward, cost = deploy(model, eval_steps)
     print(f"{N_AGENTS} robots, team limit {limit:.2f}, {steps:,} steps ({model.last_loop} loop)")
     print(f"learned (running):  team reward {figures['avg_reward']:.4f} at team cost {figures['avg_cost'][0]:.4f}")
     print(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -349,17 +350,25 @@ class TabularPolicy(BasePolicy):
             raise ValueError(f"Observation {observation} is outside the observation space {self.observation_space}.")
         actions = np.empty_like(states)
         for i in range(self.n_agents):
-            rows = self._probability_rows(i, states[:, i])
-            if deterministic:
-                actions[:, i] = rows.argmax(axis=1)
-            else:
-                u = self.rng.random(len(rows))
-                cumulative = rows.cumsum(axis=1)
-                actions[:, i] = np.minimum((cumulative <= u[:, None]).sum(axis=1), rows.shape[1] - 1)
+            actions[:, i] = self._draw(self._probability_rows(i, states[:, i]), deterministic)
         actions = actions.reshape((-1, *self.action_space.shape))
         if not vectorized:
             actions = actions.squeeze(axis=0)
         return actions, state
+
+    def _draw(self, rows: np.ndarray, deterministic: bool) -> np.ndarray:
+        """
+        An action per row of π(· | s): the mode, or one drawn with :attr:`rng`.
+
+        :param rows: (E, A) probabilities
+        :param deterministic: the mode instead of a draw
+        :return: (E,) actions
+        """
+        if deterministic:
+            return rows.argmax(axis=1)
+        u = self.rng.random(len(rows))
+        cumulative = rows.cumsum(axis=1)
+        return np.minimum((cumulative <= u[:, None]).sum(axis=1), rows.shape[1] - 1)
 
     def _predict(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:
         actions, _ = self.predict(observation.cpu().numpy(), deterministic=deterministic)
@@ -385,3 +394,58 @@ class MultiAgentTabularPolicy(TabularPolicy):
     """
 
     multi_agent = True
+
+    def predict_agent(self, agent: int, observation: Any, deterministic: bool = False) -> int:
+        """
+        One agent's action on its own observation, from its own policy (entry ``agent`` of
+        :meth:`action_probabilities`): the decentralized execution of CTDE, e.g. in the PettingZoo env itself.
+
+        :param agent: the agent's index i, its place in ``par_env.possible_agents`` (the order of
+            :class:`sb3_tripleqa.wrappers.PerAgentWrapper`)
+        :param observation: the agent's observation, a state of its own ``Discrete`` space
+        :param deterministic: ``False``: drawn from its action frequencies (the policy whose long-run figures are the
+            learner's); ``True``: the most frequent action (see :meth:`predict`)
+        :return: the action
+        :raises ValueError: for an agent index or an observation out of range
+        """
+        if isinstance(agent, (bool, np.bool_)) or not isinstance(agent, (int, np.integer)):
+            raise ValueError(f"agent must be an agent's index, an int, got {agent!r}")
+        if not 0 <= int(agent) < self.n_agents:
+            raise ValueError(f"agent must be an index from 0 to {self.n_agents - 1}, got {agent}")
+        agent = int(agent)
+        state = np.asarray(observation)
+        n_states = int(self.n_states[agent])
+        if state.shape != () or not np.issubdtype(state.dtype, np.integer) or not 0 <= int(state) < n_states:
+            raise ValueError(
+                f"agent {agent}'s observation must be one state from 0 to {n_states - 1}, got {observation!r}"
+            )
+        rows = self._probability_rows(agent, np.array([int(state)], dtype=np.int64))
+        return int(self._draw(rows, deterministic)[0])
+
+    def predict_agents(
+        self, observations: Mapping[Any, Any], agents: Sequence[Any], deterministic: bool = False
+    ) -> dict[Any, int]:
+        """
+        Every agent's action on its own observation, keyed like PettingZoo's dicts: ``actions =
+        model.policy.predict_agents(observations, par_env.possible_agents)`` and then ``par_env.step(actions)``. Each
+        agent acts on its own policy alone (:meth:`predict_agent`), as the decentralized execution of CTDE.
+
+        :param observations: an observation per agent, ``{agent: obs}`` as a ``ParallelEnv``'s ``reset`` and
+            ``step`` give them
+        :param agents: the agents in the order of the tables: ``par_env.possible_agents``, the order of
+            :class:`sb3_tripleqa.wrappers.PerAgentWrapper`
+        :param deterministic: ``False``: each action drawn from that agent's frequencies; ``True``: their modes
+        :return: ``{agent: action}`` for the agents in ``observations``
+        :raises ValueError: for a number of agents other than the policy's, or an observation of an agent not in
+            ``agents``
+        """
+        if isinstance(agents, str) or len(agents) != self.n_agents:
+            raise ValueError(
+                f"agents must list the policy's {self.n_agents} agents in the order of its tables "
+                f"(par_env.possible_agents), got {agents!r}"
+            )
+        index = {agent: i for i, agent in enumerate(agents)}
+        unknown = [agent for agent in observations if agent not in index]
+        if unknown:
+            raise ValueError(f"observations of agents not in agents ({list(agents)}): {unknown}")
+        return {agent: self.predict_agent(index[agent], obs, deterministic) for agent, obs in observations.items()}
