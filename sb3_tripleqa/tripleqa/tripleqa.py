@@ -97,7 +97,17 @@ PREDICT_STREAM = 1
 
 
 class ConstraintViolationWarning(UserWarning):
-    """``learn()`` ended with the running average cost, or the cost of the last tenth of the run, above the limit."""
+    """
+    ``learn()`` ended with the running average cost, or the cost of the last tenth of the run, above the limit.
+
+    Its message has two lines: the first limit broken and the count of the others, and where the rest is:
+    :meth:`TripleQA.limit_breaches` gives every limit broken as a sentence, :meth:`TripleQA.constraint_figures` the
+    figures (the reward, Z/η). What to check: that the limit is feasible (:func:`sb3_tripleqa.solve_cmdp` on the
+    model). Near the least achievable cost a limit needs a large multiplier and leaves little room for exploring:
+    more steps help (or ``total_steps=`` the whole run when learning in chunks). A smaller ``exploration`` lowers the
+    cost of exploring but leaves the estimates of abandoned actions stale: ``exploration=0`` can break the limit far
+    more.
+    """
 
 
 #: Settings that ``load(path, name=value)`` applies after the file is checked as saved (``_apply_settings``
@@ -357,7 +367,10 @@ class TripleQA(BaseAlgorithm):
         (the built-in grid worlds, :class:`sb3_tripleqa.envs.TabularCMDPEnv`, one environment, no time
         limit) and every callback can run on it, else the per-step loop; ``"compiled"``: the compiled
         loop or an error saying why not; ``"per-step"``: always the per-step loop. Both are the same
-        algorithm, with the same trajectory for the same seed.
+        algorithm, with the same trajectory for the same seed. ``model.loop`` keeps what was asked (``"auto"``
+        stays ``"auto"``); the loop the last ``learn()`` ran is ``model.last_loop`` (``"compiled"`` or
+        ``"per-step"``; ``None`` before the first ``learn()``), and ``model.last_loop_reason`` says why it was not
+        the compiled one (``""`` when it was)
     :param policy_kwargs: additional arguments to be passed to the policy on creation
     :param stats_window_size: Window size for the rollout logging (episodes, when the env has any)
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
@@ -463,8 +476,10 @@ class TripleQA(BaseAlgorithm):
         self._rule: core.Rule | None = None
         self._check_settings()
         self.__dict__.pop("_file_gives_cost_limit", None)
-        #: The loop the last ``learn()`` ran on (``"compiled"`` or ``"per-step"``) and why.
+        #: The loop the last ``learn()`` ran: ``"compiled"`` or ``"per-step"`` (``None`` before the first); ``loop``
+        #: is what was asked (``"auto"``).
         self.last_loop: str | None = None
+        #: Why the last ``learn()`` did not run the compiled loop (``""`` when it did).
         self.last_loop_reason = ""
         #: For a learner that needs no cost (``requires_cost`` False): whether the steps carry ``info[cost_key]``,
         #: as the first step read told (``None``: no step read yet). Every later step must tell the same.
@@ -1543,16 +1558,11 @@ class TripleQA(BaseAlgorithm):
 
     def _warn_if_over_limit(self) -> None:
         breaches = self.limit_breaches()
-        if breaches:
-            figures = self.constraint_figures()
+        if breaches:  # two lines of about 120 characters; the rest in limit_breaches() and the warning's doc
+            which = f"all {len(breaches)} breaches" if len(breaches) > 1 else "the breach"
             warnings.warn(
-                f"TripleQA ended {figures['timesteps']:,} steps over its limit: {'; '.join(breaches)} (reward "
-                f"{figures['avg_reward']:.4f}, Z/η {np.round(figures['lagrange_multiplier'], 4).tolist()}). Check "
-                "that the limit is feasible (sb3_tripleqa.solve_cmdp on the model). Near the least achievable "
-                "cost a limit needs a large multiplier and leaves little room for exploring: more steps help "
-                "(or total_steps= the whole run when learning in chunks). A smaller exploration lowers the cost of "
-                "exploring but leaves the estimates of abandoned actions stale: exploration=0 can break the limit "
-                "far more.",
+                f"TripleQA ended {self.constraint_figures()['timesteps']:,} steps over its limit: {breaches[0]}\n"
+                f"{which} in model.limit_breaches(); is the limit feasible (solve_cmdp)? more in the warning's doc",
                 ConstraintViolationWarning,
                 stacklevel=3,
             )
