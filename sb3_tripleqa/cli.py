@@ -783,7 +783,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
     except RuntimeError as error:  # the oracle's own check of its solution failed (a limit at a numerical edge)
         print(f"sb3-tripleqa solve: error: {error}", file=sys.stderr)
         return 1
-    result.update(agents=args.agents, cost_limit=limit, unconstrained_reward=unconstrained.reward)
+    # the team limit N × the per-agent one without the float product's last digits (3 × 0.15 is 0.44999999999999996)
+    result.update(agents=args.agents, cost_limit=float(f"{limit:.12g}"), unconstrained_reward=unconstrained.reward)
     if args.json:
         print(json.dumps(result))
     else:
