@@ -7,6 +7,8 @@ Examples::
     sb3-tripleqa train                                   # the grid world, 2.5M steps, seed 0
     sb3-tripleqa train --agents 3 --method ctde --credit local
     sb3-tripleqa train --agents 3 --method joint --memory-budget 3GiB
+    sb3-tripleqa train --env garnet-2c-a --steps 200000        # a gymnasium id or a suite case, as compare --env
+    sb3-tripleqa compare --env garnet-2c-a --cost-limit 0.5 0.35 --methods tripleqa ppo-lagrangian
     sb3-tripleqa reproduce single --seeds 5 --steps 2500000 --out results/single
     sb3-tripleqa benchmark --split heldout --steps 5000000 --seeds 5 --out results/benchmark
     sb3-tripleqa reproduce options --backend ray --address auto --out results/options   # on a Ray cluster
@@ -333,7 +335,8 @@ def _table_error(error: ValueError, setting: Any) -> str:
 
 def cmd_train(args: argparse.Namespace) -> int:
     """
-    ``sb3-tripleqa train``: train one seed on the grid world, print its figures beside the exact optimum, save it.
+    ``sb3-tripleqa train``: train one seed on the grid world (or on ``--env``), print its figures beside the exact
+    optimum, save it.
 
     :param args: the parsed command line
     :return: the exit status (1 for a broken limit under ``--strict``)
@@ -947,7 +950,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="--backend ray: the Ray cluster's address (auto, HOST:PORT, ray://HOST:10001; every node "
                             "needs sb3-tripleqa installed); default: start Ray on this machine")  # fmt: skip
 
-    train = sub.add_parser("train", help="train Triple-QA on the grid world and print its figures")
+    train = sub.add_parser("train", help="train Triple-QA on the grid world (or --env) and print its figures")
     train.add_argument("--steps", type=_steps, default=2_500_000, help="steps K of the run (default: %(default)s)")
     train.add_argument("--seed", type=_seed, default=0, help="the seed (default: %(default)s)")
     train.add_argument("--agents", type=_agents, default=1,
