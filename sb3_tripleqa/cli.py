@@ -25,6 +25,7 @@ with status 143); a run that fails ends it with one line naming the run, and sta
 from __future__ import annotations
 
 import argparse
+import decimal
 import json
 import math
 import os
@@ -80,19 +81,21 @@ def _positive_int(text: str, high: int | None = None, why: str = "") -> int:
     An integer >= 1 (and <= ``high``); ``2.5e6`` and ``2_500_000`` are accepted for 2500000.
 
     :param text: the argument
-    :param high: the largest value accepted; ``None``: no bound
+    :param high: the largest value accepted; ``None``: ``sys.maxsize``
     :param why: what the bound is, for the message
     :raises argparse.ArgumentTypeError: for anything else
     """
-    try:
-        value = float(text) if any(c in text for c in ".eE") else int(text)
-    except (ValueError, OverflowError):
+    try:  # a decimal, exactly: a float would round 2.0000000000000001 to 2
+        value = decimal.Decimal(text.replace("_", "")) if any(c in text for c in ".eE") else int(text)
+    except (ValueError, OverflowError, decimal.InvalidOperation):
         raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
-    if isinstance(value, float) and not (math.isfinite(value) and value.is_integer()):
+    if isinstance(value, decimal.Decimal) and not (value.is_finite() and value == value.to_integral_value()):
         raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
-    if int(value) < 1:
+    if value < 1:
         raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
-    if high is not None and int(value) > high:
+    if high is None:  # still bounded, before int(): 1e999999999 as an int would take all memory
+        high = sys.maxsize
+    if value > high:
         raise argparse.ArgumentTypeError(f"must be at most {high:,}{f' ({why})' if why else ''}, got {text!r}")
     return int(value)
 
@@ -431,25 +434,40 @@ def _keeping_finished(
 ) -> list[dict[str, Any]] | None:
     """
     ``run(on_record)`` with each finished record kept in ``out/results.partial.json`` as it comes; on Ctrl-C, say
-    what was kept and return ``None`` (the caller exits with status 130).
+    what was kept and return ``None`` (the caller exits with status 130). A failed write of that file (a full disk)
+    does not end the sweep: one warning line, the runs stay in memory, and the file is written again at the next
+    finished run and at the end.
     """
     from sb3_tripleqa.experiments import write_partial_results
 
     finished: list[dict[str, Any]] = []
+    written = [0]  # the runs that results.partial.json holds
+    warned = [False]
 
     def keep(records: list[dict[str, Any]]) -> None:
         finished[:] = records
-        write_partial_results(records, out)
+        try:
+            write_partial_results(records, out)
+        except OSError as error:
+            if not warned[0]:
+                warned[0] = True
+                print(f"warning: could not keep the finished runs in {out / PARTIAL_RESULTS} ({error}); the sweep "
+                      "goes on and writes them again later", file=sys.stderr)  # fmt: skip
+            return
+        written[0] = len(records)
 
     try:
         return run(keep)
     except sweep.JobError as error:
-        kept = f"; the {len(finished)} finished run(s) of {runs} are in {out / PARTIAL_RESULTS}" if finished else ""
+        kept = f"; the {written[0]} finished run(s) of {runs} are in {out / PARTIAL_RESULTS}" if written[0] else ""
         raise RunFailedError(f"{error}{kept}") from None
     except KeyboardInterrupt:
         if finished:
-            path = write_partial_results(finished, out)
-            kept = f"kept the {len(finished)} finished run(s) of {runs} in {path}"
+            try:
+                path = write_partial_results(finished, out)
+                kept = f"kept the {len(finished)} finished run(s) of {runs} in {path}"
+            except OSError as error:
+                kept = f"the {len(finished)} finished run(s) could not be kept in {out / PARTIAL_RESULTS} ({error})"
         else:
             kept = "no run had finished: nothing written"
         earlier = "; the results of an earlier run are untouched" if (out / "results.json").exists() else ""

@@ -254,6 +254,10 @@ def _ray_session(workers: int | None, address: str | None) -> Iterator[None]:
             ray.init(address=address, **quiet)
         except ConnectionError as error:  # e.g. 'auto' and no cluster on this machine
             raise ClusterUnreachableError(f"no Ray cluster at {address!r}: {' '.join(str(error).split())}") from error
+        except ValueError as error:  # an address Ray does not take, e.g. the dashboard's http://HOST:8265
+            raise ClusterUnreachableError(
+                f"{address!r} is not a Ray cluster's address: {' '.join(str(error).split())}"
+            ) from error
     try:
         yield
     finally:
@@ -355,7 +359,7 @@ def _failure(error: BaseException) -> tuple[BaseException, str]:
     """A job's exception and its traceback, as they can travel back from a worker."""
     text = traceback.format_exc()
     try:
-        pickle.dumps(error)
+        pickle.loads(pickle.dumps(error))  # both ways: an exception whose unpickling fails would be another error
     except Exception:  # an exception that cannot travel back: its type and message do
         error = RuntimeError(f"{type(error).__name__}: {error}")
     return error, text

@@ -282,7 +282,7 @@ def check_memory_budget(memory_budget: float) -> float:
     """
     try:
         value = math.nan if isinstance(memory_budget, (bool, np.bool_)) else float(memory_budget)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # OverflowError: an int beyond floats
         value = math.nan
     if not math.isfinite(value) or value <= 0:
         raise ValueError(f"memory_budget must be a finite positive number of bytes, got {memory_budget!r}")

@@ -500,12 +500,17 @@ def read_data_json(content: bytes | zipfile.ZipFile, source: str, limit: int | N
             text = archive.read("data").decode()
         else:
             text = read_member(archive, "data", limit, source).decode()
+    except UnicodeDecodeError as error:
+        raise ValueError(f"{source}: the data of a save file is not UTF-8 text ({error})") from None
     except zipfile.BadZipFile as error:
         raise ValueError(corrupt_zip_message(source, error) or f"Error: the file {source} wasn't a zip-file") from error
     finally:
         if archive is not content:
             archive.close()
-    data = json.loads(text)
+    try:
+        data = json.loads(text)
+    except (ValueError, RecursionError) as error:  # not JSON, or nested deeper than the parser goes
+        raise ValueError(f"{source}: the data of a save file is not readable JSON ({error})") from None
     if not isinstance(data, dict):
         raise ValueError(f"{source}: the data of a save file is a JSON object, got {type(data).__name__}")
     return data

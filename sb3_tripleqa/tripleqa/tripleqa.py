@@ -792,7 +792,8 @@ class TripleQA(BaseAlgorithm):
                     if key not in info:
                         raise KeyError(self._missing_cost_message(key, info))
                     raise ValueError(
-                        f"info['{key}'] is None, not a number: TripleQA needs the per-step cost as a float (or an "
+                        f"info['{key}'] is None, not a number: {type(self).__name__} needs the per-step cost as a "
+                        "float (or an "
                         f"array of {m} floats, one per constraint) at every step. Nothing was learned from this step."
                     )
                 if m == 1 and isinstance(cost, float):
@@ -836,37 +837,41 @@ class TripleQA(BaseAlgorithm):
 
     def _missing_cost_message(self, key: str, info: dict[str, Any]) -> str:
         return (
-            f"TripleQA needs the per-step cost in info['{key}'], but the environment's info has keys "
+            f"{type(self).__name__} needs the per-step cost in info['{key}'], but the environment's info has keys "
             f"{sorted(info)}. If the environment returns the cost from step() "
             "(Safety-Gymnasium: obs, reward, cost, terminated, truncated, info), wrap it with "
             "sb3_tripleqa.wrappers.SafetyGymnasiumAdapter; if it uses another key, pass cost_key=...; "
             "to derive a cost from the state, use sb3_tripleqa.wrappers.CostFunctionWrapper."
         )
 
-    @staticmethod
-    def _refuse_boolean_cost(cost: Any, key: str, m: int) -> None:
+    @classmethod
+    def _refuse_boolean_cost(cls, cost: Any, key: str, m: int) -> None:
         """Refuse a cost made of booleans (:func:`sb3_tripleqa.common.contract.is_boolean_signal`), not read as 0/1."""
         if is_boolean_signal(cost):
             raise ValueError(
-                f"info['{key}'] is {cost!r}, a boolean, not a cost: TripleQA needs the per-step cost as a float (or "
+                f"info['{key}'] is {cost!r}, a boolean, not a cost: {cls.__name__} needs the per-step cost as a "
+                "float (or "
                 f"an array of {m} floats, one per constraint); for a flag that costs 1, give float(flag). Nothing was "
                 "learned from this step."
             )
 
-    @staticmethod
-    def _cost_array(cost: Any, m: int, key: str) -> np.ndarray:
-        TripleQA._refuse_boolean_cost(cost, key, m)
+    @classmethod
+    def _cost_array(cls, cost: Any, m: int, key: str) -> np.ndarray:
+        cls._refuse_boolean_cost(cost, key, m)
         try:
             if isinstance(cost, (str, bytes)):
                 raise TypeError
             arr = np.asarray(cost, dtype=np.float64).reshape(-1)
         except (TypeError, ValueError):
             raise ValueError(
-                f"info['{key}'] is {cost!r}, not a number: TripleQA needs the per-step cost as a float (or an array "
+                f"info['{key}'] is {cost!r}, not a number: {cls.__name__} needs the per-step cost as a float (or "
+                "an array "
                 f"of {m} floats, one per constraint). Nothing was learned from this step."
             ) from None
         if arr.shape != (m,):
-            raise ValueError(f"info['{key}'] has {arr.size} entries, but TripleQA has {m} cost limit(s): {cost!r}")
+            raise ValueError(
+                f"info['{key}'] has {arr.size} entries, but {cls.__name__} has {m} cost limit(s): {cost!r}"
+            )
         return arr
 
     def _signal_error(
@@ -1317,7 +1322,8 @@ class TripleQA(BaseAlgorithm):
             world, reason = find_compiled_world(self.env)
             if world is not None and world.n_costs != self.n_constraints:
                 raise ValueError(
-                    f"The environment has {world.n_costs} cost signal(s), but TripleQA has {self.n_constraints} "
+                    f"The environment has {world.n_costs} cost signal(s), but {type(self).__name__} has "
+                    f"{self.n_constraints} "
                     f"cost limit(s) {self.cost_limit.tolist()}: give one limit per cost."
                 )
             if world is not None:
