@@ -89,7 +89,9 @@ def _positive_int(text: str, high: int | None = None, why: str = "") -> int:
         value = decimal.Decimal(text.replace("_", "")) if any(c in text for c in ".eE") else int(text)
     except (ValueError, OverflowError, decimal.InvalidOperation):
         raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
-    if isinstance(value, decimal.Decimal) and not (value.is_finite() and value == value.to_integral_value()):
+    if isinstance(value, decimal.Decimal) and not (
+        value.is_finite() and value.adjusted() < 309 and value == value.to_integral_value()
+    ):  # beyond 1e308: what the float reading refused as not finite
         raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")

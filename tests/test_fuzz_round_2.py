@@ -139,7 +139,9 @@ def test_a_count_that_is_not_an_integer_is_refused_even_where_a_float_rounds_it(
         _steps(text)
 
 
-def test_an_unbounded_count_with_a_huge_exponent_is_refused_without_building_it():
-    with pytest.raises(argparse.ArgumentTypeError, match="must be at most"):
+def test_an_unbounded_count_is_refused_above_sys_maxsize_without_building_it():
+    with pytest.raises(argparse.ArgumentTypeError, match="must be a positive integer"):
         _positive_int("1e999999999999")
+    with pytest.raises(argparse.ArgumentTypeError, match="must be at most"):
+        _positive_int("1e300")
     assert _positive_int("2.5e6") == 2_500_000 and _positive_int("1_000") == 1000 and sys.maxsize > 0
