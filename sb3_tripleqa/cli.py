@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import decimal
 import json
+import logging
 import math
 import os
 import signal
@@ -841,6 +842,23 @@ def _storage_target(storage: str) -> None:
         raise UsageError(f"--storage: {database} is a directory, where the study's database file goes")
 
 
+class _NoTrialTraceback(logging.Filter):
+    """Optuna's warning of a failed trial without the trial's traceback (the command's own line names the failure)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.exc_info and str(record.msg).startswith("Trial "):
+            record.exc_info = None
+            record.exc_text = None
+        return True
+
+
+def _hide_failed_trial_tracebacks() -> None:
+    """Keep Optuna's one-line warning of a failed trial, not its traceback, on each handler of Optuna's logger."""
+    for handler in logging.getLogger("optuna").handlers:
+        if not any(isinstance(f, _NoTrialTraceback) for f in handler.filters):
+            handler.addFilter(_NoTrialTraceback())
+
+
 def cmd_tune(args: argparse.Namespace) -> int:
     """
     ``sb3-tripleqa tune``: an Optuna study of a space's constants on the suite's tune part
@@ -862,6 +880,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     if args.storage is not None:
         _storage_target(args.storage)
     optuna.logging.set_verbosity(optuna.logging.WARNING)  # the rows below say what each trial did
+    _hide_failed_trial_tracebacks()  # a failed or interrupted trial ends the command in one line of its own
     print(f"tune {space.name}: {args.trials} trial(s) of {len(cases)} case(s) × {args.seeds} seed(s) × "
           f"{args.steps:,} steps, {where}", flush=True)  # fmt: skip
     try:

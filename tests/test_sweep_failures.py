@@ -207,7 +207,6 @@ def test_sigterm_in_a_command_run_in_this_process_ends_it_like_ctrl_c_and_the_ha
 
 def test_a_failed_job_of_tune_ends_it_with_one_line(tmp_path, monkeypatch, capsys):
     """tune did not turn a JobError into one line (it ended in a traceback); main does, with status 1."""
-    pytest.importorskip("optuna")
     from sb3_tripleqa import tuning
 
     def failing_suite(*args, **kwargs):
@@ -216,10 +215,12 @@ def test_a_failed_job_of_tune_ends_it_with_one_line(tmp_path, monkeypatch, capsy
     monkeypatch.setattr(tuning, "run_suite", failing_suite)
     code, _, err = run(["tune", "robust", "--cases", "grid", "--trials", "1", "--seeds", "1", "--steps", "2000",
                         "--workers", "1"], capsys)  # fmt: skip
-    # (Optuna's own warning of the failed trial comes before it, with the trial's traceback)
+    # Optuna's own one-line warning of the failed trial comes before it, without the trial's traceback
     assert code == 1 and err.strip().splitlines()[-1] == (
-        "sb3-tripleqa tune: error: job 0 of 1 failed with ValueError: broken; the job: ('grid', 0)"
+        "sb3-tripleqa tune: error: job 0 of 1 failed with ValueError: broken; the job: ('grid', 0); "
+        "the finished trials are lost (pass --storage to keep them)"
     ), err
+    assert "Traceback" not in err, err
 
 
 # -------------------------------------------------------------------------------- S7: Ray's --address

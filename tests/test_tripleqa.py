@@ -1101,8 +1101,12 @@ def test_a_budget_the_env_declares_reaches_the_policy_and_its_save_file(tmp_path
     model = TripleQA("TabularPolicy", _SizedEnv(1000, memory_budget=need), cost_limit=0.15, seed=0)
     assert model.policy.memory_budget == need
     model.save(tmp_path / "m.zip")
-    for safe in (False, True):
-        assert TripleQA.load(tmp_path / "m.zip", safe=safe).policy.memory_budget == need  # no env needed
+    assert TripleQA.load(tmp_path / "m.zip").policy.memory_budget == need  # no env needed
+    # the safe load never takes the file's budget (S2): the caller's, 2 GiB unless given
+    from sb3_tripleqa.common.policies import DEFAULT_MEMORY_BUDGET
+
+    assert TripleQA.load(tmp_path / "m.zip", safe=True).policy.memory_budget == DEFAULT_MEMORY_BUDGET
+    assert TripleQA.load(tmp_path / "m.zip", safe=True, memory_budget=need).policy.memory_budget == need
 
 
 @pytest.mark.parametrize("limit", ["0.3", True, [0.3, "0.1"], [None]])
