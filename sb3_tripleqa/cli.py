@@ -339,6 +339,26 @@ def _table_error(error: ValueError, setting: Any) -> str:
     )
 
 
+def _resolved_env(name: str, cost_limit: float | list[float] | None) -> Any:
+    """
+    ``--env`` and ``--cost-limit`` of ``train`` and ``compare``: the env resolved as ``compare`` resolves it
+    (:func:`sb3_tripleqa.compare.compare_env`), with the limit in place of its own where one is given.
+
+    :raises UsageError: an unknown env, or a limit of the wrong count or that no policy keeps
+    """
+    from sb3_tripleqa import compare
+
+    try:
+        env = compare.compare_env(name)
+    except ValueError as error:
+        raise UsageError(f"--env: {error}") from None
+    try:
+        return compare.with_cost_limit(env, cost_limit)
+    except ValueError as error:  # a count other than 1 or m, or a limit no policy keeps
+        limits = cost_limit if isinstance(cost_limit, list) else [cost_limit]
+        raise UsageError(f"--cost-limit {' '.join(f'{v:g}' for v in limits)}: {error}") from None
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     """
     ``sb3-tripleqa train``: train one seed on the grid world (or on ``--env``), print its figures beside the exact
@@ -394,21 +414,13 @@ def _train_on_env(args: argparse.Namespace) -> int:
     :return: the exit status
     """
     import sb3_tripleqa
-    from sb3_tripleqa import compare
     from sb3_tripleqa.common.evaluation import exact_policy_figures
 
     grid_only = [option for option, given in (("--agents", args.agents != 1), ("--method", args.method is not None),
                  ("--interaction", args.interaction != experiments.Setting.interaction)) if given]  # fmt: skip
     if grid_only:
         raise UsageError(f"{', '.join(grid_only)}: the grid world's options; --env {args.env} trains one learner on it")
-    try:
-        env = compare.compare_env(args.env)
-    except ValueError as error:
-        raise UsageError(f"--env: {error}") from None
-    try:
-        env = compare.with_cost_limit(env, args.cost_limit)
-    except ValueError as error:  # a limit no policy keeps
-        raise UsageError(f"--cost-limit {args.cost_limit:g}: {error}") from None
+    env = _resolved_env(args.env, args.cost_limit)
     if not env.tabular:
         raise UsageError(f"--env: TripleQA needs Discrete observation and action spaces, and {args.env}'s are not")
     name = "".join(c if c.isalnum() or c in "-." else "-" for c in args.env)
@@ -725,14 +737,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from sb3_tripleqa.experiments import write_results
 
     where = _backend(args)
-    try:
-        env = compare.compare_env(args.env)
-    except ValueError as error:
-        raise UsageError(f"--env: {error}") from None
-    try:
-        env = compare.with_cost_limit(env, args.cost_limit)
-    except ValueError as error:  # a count other than 1 or m, or a limit no policy keeps
-        raise UsageError(f"--cost-limit {' '.join(f'{v:g}' for v in args.cost_limit)}: {error}") from None
+    env = _resolved_env(args.env, args.cost_limit)
     methods = compare.default_methods(env) if args.methods is None else list(dict.fromkeys(args.methods))
     if env.multipliers is None and any(compare.METHODS[m].kind == "penalty" for m in methods):
         raise UsageError(f"--methods: the fixed penalties need the LP's λ*, and the model of {args.env} is not known")
