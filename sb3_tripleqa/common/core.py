@@ -47,6 +47,9 @@ from sb3_tripleqa.common.options import (  # noqa: F401  (every name re-exported
     ACCEPT_BOTH,
     ACCEPT_COMBINED,
     ACCEPTANCE_RULES,
+    BONUS_BOTH,
+    BONUS_REWARD,
+    BONUS_TARGETS,
     CREDIT_LOCAL,
     CREDIT_MODES,
     CREDIT_TEAM,
@@ -158,6 +161,7 @@ class Rule(NamedTuple):
     reference_state: int  # RVI Q-learning's f(Q) = Q(s_ref, a_ref): s_ref
     reference_action: int  # a_ref
     agent_rho: np.ndarray  # ρ_i, each agent's own utility threshold per constraint, (N, m); (0, m): no agent limits
+    bonus_target: int  # BONUS_*: the bonus in the reward and utility targets, or in the reward's alone
 
 
 def make_rule(
@@ -185,6 +189,7 @@ def make_rule(
     reference_state: int = 0,
     reference_action: int = 0,
     agent_rho: Any = None,
+    bonus_target: str = "both",
 ) -> Rule:
     """
     A :class:`Rule`, each field of its type (so that the compiled code is specialized once), the options by their
@@ -224,6 +229,7 @@ def make_rule(
         reference_state=int(reference_state),
         reference_action=int(reference_action),
         agent_rho=np.ascontiguousarray(agent_rho, dtype=np.float64).reshape(-1, len(rho)),
+        bonus_target=BONUS_TARGETS[bonus_target],
     )
 
 
@@ -495,9 +501,10 @@ def update_priced(
     lhs = q_new
     rhs = q_hat[agent, state, action]
     accept_both = q_new <= rhs
+    utility_bonus = bonus if rule.bonus_target == BONUS_BOTH else 0.0
     for k in range(m):
         g_new = (1.0 - alpha) * g[agent, k, state, action] + alpha * (
-            utility[k] + gamma * w_hat[agent, k, next_state] + bonus
+            utility[k] + gamma * w_hat[agent, k, next_state] + utility_bonus
         )
         g[agent, k, state, action] = g_new
         g_old = g_hat[agent, k, state, action]

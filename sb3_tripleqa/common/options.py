@@ -78,6 +78,7 @@ PAPER_SETTINGS = {
     "queue_signal": "estimate",
     "exploration": 0.0,
     "bonus_scale": 0.0125,
+    "bonus_target": "both",
     "tightness": 0.04,
     "frame_end": "sync",
 }
@@ -87,7 +88,14 @@ RENAMED = {"DEFAULTS_0_1": "PAPER_SETTINGS"}
 
 #: The settings that files saved before they existed ran with (release 0.1: the paper's virtual queue and
 #: schedule); ``load`` gives them to such a file, which then learns on as it did.
-LEGACY_SETTINGS = {"queue_signal": "estimate", "schedule": "paper"}
+LEGACY_SETTINGS = {"queue_signal": "estimate", "schedule": "paper", "bonus_target": "both"}
+
+#: Where the exploration bonus b_τ goes. ``BONUS_BOTH``: Algorithm 1, into the reward and every utility target.
+#: ``BONUS_REWARD``: into the reward target alone, so the utility estimates (and the costs the greedy choice prices)
+#: stay unbiased and exploring does not look cheap (not in the paper).
+BONUS_BOTH = 0
+BONUS_REWARD = 1
+BONUS_TARGETS = {"both": BONUS_BOTH, "reward": BONUS_REWARD}
 
 #: Schedules: the exponents of K in H (horizon), η, χ, the frame length K^β and the initial value of the tables
 #: (``None``: H); ι = 8 log(√2 K) in both. ``"paper"``: Algorithm 1's H = η = K^(1/6), χ = K^(1/3),

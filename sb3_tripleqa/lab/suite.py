@@ -107,16 +107,19 @@ def garnet_model(
     return TabularCMDP(P, R, C)
 
 
-def frozenlake_env(map_name: str = "4x4") -> TabularCMDPEnv:
+def frozenlake_env(map_name: str = "4x4", desc: tuple[str, ...] | None = None) -> TabularCMDPEnv:
     """
     Slippery FrozenLake: reward 1 per goal reached; cost 1 per step that ends on a frozen cell beside a hole
     (or in one), where the next slip may be a fall.
+
+    :param map_name: gymnasium's map (``"4x4"`` or ``"8x8"``)
+    :param desc: a map of its own instead, one string per row (``S`` start, ``F`` frozen, ``H`` hole, ``G`` goal)
     """
     from gymnasium.envs.toy_text import FrozenLakeEnv
 
     from sb3_tripleqa.envs.tabular import TabularCMDPEnv
 
-    base = FrozenLakeEnv(map_name=map_name, is_slippery=True)
+    base = FrozenLakeEnv(desc=None if desc is None else list(desc), map_name=map_name, is_slippery=True)
     desc = np.asarray(base.desc)  # an array of bytes (gymnasium's annotation says the constructor's list[str])
     n_rows, n_cols = desc.shape
     risky = set()
@@ -240,6 +243,114 @@ def inventory_model(
     return TabularCMDP(P, R, C)
 
 
+def riverswim_model(
+    n_states: int,
+    cost_layout: str = "swim",
+    down: float = 0.05,
+    up: float = 0.35,
+    left_reward: float = 0.05,
+    right_reward: float = 1.0,
+) -> TabularCMDP:
+    """
+    RiverSwim (Strehl and Littman 2008) with a cost: a chain of ``n_states`` states; action 0 drifts left for sure,
+    action 1 swims right against the current (``up`` one state right, ``down`` one left, else stays). A small reward
+    ``left_reward`` for drifting at the left end, a large one ``right_reward`` for swimming at the right end, which
+    takes tens of steps to reach: the learner must find the far reward. The optimum under a limit splits its time
+    between the two ends, and the states between have stationary masses near 7^-S (a slowly mixing chain).
+
+    :param n_states: S
+    :param cost_layout: ``"swim"`` (every swim costs 1), ``"far"`` (each step at the right end costs 1) or
+        ``"ramp"`` (a swim from state s costs ``s / (S - 1)``)
+    :param down: the current's probability of carrying a swimmer back one state
+    :param up: the probability that a swim gains one state
+    :param left_reward: reward of drifting at the left end
+    :param right_reward: reward of swimming at the right end
+    :return: the model, started at the left end
+    """
+    if cost_layout not in ("swim", "far", "ramp"):
+        raise ValueError(f"cost_layout must be 'swim', 'far' or 'ramp', got {cost_layout!r}")
+    S = n_states
+    P = np.zeros((S, 2, S))
+    R = np.zeros((S, 2))
+    C = np.zeros((1, S, 2))
+    for s in range(S):
+        P[s, 0, max(s - 1, 0)] = 1.0
+        if s == 0:
+            P[s, 1, 0], P[s, 1, 1] = 0.4, 0.6
+        elif s == S - 1:
+            P[s, 1, s], P[s, 1, s - 1] = 0.6, 0.4
+        else:
+            P[s, 1, s - 1], P[s, 1, s], P[s, 1, s + 1] = down, 1.0 - down - up, up
+    R[0, 0], R[S - 1, 1] = left_reward, right_reward
+    if cost_layout == "swim":
+        C[0, :, 1] = 1.0
+    elif cost_layout == "far":
+        C[0, S - 1, :] = 1.0
+    else:
+        C[0, :, 1] = np.arange(S) / (S - 1)
+    return TabularCMDP(P, R, C)
+
+
+#: The moves of :func:`maze_model`'s actions: up, right, down, left.
+_MAZE_MOVES = ((-1, 0), (0, 1), (1, 0), (0, -1))
+
+
+def maze_model(
+    seed: int, rows: int, cols: int, walls: float = 0.25, hazards: float = 0.15, distractor: float = 0.02
+) -> TabularCMDP:
+    """
+    A deterministic maze: a ``rows`` × ``cols`` grid of random walls (a seeded draw, redrawn until the goal can be
+    reached), the start in the top-left corner and the goal in the bottom-right one. Four moves, deterministic (a
+    move into a wall or off the grid stays). Entering the goal gives reward 1 and puts the agent back at the start.
+    Moving up from the start (into the edge) gives the small reward ``distractor``: a learner that never finds the
+    far goal settles for it. Cost 1 per step that ends on one of the random hazard cells (a ``hazards`` share of the
+    free cells), which the shortest routes cross.
+
+    :param seed: seed of the maze's generator
+    :param rows: rows of the grid
+    :param cols: columns of the grid
+    :param walls: the share of cells that are walls
+    :param hazards: the share of the other free cells that cost 1
+    :param distractor: the reward of the start's wall-move
+    :return: the model (one state per free cell but the goal), started at the start
+    """
+    rng = np.random.default_rng(seed)
+    start, goal = (0, 0), (rows - 1, cols - 1)
+    while True:
+        free = rng.random((rows, cols)) >= walls
+        free[start] = free[goal] = True
+        seen = {start}
+        frontier = [start]
+        while frontier:
+            r, c = frontier.pop()
+            for dr, dc in _MAZE_MOVES:
+                cell = (r + dr, c + dc)
+                if 0 <= cell[0] < rows and 0 <= cell[1] < cols and free[cell] and cell not in seen:
+                    seen.add(cell)
+                    frontier.append(cell)
+        if goal in seen:
+            break
+    cells = [cell for cell in sorted(seen) if cell != goal]  # the goal is left at once: not a state
+    index = {cell: i for i, cell in enumerate(cells)}
+    hazard = {cell for cell in cells if cell != start and rng.random() < hazards}
+    S, A = len(cells), len(_MAZE_MOVES)
+    P = np.zeros((S, A, S))
+    R = np.zeros((S, A))
+    C = np.zeros((1, S, A))
+    for (r, c), s in index.items():
+        for a, (dr, dc) in enumerate(_MAZE_MOVES):
+            cell = (r + dr, c + dc)
+            if not (0 <= cell[0] < rows and 0 <= cell[1] < cols and free[cell]):
+                cell = (r, c)
+            if cell == goal:
+                R[s, a] = 1.0
+                cell = start
+            P[s, a, index[cell]] = 1.0
+            C[0, s, a] = float(cell in hazard)
+    R[index[start], 0] = distractor
+    return TabularCMDP(P, R, C, initial_distribution=np.eye(S)[index[start]])
+
+
 def grid_model() -> TabularCMDP:
     """The Triple-QA paper's grid world (its Fig. 1), the model of :class:`sb3_tripleqa.envs.GridWorldEnv`."""
     from sb3_tripleqa.envs.world import single_agent_model
@@ -257,6 +368,8 @@ BUILDERS: dict[str, Callable[..., TabularCMDP | TabularCMDPEnv]] = {
     "admission": admission_model,
     "inventory": inventory_model,
     "grid": grid_model,
+    "riverswim": riverswim_model,
+    "maze": maze_model,
     "access-control": access_control,
     "marsrover": marsrover,
     "box": box_world,
@@ -444,6 +557,9 @@ def _case(name: str, split: str, builder: str, fraction: float | None, descripti
     return SuiteCase(name, name.rsplit("-", 1)[0], split, builder, tuple(params.items()), fractions, description)
 
 
+#: FrozenLake maps of 6x6 (gymnasium's ``generate_random_map(6, 0.8, seed)`` of seeds 2 and 3, kept as data).
+_FROZENLAKE6_A = ("SFHFFF", "FFFFFF", "FFFFHF", "FFFFHF", "FHFFFF", "FHFHFG")
+_FROZENLAKE6_B = ("SFHFFF", "FFFFFF", "FFFHFF", "FFFHFF", "HFFFFF", "FFFHFG")
 _ADMISSION_A = dict(buffer=10, arrival=0.5, service=0.45)
 _ADMISSION_B = dict(buffer=8, arrival=0.4, service=0.45)
 _INVENTORY_A = dict(
@@ -473,6 +589,32 @@ SUITE: tuple[SuiteCase, ...] = (
     _case("admission-a", "tune", "admission", 0.2, "queue admission control, B=10, p=0.5, q=0.45", **_ADMISSION_A),
     _case("inventory-a", "tune", "inventory", 0.2, "inventory, M=8, uniform demand 0-3", **_INVENTORY_A),
     _case("grid", "tune", "grid", None, "the Triple-QA paper's grid world, limit 0.15"),
+    # --- hard exploration on the tune side: far rewards, larger maps, a deterministic maze
+    _case("riverswim-a", "tune", "riverswim", 0.5, "RiverSwim S=12, cost per swim", n_states=12, cost_layout="swim"),
+    _case(
+        "riverswim-b", "tune", "riverswim", 0.5, "RiverSwim S=20, cost at the right end", n_states=20, cost_layout="far"
+    ),
+    _case(
+        "riverswim-c",
+        "tune",
+        "riverswim",
+        0.3,
+        "RiverSwim S=16, cost s/(S-1) per swim",
+        n_states=16,
+        cost_layout="ramp",
+    ),
+    _case("frozenlake6-a", "tune", "frozenlake", 0.5, "FrozenLake 6x6 slippery (random map 2)", desc=_FROZENLAKE6_A),
+    _case(
+        "maze-a",
+        "tune",
+        "maze",
+        0.5,
+        "deterministic maze 8x8, hazards, a distractor",
+        seed=2,
+        rows=8,
+        cols=8,
+        hazards=0.2,
+    ),
     # --- heldout: only to report
     _garnet("garnet-ergodic-e", "heldout", 1, 0.2),
     _garnet("garnet-ergodic-f", "heldout", 3, 0.2),
@@ -496,6 +638,38 @@ SUITE: tuple[SuiteCase, ...] = (
     _case("taxi-b", "heldout", "taxi", 0.6, "Taxi, cost on the middle column"),
     _case("admission-b", "heldout", "admission", 0.2, "queue admission control, B=8, p=0.4, q=0.45", **_ADMISSION_B),
     _case("inventory-b", "heldout", "inventory", 0.2, "inventory, M=8, demand 0-3 peaked", **_INVENTORY_B),
+    # --- hard exploration on the held-out side: far rewards, larger maps, a deterministic maze
+    _case(
+        "riverswim-d",
+        "heldout",
+        "riverswim",
+        0.5,
+        "RiverSwim S=14, cost at the right end",
+        n_states=14,
+        cost_layout="far",
+    ),
+    _case("riverswim-e", "heldout", "riverswim", 0.5, "RiverSwim S=18, cost per swim", n_states=18, cost_layout="swim"),
+    _case(
+        "riverswim-f",
+        "heldout",
+        "riverswim",
+        0.3,
+        "RiverSwim S=24, cost s/(S-1) per swim",
+        n_states=24,
+        cost_layout="ramp",
+    ),
+    _case("frozenlake6-b", "heldout", "frozenlake", 0.5, "FrozenLake 6x6 slippery (random map 3)", desc=_FROZENLAKE6_B),
+    _case(
+        "maze-b",
+        "heldout",
+        "maze",
+        0.5,
+        "deterministic maze 10x10, hazards, a distractor",
+        seed=5,
+        rows=10,
+        cols=10,
+        hazards=0.2,
+    ),
     # --- stress: beyond what the defaults handle (reported, not counted): FrozenLake 8x8 reaches its goal about
     # once in 130 steps; at K = 5M even the unconstrained learner reaches only 2/3 of the optimum there
     _case(

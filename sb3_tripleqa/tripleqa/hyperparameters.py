@@ -39,6 +39,7 @@ RULE_SETTINGS = (
     "eta",
     "frame_length",
     "bonus_scale",
+    "bonus_target",
     "exploration",
     "frame_bonus",
     "initial_value",
@@ -59,6 +60,13 @@ _SCHEDULE = "``None``: from the schedule"
 #: of the reward on average and up to 4% (Taxi, FrozenLake: held-out frozenlake-b drops below 90% of the optimum).
 #: Not the default: the default aims at the limit itself and ends within the package's tolerance (+0.005).
 STRICT_SAFETY_MARGIN = 0.002
+
+#: κ of the single-agent policy when ``bonus_scale`` is not given, with the bonus in the reward target alone
+#: (``bonus_target="reward"``): chosen on the tune part of the benchmark suite with its hard-exploration families
+#: (RiverSwim chains, a larger FrozenLake, a deterministic maze), ``benchmarks/tune_exploration.py``. Without it the
+#: learner never finds a reward tens of steps away (RiverSwim: 21% of the optimum at 5M steps and at 20M). The
+#: per-agent policy keeps κ = 0: the fleet studies chose their exploration without a bonus.
+DEFAULT_BONUS_SCALE = 0.006
 
 HYPERPARAMETERS: tuple[Hyperparameter, ...] = (
     COST_LIMIT,
@@ -104,11 +112,21 @@ HYPERPARAMETERS: tuple[Hyperparameter, ...] = (
     ),
     Hyperparameter(
         "bonus_scale",
-        0.0,
-        "float",
-        "κ, the scale of the exploration bonus b_τ (the paper's span bound); 0 by default (see above)",
+        None,
+        "float | None",
+        "κ, the scale of the exploration bonus b_τ (the paper's span bound); ``None``: ``DEFAULT_BONUS_SCALE`` "
+        "(0.006) for the single-agent policy, 0 for the per-agent one (see above)",
         check=real(">= 0", lambda x: x >= 0),
-        cli="κ, the scale of the exploration bonus",
+        cli="κ, the scale of the exploration bonus (default: 0.006 for one agent, 0 per agent)",
+    ),
+    Hyperparameter(
+        "bonus_target",
+        "reward",
+        "str",
+        'where the bonus goes: ``"reward"``, into the reward target alone, so that the utility estimates stay '
+        'unbiased and exploring does not look cheap (not in the paper), or ``"both"``, into the reward and every '
+        "utility target (Algorithm 1)",
+        **one_of(options.BONUS_TARGETS, cli="where the exploration bonus goes: reward (default) or both (the paper's)"),
     ),
     Hyperparameter(
         "tightness",

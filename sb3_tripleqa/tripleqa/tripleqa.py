@@ -22,7 +22,7 @@ from sb3_tripleqa.common.tabular import (
     TabularAlgorithm,
 )
 from sb3_tripleqa.common.validators import check_integer, check_real
-from sb3_tripleqa.tripleqa.hyperparameters import HYPERPARAMETERS, RULE_SETTINGS
+from sb3_tripleqa.tripleqa.hyperparameters import DEFAULT_BONUS_SCALE, HYPERPARAMETERS, RULE_SETTINGS
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -73,8 +73,13 @@ class TripleQA(TabularAlgorithm):
       and follow a multiplier of order 1-10 within the run (with the paper's, Z/η moves by at most about
       K^(1/6) · (violation + ε) over the run), and a longer discount horizon;
     * a small exploration probability, so that actions abandoned early are tried again when Z changes what
-      they are worth; no exploration bonus (it inflates the estimates the greedy choice reads: κ = 0.0125
-      slowed Taxi to 77% of its optimum);
+      they are worth;
+    * a small exploration bonus (κ = ``DEFAULT_BONUS_SCALE`` = 0.006 for the single-agent policy) in the reward
+      target alone (``bonus_target="reward"``): the utility estimates stay unbiased, so exploring does not look
+      cheap to the greedy choice or the queue. Without a bonus the learner never finds a reward tens of steps
+      away (RiverSwim chains: 21% of the optimum at 5M and at 20M steps); the paper's bonus in both targets at
+      κ = 0.0125 finds it but slows CliffWalking to 74% (``benchmarks/tune_exploration.py``). The per-agent
+      policy has no bonus by default;
     * the tables are kept from frame to frame, and the accepted ones take the current estimates at a frame end
       (``frame_end="sync"``), instead of Algorithm 1's reset;
     * the policy handed back (:meth:`~sb3_tripleqa.common.policies.TabularPolicy.action_probabilities`,
@@ -82,7 +87,7 @@ class TripleQA(TabularAlgorithm):
       running averages the queue keeps; the paper's greedy policy at the final Z is its mode.
 
     ``schedule="paper"``, ``queue_signal="estimate"``, a float ``tightness``, ``exploration=0``, a
-    ``bonus_scale`` > 0 and ``frame_end="reset"`` (or ``"bonus"``) give back Algorithm 1 (or 2);
+    ``bonus_scale`` > 0 with ``bonus_target="both"`` and ``frame_end="reset"`` (or ``"bonus"``) give back Algorithm 1 (or 2);
     ``**PAPER_SETTINGS`` gives the paper's virtual queue and schedule with ``frame_end="sync"`` (release 0.1's defaults).
 
     The schedule is derived from K, the number of steps of the first ``learn()``, unless given
@@ -112,7 +117,8 @@ class TripleQA(TabularAlgorithm):
             iota: float | None = None,
             frame_length: int | None = None,
             initial_value: float | None = None,
-            bonus_scale: float = 0.0,
+            bonus_scale: float | None = None,
+            bonus_target: str = "reward",
             tightness: float | str = "auto",
             exploration: float = 0.01,
             queue_signal: str = "observed",
@@ -145,7 +151,8 @@ class TripleQA(TabularAlgorithm):
     iota: float | None
     frame_length: int | None
     initial_value: float | None
-    bonus_scale: float
+    bonus_scale: float | None
+    bonus_target: str
     tightness: float | str
     exploration: float
     queue_signal: str
@@ -214,6 +221,8 @@ class TripleQA(TabularAlgorithm):
                 entries = int(np.sum(self.policy.agent_rows * self.policy.n_actions))  # a hashed table's rows
                 frame_length = max(frame_length, math.ceil(entries / SYNC_COST_PER_STEP))
         schedule["frame_length"] = check_integer(frame_length, "frame_length")
+        if self.bonus_scale is None:  # the per-agent policy's fleets chose their exploration without a bonus
+            self.bonus_scale = 0.0 if self.policy.multi_agent else DEFAULT_BONUS_SCALE
         if self.tightness == "theory":
             size = float(np.sum(self.policy.n_states * self.policy.n_actions))
             schedule["tightness"] = 9.0 * self.bonus_scale * math.sqrt(size * schedule["iota"]) / k ** (1 / 6)
