@@ -178,6 +178,14 @@ def test_first_update(accept):
     )
 
 
+def test_first_update_with_the_bonus_in_the_reward_target_alone_leaves_it_out_of_the_utility():
+    t = Tables()
+    t.update(0, 1, 0.5, 0.25, 1, dict(settings(), bonus_target="reward"))
+    c_1 = (1 - ALPHA_1) * H + ALPHA_1 * (0.25 + GAMMA * H)  # C_1 without B_1
+    assert_tables(t, q=[[[H, Q_1], [H, H]]], g=[[[[H, c_1], [H, H]]]], g_hat=[[[[H, c_1], [H, H]]]])
+    assert c_1 == pytest.approx(C_1 - B_1, **EXACT)
+
+
 @pytest.mark.parametrize("accept", ["combined", "both"])
 def test_second_update_combined_accepts_but_both_does_not(accept):
     t = Tables()

@@ -1,0 +1,113 @@
+"""
+Exploration that finds far rewards (issue 20, item 1): the bonus in the reward target alone
+(``bonus_target="reward"``), its default scale per policy, and the suite's hard-exploration families.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from sb3_tripleqa import TripleQA
+from sb3_tripleqa.cmdp import TabularCMDP
+from sb3_tripleqa.envs import MULTI_GRID_CTDE_ID, TabularCMDPEnv
+from sb3_tripleqa.lab.suite import case_by_name, maze_model, riverswim_model, suite_cases
+from sb3_tripleqa.tripleqa.hyperparameters import DEFAULT_BONUS_SCALE
+
+#: The suite's hard-exploration families.
+HARD_FAMILIES = ("riverswim", "maze", "frozenlake6")
+
+
+def _one_action_env(seed: int = 0) -> TabularCMDPEnv:
+    """A random 4-state CMDP with a single action: every run takes the same path, whatever its tables."""
+    rng = np.random.default_rng(seed)
+    P = rng.dirichlet(np.ones(4), size=(4, 1))
+    return TabularCMDPEnv(P, rng.random((4, 1)), rng.random((1, 4, 1)), cost_limit=0.5)
+
+
+def test_bonus_scale_none_is_the_default_scale_for_one_agent_and_no_bonus_per_agent():
+    single = TripleQA("TabularPolicy", _one_action_env(), seed=0)
+    assert single.bonus_scale is None and single.bonus_target == "reward"
+    single.learn(200)
+    assert single.bonus_scale == DEFAULT_BONUS_SCALE
+    assert single.rule().bonus_scale == DEFAULT_BONUS_SCALE
+    given = TripleQA("TabularPolicy", _one_action_env(), seed=0, bonus_scale=0.01)
+    given.learn(200)
+    assert given.bonus_scale == 0.01
+    fleet = TripleQA("MultiAgentTabularPolicy", gym.make(MULTI_GRID_CTDE_ID, n_agents=2), seed=0)
+    fleet.learn(200)
+    assert fleet.bonus_scale == 0.0
+
+
+def test_a_model_saved_before_its_first_learn_resolves_the_bonus_at_its_first_learn(tmp_path):
+    model = TripleQA("TabularPolicy", _one_action_env(), seed=0)
+    model.save(tmp_path / "m.zip")
+    loaded = TripleQA.load(tmp_path / "m.zip", env=_one_action_env())
+    assert loaded.bonus_scale is None
+    loaded.learn(200)
+    assert loaded.bonus_scale == DEFAULT_BONUS_SCALE
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_defaults_find_the_far_reward_of_a_riverswim_chain_that_no_bonus_never_finds(seed):
+    """RiverSwim of 12 states, 300,000 steps: without a bonus the learner settles for the small reward at the
+    left end (21% of the optimum); the defaults reach the far end and most of the optimum, under the limit."""
+    case = case_by_name("riverswim-a")
+    lp = case.ground_truth().reward
+    limit = float(case.cost_limit()[0])
+    shares = {}
+    for name, settings in (("defaults", {}), ("no bonus", {"bonus_scale": 0.0})):
+        model = TripleQA("TabularPolicy", case.make_env(), cost_limit=limit, seed=seed, **settings)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            model.learn(300_000)
+        figures = model.constraint_figures()
+        shares[name] = figures["avg_reward"] / lp
+        assert figures["avg_cost"][0] <= limit + 0.005
+    assert shares["no bonus"] < 0.3
+    assert shares["defaults"] > 0.85
+
+
+def test_the_suite_has_hard_exploration_cases_on_the_tune_and_the_held_out_side():
+    for split in ("tune", "heldout"):
+        names = [case.name for case in suite_cases(split)]
+        for family in HARD_FAMILIES:
+            assert any(name.startswith(family + "-") for name in names), (split, family)
+
+
+@pytest.mark.parametrize("name", [c.name for c in suite_cases() if c.name.split("-")[0] in HARD_FAMILIES])
+def test_each_hard_exploration_case_has_a_binding_limit_between_its_least_and_its_unconstrained_cost(name):
+    case = case_by_name(name)
+    truth = case.ground_truth()
+    limit = case.cost_limit()
+    assert np.all(truth.min_costs < limit) and np.all(limit < truth.unconstrained_costs)
+    assert truth.reward < truth.unconstrained_reward - 1e-6  # the limit binds: a constrained problem
+    assert np.all(truth.costs <= limit + 1e-9)
+
+
+def test_riverswim_model_is_the_chain_it_describes():
+    model = riverswim_model(6, cost_layout="ramp")
+    assert isinstance(model, TabularCMDP)
+    np.testing.assert_allclose(model.P.sum(axis=2), 1.0)
+    assert model.P[0, 0, 0] == 1.0 and model.P[3, 0, 2] == 1.0  # drifting left
+    assert model.P[3, 1, 4] == pytest.approx(0.35) and model.P[3, 1, 2] == pytest.approx(0.05)
+    assert model.R[0, 0] == 0.05 and model.R[5, 1] == 1.0 and model.R.sum() == pytest.approx(1.05)
+    np.testing.assert_allclose(model.C[0, :, 1], np.arange(6) / 5)
+    with pytest.raises(ValueError, match="cost_layout"):
+        riverswim_model(6, cost_layout="left")
+
+
+def test_maze_model_is_deterministic_and_its_goal_is_reached_from_the_start():
+    model = maze_model(seed=2, rows=8, cols=8, hazards=0.2)
+    again = maze_model(seed=2, rows=8, cols=8, hazards=0.2)
+    np.testing.assert_array_equal(model.P, again.P)
+    assert set(np.unique(model.P)) <= {0.0, 1.0}  # deterministic moves
+    assert model.initial_distribution[0] == 1.0
+    goal_moves = np.argwhere(model.R == 1.0)
+    assert len(goal_moves) > 0
+    for s, a in goal_moves:  # entering the goal puts the agent back at the start
+        assert model.P[s, a, 0] == 1.0
+    assert model.R[0, 0] == 0.02  # the distractor
