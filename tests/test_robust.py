@@ -273,3 +273,25 @@ def test_a_continuing_evaluation_runs_on_gymnasiums_own_toy_text_envs():
     assert 0.0 <= figures["avg_cost"][0] <= 1.0
     with pytest.raises(ValueError, match="positive integer number of steps, got 1.5"):
         evaluate_constrained_policy(learner, env, n_steps=1.5)
+
+
+def test_the_frame_floor_leaves_a_large_table_at_least_min_frames_frames_so_the_queue_can_price_the_cost():
+    import gymnasium as gym
+
+    from sb3_tripleqa.tripleqa.tripleqa import MIN_FRAMES, SYNC_COST_PER_STEP
+
+    class Large(gym.Env):  # only its spaces matter: the schedule reads the tables' size
+        observation_space = gym.spaces.Discrete(20_000)
+        action_space = gym.spaces.Discrete(10)
+
+        def reset(self, *, seed=None, options=None):
+            return 0, {}
+
+        def step(self, action):
+            return 0, 0.0, False, False, {"cost": 0.0}
+
+    steps = 1_000_000  # 200,000 entries: the old floor, entries / 8, is 25,000 steps, 40 frames
+    model = TripleQA("TabularPolicy", Large(), cost_limit=0.5, total_steps=steps, seed=0)
+    model._fix_schedule(steps)
+    assert 20_000 * 10 / SYNC_COST_PER_STEP > steps / MIN_FRAMES
+    assert model.frame_length == steps // MIN_FRAMES  # 100 frames

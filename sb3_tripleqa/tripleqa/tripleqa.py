@@ -46,6 +46,10 @@ __all__ = [
 #: touches every entry, so this bounds its cost per step (the joint extension's tables have S^N A^N entries).
 SYNC_COST_PER_STEP = 8
 
+#: The fewest frames that floor may leave in a run of K steps: the virtual queue moves only at frame ends, and a run of
+#: 3 frames (the joint extension with 3 agents: 64M entries, frames of 8M steps in 25M) never prices its cost.
+MIN_FRAMES = 100
+
 
 class TripleQA(TabularAlgorithm):
     """
@@ -212,7 +216,8 @@ class TripleQA(TabularAlgorithm):
             frame_length = max(1, round(k ** float(powers["frame_length"] or 0.0)))
             if self.schedule == "robust":  # a frame end touches every table entry: bound its cost per step
                 entries = int(np.sum(self.policy.agent_rows * self.policy.n_actions))  # a hashed table's rows
-                frame_length = max(frame_length, math.ceil(entries / SYNC_COST_PER_STEP))
+                floor = min(math.ceil(entries / SYNC_COST_PER_STEP), max(1, k // MIN_FRAMES))
+                frame_length = max(frame_length, floor)
         schedule["frame_length"] = check_integer(frame_length, "frame_length")
         if self.tightness == "theory":
             size = float(np.sum(self.policy.n_states * self.policy.n_actions))
