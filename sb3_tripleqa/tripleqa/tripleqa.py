@@ -92,8 +92,9 @@ class TripleQA(TabularAlgorithm):
     The schedule is derived from K, the number of steps of the first ``learn()``, unless given
     (:data:`SCHEDULES`): ``"robust"``: H = K^(1/4) (discount ``γ = 1 - 1/H``), η = K^(1/10), χ = K^(1/3),
     frame length K^0.45 (at least ``S·A / 8`` for the tables' size, so that the frame ends cost at most 8
-    updates per step), initial value K^(1/6); ``"paper"``: H = η = K^(1/6), χ = K^(1/3), frame length K^(2/3),
-    initial value H; ι = 8 log(√2 K) in both. Learning rate ``α_τ = (χ+1)/(χ+τ)``, bonus
+    updates per step, but that floor is at most K / 100, so that it leaves the virtual queue at least 100 frames:
+    ``SYNC_COST_PER_STEP``, ``MIN_FRAMES``), initial value K^(1/6); ``"paper"``: H = η = K^(1/6), χ = K^(1/3),
+    frame length K^(2/3), initial value H; ι = 8 log(√2 K) in both. Learning rate ``α_τ = (χ+1)/(χ+τ)``, bonus
     ``b_τ = κ √((χ+1) ι / (χ+τ))`` after the τ-th visit of (s, a) (in a frame, for the frame ends that
     reset the counts).
 
