@@ -4,6 +4,12 @@ virtual queue, the counters and statistics, and both generators' states (the lea
 for both loops. The record was written by 0.2.0.dev0's main (commit 6e1ce18, before the
 records redesign) and must be reproduced bit for bit by every later version: same algorithm, same stream.
 
+One change of the schedule since: the robust schedule's frame floor (the tables' entries / 8) is capped at K / 100
+(``MIN_FRAMES``), which shortens joint-2's frames (160,000 entries) from 20,000 steps to 3,000 (compiled, K = 300,000)
+and 600 (per-step, K = 60,000). joint-2's entries were written again by this file; they are those of 6e1ce18's code
+given ``frame_length=3000`` and ``600``, and the code with the cap given ``frame_length=20000`` learns the old ones.
+Every other run's frames were not capped: their entries are unchanged.
+
 The runs use the public API only (the constructor's settings, the policy's buffers by name, the generators),
 so that this file serves the old code and the new alike. Write a new record (only when the algorithm is meant
 to change, and say so in the changelog) with::
