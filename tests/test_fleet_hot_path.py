@@ -96,15 +96,19 @@ def test_the_update_adds_the_bonus_of_the_square_root_formula_also_for_a_zero_sc
 
 
 #: Fingerprints (tables, counters, statistics and the learner's generator) of short fleet runs on the compiled loop,
-#: as the code before the speed work learned them (commit f683762).
+#: as the code before the speed work learned them (commit f683762). Their schedule's frames are 42 steps (K^0.45 of
+#: the first learn()'s K = 4,000): f683762's own floor (the tables' entries / 8: 5,040 or 800 steps) is capped at
+#: K / 100 since, so these were learned by f683762 given ``frame_length=42``. The last run keeps f683762's own frame
+#: length of 5,040 steps (a frame that the second learn() ends).
 FLEET_RUNS = {
-    "own-cell per-robot": (("own-cell", 0, False, {}), "b17b3cb3002eb456"),
-    "own-cell r=2 shared": (("own-cell", 2, True, {}), "faab2132822ae867"),
-    "next-move-local bonus": (("next-move-local", 0, False, {"bonus_scale": 0.05}), "b988687391aea765"),
+    "own-cell per-robot": (("own-cell", 0, False, {}), "8cc890a9b3d7cc05"),
+    "own-cell r=2 shared": (("own-cell", 2, True, {}), "cf5987185c00f700"),
+    "next-move-local bonus": (("next-move-local", 0, False, {"bonus_scale": 0.05}), "7a1aa59381d7fb0d"),
     "own-cell r=2 explore, frame end none": (
         ("own-cell", 2, False, {"frame_end": "none", "exploration": 0.1}),
-        "ecac982665b8dda5",
+        "de4a5051f68b5f73",
     ),
+    "own-cell per-robot, frames of 5040": (("own-cell", 0, False, {"frame_length": 5040}), "b17b3cb3002eb456"),
 }
 
 
