@@ -46,6 +46,10 @@ __all__ = [
 #: touches every entry, so this bounds its cost per step (the joint extension's tables have S^N A^N entries).
 SYNC_COST_PER_STEP = 8
 
+#: The fewest frames that floor may leave in a run of K steps: the virtual queue moves only at frame ends, and a run of
+#: 3 frames (the joint extension with 3 agents: 64M entries, frames of 8M steps in 25M) never prices its cost.
+MIN_FRAMES = 100
+
 
 class TripleQA(TabularAlgorithm):
     """
@@ -93,8 +97,9 @@ class TripleQA(TabularAlgorithm):
     The schedule is derived from K, the number of steps of the first ``learn()``, unless given
     (:data:`SCHEDULES`): ``"robust"``: H = K^(1/4) (discount ``γ = 1 - 1/H``), η = K^(1/10), χ = K^(1/3),
     frame length K^0.45 (at least ``S·A / 8`` for the tables' size, so that the frame ends cost at most 8
-    updates per step), initial value K^(1/6); ``"paper"``: H = η = K^(1/6), χ = K^(1/3), frame length K^(2/3),
-    initial value H; ι = 8 log(√2 K) in both. Learning rate ``α_τ = (χ+1)/(χ+τ)``, bonus
+    updates per step, but that floor is at most K / 100, so that it leaves the virtual queue at least 100 frames:
+    ``SYNC_COST_PER_STEP``, ``MIN_FRAMES``), initial value K^(1/6); ``"paper"``: H = η = K^(1/6), χ = K^(1/3),
+    frame length K^(2/3), initial value H; ι = 8 log(√2 K) in both. Learning rate ``α_τ = (χ+1)/(χ+τ)``, bonus
     ``b_τ = κ √((χ+1) ι / (χ+τ))`` after the τ-th visit of (s, a) (in a frame, for the frame ends that
     reset the counts).
 
@@ -219,7 +224,8 @@ class TripleQA(TabularAlgorithm):
             frame_length = max(1, round(k ** float(powers["frame_length"] or 0.0)))
             if self.schedule == "robust":  # a frame end touches every table entry: bound its cost per step
                 entries = int(np.sum(self.policy.agent_rows * self.policy.n_actions))  # a hashed table's rows
-                frame_length = max(frame_length, math.ceil(entries / SYNC_COST_PER_STEP))
+                floor = min(math.ceil(entries / SYNC_COST_PER_STEP), max(1, k // MIN_FRAMES))
+                frame_length = max(frame_length, floor)
         schedule["frame_length"] = check_integer(frame_length, "frame_length")
         if self.bonus_scale is None:  # the per-agent policy's fleets chose their exploration without a bonus
             self.bonus_scale = 0.0 if self.policy.multi_agent else DEFAULT_BONUS_SCALE
