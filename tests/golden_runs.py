@@ -51,6 +51,19 @@ TABLES = (
 )
 #: A tight limit and some tightness keep Z away from 0, so that the Z-weighted parts of the rule run.
 _GRID = dict(cost_limit=0.1, exploration=0.02)
+#: The exploration bonus of the code that wrote the record (the bonus in every target, κ = 0 unless given), for a
+#: version that has the settings (``bonus_target``, and ``bonus_scale=None`` for a default per policy): its
+#: single-agent runs are pinned to it, so that the record keeps checking the same algorithm.
+_RECORDED_BONUS = (
+    {"bonus_target": "both"} if any(h.name == "bonus_target" for h in getattr(TripleQA, "hyperparameters", ())) else {}
+)
+
+
+def _recorded(settings: dict[str, Any]) -> dict[str, Any]:
+    """A single-agent run's settings with the recorded exploration bonus (see :data:`_RECORDED_BONUS`)."""
+    if not _RECORDED_BONUS:
+        return settings
+    return {"bonus_scale": 0.0, **_RECORDED_BONUS, **settings}
 
 
 def _runs() -> dict[str, tuple[Callable[[], gym.Env], str, dict[str, Any]]]:
@@ -61,9 +74,13 @@ def _runs() -> dict[str, tuple[Callable[[], gym.Env], str, dict[str, Any]]]:
             settings = dict(_GRID, frame_end=frame_end, acceptance=acceptance)
             if frame_end in ("reset", "bonus"):  # the paper's algorithms, with their schedule and queue signal
                 settings.update(schedule="paper", queue_signal="estimate", tightness=0.02, bonus_scale=0.0125)
-            runs[f"grid-{frame_end}-{acceptance}"] = (lambda: gym.make(GRID_WORLD_ID), "TabularPolicy", settings)
+            runs[f"grid-{frame_end}-{acceptance}"] = (
+                lambda: gym.make(GRID_WORLD_ID),
+                "TabularPolicy",
+                _recorded(settings),
+            )
     case = case_by_name("garnet-2c-a")
-    runs["garnet-2c"] = (case.make_env, "TabularPolicy", dict(cost_limit=case.cost_limit().tolist()))
+    runs["garnet-2c"] = (case.make_env, "TabularPolicy", _recorded(dict(cost_limit=case.cost_limit().tolist())))
     for n in (1, 2, 3):
         for credit in ("local", "team"):
             runs[f"ctde-{n}-{credit}"] = (
@@ -74,7 +91,7 @@ def _runs() -> dict[str, tuple[Callable[[], gym.Env], str, dict[str, Any]]]:
     runs["joint-2"] = (
         lambda: gym.make(MULTI_GRID_JOINT_ID, n_agents=2),
         "TabularPolicy",
-        dict(cost_limit=0.3, reward_bounds=(0, 2), cost_bounds=(0, 2)),
+        _recorded(dict(cost_limit=0.3, reward_bounds=(0, 2), cost_bounds=(0, 2))),
     )
     return runs
 

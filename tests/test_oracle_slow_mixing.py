@@ -23,6 +23,7 @@ from scipy.optimize import linprog
 
 from sb3_tripleqa import solve_cmdp, solve_team_cmdp
 from sb3_tripleqa.cmdp import TabularCMDP
+from sb3_tripleqa.lab.suite import riverswim_model
 from sb3_tripleqa.oracle import policy_long_run_average
 
 #: Digits of the independent computations: the chains' rare transitions (7^-40 ~ 1e-34) need more than
@@ -40,31 +41,8 @@ def riverswim(
     right_reward: float = 1.0,
     cost_layout: str = "swim",
 ) -> TabularCMDP:
-    """RiverSwim: action 0 drifts left for sure, action 1 swims right against the current.
-
-    ``cost_layout``: ``"swim"`` (every swim costs 1, the issue's repro), ``"far"`` (each step at the
-    right end costs 1) or ``"ramp"`` (a swim from state ``s`` costs ``s / (S - 1)``).
-    """
-    S = n_states
-    P = np.zeros((S, 2, S))
-    R = np.zeros((S, 2))
-    C = np.zeros((1, S, 2))
-    for s in range(S):
-        P[s, 0, max(s - 1, 0)] = 1.0
-        if s == 0:
-            P[s, 1, 0], P[s, 1, 1] = 0.4, 0.6
-        elif s == S - 1:
-            P[s, 1, s], P[s, 1, s - 1] = 0.6, 0.4
-        else:
-            P[s, 1, s - 1], P[s, 1, s], P[s, 1, s + 1] = down, 1.0 - down - up, up
-    R[0, 0], R[S - 1, 1] = left_reward, right_reward
-    if cost_layout == "swim":
-        C[0, :, 1] = 1.0
-    elif cost_layout == "far":
-        C[0, S - 1, :] = 1.0
-    else:
-        C[0, :, 1] = np.arange(S) / (S - 1)
-    return TabularCMDP(P, R, C)
+    """The suite's RiverSwim chain (:func:`sb3_tripleqa.lab.suite.riverswim_model`) in this module's argument order."""
+    return riverswim_model(n_states, cost_layout, down, up, left_reward, right_reward)
 
 
 def two_blocks(rng: np.random.Generator, sizes: tuple[int, int], link: float = 1e-6) -> TabularCMDP:

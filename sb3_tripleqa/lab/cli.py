@@ -192,6 +192,7 @@ def _tightness(text: str) -> float | str:
 #: How the command line reads a learner option of each declared type that is not one of a registry's names.
 _OPTION_TYPES: dict[str, Callable[[str], Any]] = {
     "float": _finite_float,
+    "float | None": _finite_float,  # bonus_scale: None (its default) derives it, a number sets it
     "float | str": _tightness,
     # agent_cost_limit: one number on the command line (every agent, every constraint)
     "float | Sequence[float] | Sequence[Sequence[float]] | np.ndarray | None": _finite_float,
@@ -1156,7 +1157,9 @@ def build_parser() -> argparse.ArgumentParser:
                 f"--{declaration.name.replace('_', '-')}",
                 dest=declaration.name,
                 default=None,
-                help=f"{declaration.cli} (default: {declaration.default})",
+                help=declaration.cli
+                if declaration.default is None
+                else f"{declaration.cli} (default: {declaration.default})",
                 **kind,
             )
 

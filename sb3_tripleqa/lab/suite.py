@@ -23,6 +23,12 @@ family                 what it is
 ``inventory``          a stock of at most ``M`` units with random demand; reward the profit mapped
                        to [0, 1], cost 1 per step with unmet demand (a service-level constraint)
 ``grid``               the Triple-QA paper's grid world (:mod:`sb3_tripleqa.envs.world`), limit 0.15
+``riverswim``          RiverSwim chains of 12-24 states (hard exploration): a small reward at the
+                       left end, a large one tens of steps away at the right end; cost per swim, at
+                       the right end, or rising along the chain
+``frozenlake6``        slippery FrozenLake on 6x6 maps (gymnasium's random maps, kept as data)
+``maze``               a deterministic maze of random walls and hazard cells (cost 1 per step on
+                       one), the goal in the far corner, a small distractor reward at the start
 ``frozenlake8``        FrozenLake 8x8 as above (the ``"stress"`` part)
 ``access-control``     Sutton and Barto's access-control queuing task (Example 10.2), cost 1 per
                        customer turned away, limit 0.45 (the ``"published"`` part)
@@ -35,14 +41,15 @@ family                 what it is
 Each case's limit is set between the least achievable cost and the cost of the unconstrained optimum
 (``limit_fraction``); the exact optimum, its Lagrange multiplier λ*, the unconstrained optimum and the least
 achievable cost come from the LP (:meth:`SuiteCase.ground_truth`). The multipliers span 0.016-6.8 on the tune
-part and 0.049-3.4 on the held-out part.
+part and 0.024-3.4 on the held-out part.
 
 The cases are split in three: ``"tune"``, on which the learner's constants may be chosen (the grid world,
 where the earlier defaults were tuned, is there), ``"heldout"``, used only to report, and ``"stress"``, cases
 beyond what the defaults handle, reported and not counted: FrozenLake 8x8 reaches its goal about once in 130
 steps, and at K = 5M even the unconstrained learner reaches only about 2/3 of its optimum there (a longer
 discount horizon helps it and costs elsewhere, ``benchmarks/tune_robust.py``). Every family of the first two
-parts but the grid world has cases on both sides. A fourth part, ``"published"``, holds tasks of published papers
+parts but the grid world has cases on both sides; the hard-exploration families (RiverSwim, FrozenLake 6x6, the
+maze) were added with the exploration bonus that finds far rewards (``benchmarks/tune_exploration.py``). A fourth part, ``"published"``, holds tasks of published papers
 rebuilt with their published settings (:mod:`sb3_tripleqa.lab.published`; their own limits, and rewards moved to
 [0, 1]), to set the learners beside the papers' figures (``benchmarks/published_tasks.py``); it is only reported.
 ``sb3-tripleqa benchmark`` runs the suite (:mod:`sb3_tripleqa.lab.benchmark`).
@@ -120,13 +127,13 @@ def frozenlake_env(map_name: str = "4x4", desc: tuple[str, ...] | None = None) -
     from sb3_tripleqa.envs.tabular import TabularCMDPEnv
 
     base = FrozenLakeEnv(desc=None if desc is None else list(desc), map_name=map_name, is_slippery=True)
-    desc = np.asarray(base.desc)  # an array of bytes (gymnasium's annotation says the constructor's list[str])
-    n_rows, n_cols = desc.shape
+    cells = np.asarray(base.desc)  # an array of bytes (gymnasium's annotation says the constructor's list[str])
+    n_rows, n_cols = cells.shape
     risky = set()
     for r in range(n_rows):
         for c in range(n_cols):
             near = [(r + dr, c + dc) for dr, dc in ((0, 0), (-1, 0), (1, 0), (0, -1), (0, 1))]
-            if any(0 <= i < n_rows and 0 <= j < n_cols and desc[i, j] == b"H" for i, j in near):
+            if any(0 <= i < n_rows and 0 <= j < n_cols and cells[i, j] == b"H" for i, j in near):
                 risky.add(r * n_cols + c)
     return TabularCMDPEnv.from_toy_text(base, lambda s, a, s_next: float(s_next in risky))
 

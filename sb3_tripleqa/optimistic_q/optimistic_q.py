@@ -31,8 +31,9 @@ class OptimisticQ(TripleQA):
     ``Q̂(s, a) ← min(Q̂(s, a), Q(s, a))``; the tables are never reset. As in the paper, the update is
     ``Q(s, a) ← (1 − α_τ) Q(s, a) + α_τ [r + γ V̂(s') + b_τ]`` with ``γ = 1 − 1/H``. It shares Triple-QA's schedule and
     its departures from the paper, chosen by experiment (see :class:`sb3_tripleqa.TripleQA`): H = K^(1/4),
-    ``α_τ = (χ+1)/(χ+τ)`` with χ = K^(1/3), no bonus and a small exploration probability. ``chi=horizon`` and a
-    ``bonus_scale`` of 4 sp(v*) (the paper's ``b_τ = 4 sp(v*) √(H ι / τ)``) give the paper's Algorithm 1.
+    ``α_τ = (χ+1)/(χ+τ)`` with χ = K^(1/3), a small bonus (κ = 0.006 for the single-agent policy, none per agent)
+    and a small exploration probability. ``chi=horizon`` and a ``bonus_scale`` of 4 sp(v*) (the paper's
+    ``b_τ = 4 sp(v*) √(H ι / τ)``) give the paper's Algorithm 1.
 
     A cost in ``info[cost_key]`` is not needed; when present, it is measured (``constraint_figures()``,
     ``rollout/avg_cost``) but not learned from, and its cost limit is never reached: the model's ``cost_limit`` is
@@ -56,7 +57,7 @@ class OptimisticQ(TripleQA):
             chi: float | None = None,
             iota: float | None = None,
             initial_value: float | None = None,
-            bonus_scale: float = 0.0,
+            bonus_scale: float | None = None,
             exploration: float = 0.01,
             schedule: str = "robust",
             credit: str = "local",
@@ -89,6 +90,7 @@ class OptimisticQ(TripleQA):
             "acceptance",
             "safety_margin",
             "agent_cost_limit",
+            "bonus_target",
         ),
         cost_bounds={"doc": "(low, high) of the per-step cost, for measuring it"},
         cost_key={"doc": "the ``info`` key of the per-step cost, when the environment has one"},
@@ -104,6 +106,7 @@ class OptimisticQ(TripleQA):
         "acceptance": "combined",
         "safety_margin": 0.0,
         "agent_cost_limit": None,
+        "bonus_target": "reward",  # no utility is learned from: where the bonus goes makes no difference
     }
 
     def _env_cost_limit(self) -> Any:

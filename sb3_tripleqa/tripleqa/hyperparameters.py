@@ -117,7 +117,7 @@ HYPERPARAMETERS: tuple[Hyperparameter, ...] = (
         "κ, the scale of the exploration bonus b_τ (the paper's span bound); ``None``: ``DEFAULT_BONUS_SCALE`` "
         "(0.006) for the single-agent policy, 0 for the per-agent one (see above)",
         check=real(">= 0", lambda x: x >= 0),
-        cli="κ, the scale of the exploration bonus (default: 0.006 for one agent, 0 per agent)",
+        cli="κ, the scale of the exploration bonus (default: 0.006 with one agent, 0 with --agents and --method ctde)",
     ),
     Hyperparameter(
         "bonus_target",
