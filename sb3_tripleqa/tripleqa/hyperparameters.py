@@ -115,7 +115,8 @@ HYPERPARAMETERS: tuple[Hyperparameter, ...] = (
         None,
         "float | None",
         "κ, the scale of the exploration bonus b_τ (the paper's span bound); ``None``: ``DEFAULT_BONUS_SCALE`` "
-        "(0.006) for the single-agent policy, 0 for the per-agent one (see above)",
+        "(0.006) for the single-agent policy, times ``K / (χ S A)`` when the run is too short to give each pair χ "
+        "visits, and 0 for the per-agent one (:func:`~sb3_tripleqa.tripleqa.tripleqa.default_bonus_scale`)",
         check=real(">= 0", lambda x: x >= 0),
         cli="κ, the scale of the exploration bonus (default: 0.006 with one agent, 0 with --agents and --method ctde)",
     ),

@@ -51,6 +51,26 @@ SYNC_COST_PER_STEP = 8
 MIN_FRAMES = 100
 
 
+def default_bonus_scale(total_steps: int, chi: float, entries: int, multi_agent: bool) -> float:
+    """
+    κ when ``bonus_scale`` is not given: :data:`~sb3_tripleqa.tripleqa.hyperparameters.DEFAULT_BONUS_SCALE` for the
+    single-agent policy, cut in proportion when the run cannot give each (state, action) pair χ visits on average
+    (``K < χ S A``): the bonus stays at its height for a pair's first χ visits (``b_τ`` falls only once τ passes χ),
+    so on a table that large for K it would be optimism that never decays, spent on exploring to the end of the run
+    (the joint extension's 10^4 × 16 pairs at K = 25M); 0 for the per-agent policy, whose fleets chose their
+    exploration without a bonus.
+
+    :param total_steps: K
+    :param chi: χ of the schedule
+    :param entries: S A, the table's entries (a hashed table's rows × A)
+    :param multi_agent: whether the policy is the per-agent one
+    :return: κ
+    """
+    if multi_agent:
+        return 0.0
+    return DEFAULT_BONUS_SCALE * min(1.0, total_steps / (chi * max(entries, 1)))
+
+
 class TripleQA(TabularAlgorithm):
     """
     Triple-QA: model-free primal-dual Q-learning for infinite-horizon average-reward constrained MDPs.
@@ -227,8 +247,10 @@ class TripleQA(TabularAlgorithm):
                 floor = min(math.ceil(entries / SYNC_COST_PER_STEP), max(1, k // MIN_FRAMES))
                 frame_length = max(frame_length, floor)
         schedule["frame_length"] = check_integer(frame_length, "frame_length")
-        if self.bonus_scale is None:  # the per-agent policy's fleets chose their exploration without a bonus
-            self.bonus_scale = 0.0 if self.policy.multi_agent else DEFAULT_BONUS_SCALE
+        if self.bonus_scale is None:
+            self.bonus_scale = default_bonus_scale(
+                k, schedule["chi"], int(np.sum(self.policy.agent_rows * self.policy.n_actions)), self.policy.multi_agent
+            )
         if self.tightness == "theory":
             size = float(np.sum(self.policy.n_states * self.policy.n_actions))
             schedule["tightness"] = 9.0 * self.bonus_scale * math.sqrt(size * schedule["iota"]) / k ** (1 / 6)
