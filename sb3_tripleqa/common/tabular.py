@@ -814,9 +814,6 @@ class TabularAlgorithm(SignalsMixin, SaveLoadMixin, BaseAlgorithm):
         counters = tables.counters
         row_map = self.policy.row_map()
         hashed = self.policy.table_rows is not None
-        step.states[:] = self._states(self._last_obs)
-        if hashed:
-            self._rows(row_map, step.states)
         # the compiled entries for these records: a call skips numba's type dispatch (7 µs for records, 0.6 µs)
         select = core.entry_point(core.select_actions, tables, rule, step, -1, -1, -1)
         learn = core.entry_point(core.process_transitions, tables, rule, step, True, -1, -1, -1)
@@ -827,6 +824,11 @@ class TabularAlgorithm(SignalsMixin, SaveLoadMixin, BaseAlgorithm):
         steps_before = timesteps_before = 0
         try:
             while self.num_timesteps < total_timesteps:
+                # (the observation, not the last next_states: a time limit's reset is the next start; a hashed table
+                # looks it up here, once per step as the compiled loop does, so both count the same look-ups)
+                step.states[:] = self._states(self._last_obs)
+                if hashed:
+                    self._rows(row_map, step.states)
                 self._rng.random(out=step.uniforms)
                 if select(tables, rule, step, -1, -1, -1) < 0:
                     raise self._signal_error(core.ERR_STATE, step.rewards, step.costs, step.states)
@@ -839,9 +841,6 @@ class TabularAlgorithm(SignalsMixin, SaveLoadMixin, BaseAlgorithm):
                 self._learn_step(learn, tables, rule, step, *pending)
                 self._last_obs = cast(np.ndarray, new_obs)
                 pending = None
-                step.states[:] = self._states(new_obs)  # (not next_states: a time limit's reset is the next start)
-                if hashed:
-                    self._rows(row_map, step.states)
                 self._episode_num += int(dones.sum())
                 actions = env_actions  # noqa: F841  (the callback local, shaped as SB3's)
                 callback.update_locals(locals())
