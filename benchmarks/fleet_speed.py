@@ -11,6 +11,11 @@ as ratios (as ``benchmarks/speed.py`` does for the grid worlds):
 
 then the issue's long run: 10^8 robot-steps with N = 16 on the 32x32 warehouse.
 
+Each learner's schedule is fixed for the timed run's K: the model is built with ``total_steps=`` the timed
+``learn()``'s steps, so the short first ``learn(100)`` that compiles does not fix K = 100 (the robust schedule's
+frames would then be K^0.45 = 8 steps long, the frame floor capped at K / 100, for the whole timed run). A real run of
+that length derives its schedule from its own K.
+
     python benchmarks/fleet_speed.py            # about two minutes on an idle core
     python benchmarks/fleet_speed.py --quick    # fewer steps, no long run
 """
@@ -48,12 +53,24 @@ def _make(observation: str, congestion_radius: int):  # noqa: ANN202
     return make_lifelong_ctde(PRESET, N_ROBOTS, observation=observation, congestion_radius=congestion_radius)
 
 
-def _model(observation: str, congestion_radius: int, loop: str, policy_kwargs: dict | None = None) -> TripleQA:
+def _model(
+    observation: str,
+    congestion_radius: int,
+    loop: str,
+    policy_kwargs: dict | None = None,
+    total_steps: int | None = None,
+) -> TripleQA:
+    """
+    The learner of these runs.
+
+    :param total_steps: K of its schedule: the timed ``learn()``'s steps (else the first ``learn()`` fixes it)
+    """
     env = _make(observation, congestion_radius)
     return TripleQA(
         "MultiAgentTabularPolicy",
         env,
         cost_limit=[0.1 * N_ROBOTS, 0.1 * N_ROBOTS],
+        total_steps=total_steps,
         seed=0,
         loop=loop,
         policy_kwargs=policy_kwargs,
@@ -79,8 +96,11 @@ def bare_rate(observation: str, congestion_radius: int, n_steps: int) -> float:
 def learn_rate(
     observation: str, congestion_radius: int, n_steps: int, loop: str, policy_kwargs: dict | None = None
 ) -> float:
-    """Robot-steps per second of ``TripleQA.learn`` (after a first short call that compiles)."""
-    model = _model(observation, congestion_radius, loop, policy_kwargs)
+    """
+    Robot-steps per second of ``TripleQA.learn`` (after a first short call that compiles), with the schedule of
+    ``n_steps`` steps (``total_steps=n_steps``), not of the short call's.
+    """
+    model = _model(observation, congestion_radius, loop, policy_kwargs, total_steps=n_steps)
     model.learn(100, log_interval=10**9)
     start = time.perf_counter()
     model.learn(n_steps, log_interval=max(1, n_steps // 10), reset_num_timesteps=False)
@@ -128,10 +148,11 @@ def main() -> None:
                 )
     if not args.quick:
         robot_steps = 100_000_000
-        model = _model("next-move-local", 0, "compiled")
+        steps = robot_steps // N_ROBOTS
+        model = _model("next-move-local", 0, "compiled", total_steps=steps)  # the schedule of the timed run's K
         model.learn(100, log_interval=10**9)  # compile
         start = time.perf_counter()
-        model.learn(robot_steps // N_ROBOTS, log_interval=robot_steps // N_ROBOTS // 100, reset_num_timesteps=False)
+        model.learn(steps, log_interval=steps // 100, reset_num_timesteps=False)
         seconds = time.perf_counter() - start
         print(
             f"\n10^8 robot-steps (N = {N_ROBOTS}, {PRESET}, next-move-local, no congestion cost; compiled, after "
