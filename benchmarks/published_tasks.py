@@ -14,8 +14,10 @@ settings, our learners on them, and the published figures beside ours. Written t
   5,000 / 50,000 steps; ours are the same sums over blocks of that many steps (``paper-style``), and the plain
   ``T r* − Σ r_t`` and ``Σ (c_t − limit)`` beside them.
 
-Learners at their defaults; the model-based ones (CMDPPSRL, UCRLCMDP, CUCRL) step in Python and solve an LP per epoch, so
-they run fewer seeds, and not where a run would not fit the budget (said in the table).
+Learners at their defaults; a run goes in blocks of the window's steps (one ``learn()`` each), and TripleQA's schedule
+is fixed for the run's K (``total_steps=`` the horizon), not for the first block's. The model-based ones (CMDPPSRL,
+UCRLCMDP, CUCRL) step in Python and solve an LP per epoch, so they run fewer seeds, and not where a run would not fit
+the budget (said in the table).
 
     python benchmarks/published_tasks.py            # about 5 minutes on one core
 """
@@ -33,6 +35,7 @@ import numpy as np
 
 from sb3_tripleqa import CMDPPSRL, CUCRL, RVIQ, UCRLCMDP, DifferentialQ, TripleQA, solve_cmdp
 from sb3_tripleqa.common.evaluation import action_table, exact_policy_figures
+from sb3_tripleqa.common.hyperparameters import by_name
 from sb3_tripleqa.lab.suite import case_by_name
 
 OUT = Path(__file__).with_suffix(".txt")
@@ -120,9 +123,14 @@ PUBLISHED_REGRET = {
 
 
 def run_one(name: str, learner: str, seed: int, steps: int, block: int, limit: Any) -> dict[str, Any]:
-    """One run in blocks of ``block`` steps: the blocks' mean reward and cost, and the run's figures at the end."""
+    """
+    One run in blocks of ``block`` steps: the blocks' mean reward and cost, and the run's figures at the end. A learner
+    whose schedule is derived from K (``total_steps``) gets the run's ``steps``, not the first block's.
+    """
     case = case_by_name(name)
-    model = LEARNERS[learner]("TabularPolicy", case.make_env(), cost_limit=limit, seed=seed)
+    cls = LEARNERS[learner]
+    schedule = {"total_steps": steps} if "total_steps" in by_name(cls.hyperparameters) else {}
+    model = cls("TabularPolicy", case.make_env(), cost_limit=limit, seed=seed, **schedule)
     rewards, costs, done = [], [], 0
     total_r = total_c = 0.0
     started = time.perf_counter()
