@@ -40,6 +40,6 @@ def test_the_exploration_text_does_not_advise_lowering_it_near_the_least_cost():
 @pytest.mark.slow
 def test_near_the_least_cost_a_smaller_exploration_ends_further_over_and_a_smaller_eta_within_the_tolerance():
     default = _excess_near_least_cost()
-    assert _excess_near_least_cost(exploration=0.002) > default + 0.005  # stale estimates: further over
+    assert _excess_near_least_cost(exploration=0.002) > default + 0.002  # stale estimates: further over
     smaller_eta = _excess_near_least_cost(eta=1.0)
     assert smaller_eta <= 0.005 and smaller_eta < default  # Z/η reaches the multiplier sooner

@@ -55,9 +55,10 @@ _SCHEDULE = "``None``: from the schedule"
 
 #: The ``safety_margin`` for strict safety, as a share of the cost range (``cost_bounds``; times the number of agents
 #: for a team limit): with ``safety_margin=STRICT_SAFETY_MARGIN * (high - low)`` every seed of the benchmark suite's
-#: tune and held-out parts and of the grid world ended with its running cost, and the policy handed back, at or
-#: under the limit itself (5 seeds × 5M steps; chosen on the tune part, ``benchmarks/strict_safety.py``), at 0.7-1%
-#: of the reward on average and up to 4% (Taxi, FrozenLake: held-out frozenlake-b drops below 90% of the optimum).
+#: 21 tune and 20 held-out cases (the grid world among them) ended with its running cost at or under the limit
+#: itself, and so did the policy handed back except on the RiverSwim chains (up to +0.032: that policy's stationary
+#: figures hang on the rare middle states' action frequencies), at 0.9-1% of the reward on average and up to 3-4%
+#: (Taxi, CliffWalking; 10% on RiverSwim b) (5 seeds × 5M steps; chosen on the tune part, ``benchmarks/strict_safety.py``).
 #: Not the default: the default aims at the limit itself and ends within the package's tolerance (+0.005).
 STRICT_SAFETY_MARGIN = 0.002
 
@@ -146,9 +147,10 @@ HYPERPARAMETERS: tuple[Hyperparameter, ...] = (
         "probability of a uniformly random action at each step (not in the paper). With the default "
         "``bonus_scale=0`` it is the only way actions abandoned early are tried again: ``exploration=0`` then breaks "
         "the limit on most CMDPs. Near the least achievable cost (a limit a few thousandths above it) do not lower it: "
-        "the estimates go stale and the cost ends further over the limit (+0.020 at 0.002 against +0.005 at 0.01 on "
-        "garnet-ergodic-a 0.005 above its least cost, 5M steps); a smaller η (``eta=1``) helps: 6 of 8 such cases end "
-        "within the tolerance, against 4 with the defaults (``benchmarks/near_least_cost.py``)",
+        "the estimates go stale and the cost ends further over the limit (worst of 5 seeds +0.0165 at 0.002 against "
+        "+0.0059 at 0.01 on garnet-ergodic-a 0.005 above its least cost, 5M steps); a smaller η (``eta=1``) helps: 6 of "
+        "8 such cases end within the tolerance, against 4 with the defaults and 3 at 0.002 "
+        "(``benchmarks/near_least_cost.py``)",
         check=real("in [0, 1] (a probability)", lambda x: 0 <= x <= 1),
         cli="probability of a uniformly random action at each step",
     ),
