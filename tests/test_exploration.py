@@ -5,7 +5,11 @@ Exploration that finds far rewards (issue 20, item 1): the bonus in the reward t
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import signal
 import warnings
+from collections.abc import Iterator
 
 import gymnasium as gym
 import numpy as np
@@ -111,3 +115,73 @@ def test_maze_model_is_deterministic_and_its_goal_is_reached_from_the_start():
     for s, a in goal_moves:  # entering the goal puts the agent back at the start
         assert model.P[s, a, 0] == 1.0
     assert model.R[0, 0] == 0.02  # the distractor
+
+
+# --- bad arguments of the hard-exploration builders: a clear error before any work, never a hang
+
+#: A bound on a builder's call that used to loop forever; generous for a busy 2-core machine (a draw takes µs).
+HANG_GUARD_S = 120
+
+
+@contextlib.contextmanager
+def _hang_guard(seconds: int = HANG_GUARD_S) -> Iterator[None]:
+    """Fail (not hang) a call that does not return within ``seconds``: SIGALRM raises in the main thread."""
+
+    def _raise(signum: int, frame: object) -> None:
+        raise TimeoutError(f"no return within {seconds} s: the call loops")
+
+    previous = signal.signal(signal.SIGALRM, _raise)
+    signal.alarm(seconds)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+@pytest.mark.parametrize("n_states", [0, 1, 2.5, True, -3])
+def test_riverswim_model_refuses_a_chain_of_fewer_than_two_states_or_a_fractional_length(n_states):
+    with pytest.raises((TypeError, ValueError), match="n_states"):
+        riverswim_model(n_states)
+
+
+@pytest.mark.parametrize("probabilities", [dict(up=0.9, down=0.2), dict(up=-0.1), dict(down=float("nan"))])
+def test_riverswim_model_refuses_swim_probabilities_that_are_not_a_distribution(probabilities):
+    with pytest.raises(ValueError, match="up|down"):
+        riverswim_model(5, **probabilities)
+
+
+@pytest.mark.parametrize("walls", [1.0, 0.999, float("nan"), -0.1, 1.5])
+def test_maze_model_refuses_a_wall_share_that_cannot_be_drawn_instead_of_redrawing_forever(walls):
+    with _hang_guard(), pytest.raises(ValueError, match="walls"):
+        maze_model(0, rows=8, cols=8, walls=walls)
+
+
+def test_maze_model_gives_up_with_an_error_when_no_draw_connects_the_goal():
+    """A wall share in range but so high that no draw of a 12x12 grid connects the corners: a bounded search."""
+    with _hang_guard(), pytest.raises(ValueError, match="walls"):
+        maze_model(0, rows=12, cols=12, walls=0.9)
+
+
+@pytest.mark.parametrize(
+    "size", [dict(rows=1, cols=1), dict(rows=0, cols=3), dict(rows=3, cols=-1), dict(rows=2.5, cols=3)]
+)
+def test_maze_model_refuses_a_grid_without_room_for_a_start_and_a_goal(size):
+    with pytest.raises((TypeError, ValueError), match="rows|cols"):
+        maze_model(0, **size)
+
+
+@pytest.mark.parametrize("shares", [dict(hazards=-0.5), dict(hazards=1.5), dict(distractor=float("inf"))])
+def test_maze_model_refuses_a_hazard_share_outside_0_1_or_a_distractor_that_is_not_finite(shares):
+    with pytest.raises(ValueError, match="hazards|distractor"):
+        maze_model(0, rows=4, cols=4, **shares)
+
+
+@pytest.mark.parametrize(
+    ("size", "digest"),
+    [(dict(seed=2, rows=8, cols=8), "d4684611178d7df7"), (dict(seed=5, rows=10, cols=10), "aad41d4aa4d29c8a")],
+)
+def test_maze_model_of_the_suite_s_arguments_is_the_maze_drawn_before_the_checks(size, digest):
+    """The suite's mazes (maze-a, maze-b) are unchanged by the checks: their arrays' digest as first recorded."""
+    model = maze_model(hazards=0.2, **size)
+    assert hashlib.sha256(model.P.tobytes() + model.R.tobytes() + model.C.tobytes()).hexdigest()[:16] == digest

@@ -66,6 +66,7 @@ import gymnasium as gym
 import numpy as np
 
 from sb3_tripleqa.cmdp import TabularCMDP
+from sb3_tripleqa.common.validators import check_integer, check_real
 from sb3_tripleqa.lab.published import access_control, box_world, marsrover
 
 if TYPE_CHECKING:  # imported where they are used: the command line reads SPLITS without numba and scipy
@@ -265,7 +266,7 @@ def riverswim_model(
     takes tens of steps to reach: the learner must find the far reward. The optimum under a limit splits its time
     between the two ends, and the states between have stationary masses near 7^-S (a slowly mixing chain).
 
-    :param n_states: S
+    :param n_states: S, at least 2
     :param cost_layout: ``"swim"`` (every swim costs 1), ``"far"`` (each step at the right end costs 1) or
         ``"ramp"`` (a swim from state s costs ``s / (S - 1)``)
     :param down: the current's probability of carrying a swimmer back one state
@@ -274,9 +275,15 @@ def riverswim_model(
     :param right_reward: reward of swimming at the right end
     :return: the model, started at the left end
     """
+    S = check_integer(n_states, "n_states", low=2)  # a chain has two ends
     if cost_layout not in ("swim", "far", "ramp"):
         raise ValueError(f"cost_layout must be 'swim', 'far' or 'ramp', got {cost_layout!r}")
-    S = n_states
+    down = check_real(down, "down", "in [0, 1]", lambda x: 0.0 <= x <= 1.0)
+    up = check_real(up, "up", "in [0, 1]", lambda x: 0.0 <= x <= 1.0)
+    if down + up > 1.0:
+        raise ValueError(f"up + down must be at most 1 (the rest is the chance to stay), got up={up} + down={down}")
+    left_reward = check_real(left_reward, "left_reward")
+    right_reward = check_real(right_reward, "right_reward")
     P = np.zeros((S, 2, S))
     R = np.zeros((S, 2))
     C = np.zeros((1, S, 2))
@@ -301,6 +308,9 @@ def riverswim_model(
 #: The moves of :func:`maze_model`'s actions: up, right, down, left.
 _MAZE_MOVES = ((-1, 0), (0, 1), (1, 0), (0, -1))
 
+#: The draws of walls :func:`maze_model` tries before it gives up (a wall share near 1 connects no corners).
+MAZE_DRAWS = 1000
+
 
 def maze_model(
     seed: int, rows: int, cols: int, walls: float = 0.25, hazards: float = 0.15, distractor: float = 0.02
@@ -314,16 +324,24 @@ def maze_model(
     free cells), which the shortest routes cross.
 
     :param seed: seed of the maze's generator
-    :param rows: rows of the grid
+    :param rows: rows of the grid (``rows × cols`` at least 2)
     :param cols: columns of the grid
-    :param walls: the share of cells that are walls
+    :param walls: the share of cells that are walls, in [0, 1)
     :param hazards: the share of the other free cells that cost 1
     :param distractor: the reward of the start's wall-move
     :return: the model (one state per free cell but the goal), started at the start
+    :raises ValueError: for arguments out of range, or when none of :data:`MAZE_DRAWS` draws connects the goal
     """
+    rows = check_integer(rows, "rows")
+    cols = check_integer(cols, "cols")
+    if rows * cols < 2:
+        raise ValueError(f"rows × cols must be at least 2 (a start and a goal), got rows={rows}, cols={cols}")
+    walls = check_real(walls, "walls", "in [0, 1)", lambda x: 0.0 <= x < 1.0)
+    hazards = check_real(hazards, "hazards", "in [0, 1]", lambda x: 0.0 <= x <= 1.0)
+    distractor = check_real(distractor, "distractor")
     rng = np.random.default_rng(seed)
     start, goal = (0, 0), (rows - 1, cols - 1)
-    while True:
+    for _ in range(MAZE_DRAWS):
         free = rng.random((rows, cols)) >= walls
         free[start] = free[goal] = True
         seen = {start}
@@ -337,6 +355,11 @@ def maze_model(
                     frontier.append(cell)
         if goal in seen:
             break
+    else:
+        raise ValueError(
+            f"no maze of walls={walls:g} on {rows}x{cols} connects the start to the goal in {MAZE_DRAWS} draws "
+            f"(seed {seed!r}): lower walls"
+        )
     cells = [cell for cell in sorted(seen) if cell != goal]  # the goal is left at once: not a state
     index = {cell: i for i, cell in enumerate(cells)}
     hazard = {cell for cell in cells if cell != start and rng.random() < hazards}
