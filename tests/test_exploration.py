@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import pathlib
 import signal
 import warnings
 from collections.abc import Iterator
@@ -18,6 +19,7 @@ import pytest
 from sb3_tripleqa import TripleQA
 from sb3_tripleqa.cmdp import TabularCMDP
 from sb3_tripleqa.envs import MULTI_GRID_CTDE_ID, TabularCMDPEnv
+from sb3_tripleqa.lab.cli import build_parser
 from sb3_tripleqa.lab.suite import case_by_name, maze_model, riverswim_model, suite_cases
 from sb3_tripleqa.tripleqa.hyperparameters import DEFAULT_BONUS_SCALE
 
@@ -185,3 +187,37 @@ def test_maze_model_of_the_suite_s_arguments_is_the_maze_drawn_before_the_checks
     """The suite's mazes (maze-a, maze-b) are unchanged by the checks: their arrays' digest as first recorded."""
     model = maze_model(hazards=0.2, **size)
     assert hashlib.sha256(model.P.tobytes() + model.R.tobytes() + model.C.tobytes()).hexdigest()[:16] == digest
+
+
+# --- bonus_scale=None once the first learn() has derived κ
+
+
+def _trained(tmp_path: pathlib.Path) -> pathlib.Path:
+    model = TripleQA("TabularPolicy", _one_action_env(), seed=0)
+    model.learn(200)
+    path = tmp_path / "trained.zip"
+    model.save(path)
+    return path
+
+
+def test_load_with_bonus_scale_none_after_the_first_learn_is_refused_with_a_clear_error(tmp_path):
+    path = _trained(tmp_path)
+    with pytest.raises(ValueError, match=r"bonus_scale=None .*first learn\(\).*0\.006"):
+        TripleQA.load(path, env=_one_action_env(), bonus_scale=None)
+    loaded = TripleQA.load(path, env=_one_action_env())  # the file lost nothing
+    assert loaded.bonus_scale == DEFAULT_BONUS_SCALE
+
+
+def test_bonus_scale_set_to_none_after_the_first_learn_is_refused_by_the_next_learn_with_a_clear_error(tmp_path):
+    model = TripleQA.load(_trained(tmp_path), env=_one_action_env())
+    steps = model.num_timesteps
+    model.bonus_scale = None
+    with pytest.raises(ValueError, match=r"bonus_scale=None"):
+        model.learn(100, reset_num_timesteps=False)
+    assert model.num_timesteps == steps  # refused before any step
+
+
+def test_train_help_states_bonus_target_s_default_once():
+    text = " ".join(build_parser()._subparsers._group_actions[0].choices["train"].format_help().split())
+    entry = text.split("--bonus-target {both,reward}")[-1].split("--tightness")[0]
+    assert entry.count("default") == 1, entry

@@ -127,7 +127,7 @@ HYPERPARAMETERS: tuple[Hyperparameter, ...] = (
         'where the bonus goes: ``"reward"``, into the reward target alone, so that the utility estimates stay '
         'unbiased and exploring does not look cheap (not in the paper), or ``"both"``, into the reward and every '
         "utility target (Algorithm 1)",
-        **one_of(options.BONUS_TARGETS, cli="where the exploration bonus goes: reward (default) or both (the paper's)"),
+        **one_of(options.BONUS_TARGETS, cli="where the exploration bonus goes: reward or both (the paper's)"),
     ),
     Hyperparameter(
         "tightness",

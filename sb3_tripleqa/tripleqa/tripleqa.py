@@ -194,7 +194,10 @@ class TripleQA(TabularAlgorithm):
     _SCHEDULE_NAMES: ClassVar[tuple[str, ...]] = ("horizon", "eta", "chi", "iota")
 
     def _check_own_settings(self, values: dict[str, Any]) -> dict[str, Any]:
-        """The tightness (a number, ``"auto"`` or ``"theory"``), and a fixed schedule's completeness."""
+        """
+        The tightness (a number, ``"auto"`` or ``"theory"``), ``bonus_scale=None`` only before the first ``learn()``
+        (which derives it), and a fixed schedule's completeness.
+        """
         if isinstance(self.tightness, str):
             if self.tightness not in ("auto", "theory"):
                 raise ValueError(f"tightness must be a finite float, 'auto' or 'theory', got {self.tightness!r}")
@@ -211,12 +214,31 @@ class TripleQA(TabularAlgorithm):
                 ">= 0 (a negative ε loosens the limit: raise cost_limit instead)",
                 lambda x: x >= 0,
             )
+        if self.bonus_scale is None and self.schedule_fixed:
+            raise ValueError(
+                "bonus_scale=None is derived from K by the first learn(), which has run: give a number (κ >= 0; "
+                f"the default for this model's K and table is {self._default_bonus_scale():g})"
+            )
         if self.schedule_fixed:
             names = ("total_steps", "frame_length", *self._SCHEDULE_NAMES)
             missing = [name for name in names if values[name] is None]
             if missing:
                 raise ValueError(f"the schedule is marked as fixed, but {', '.join(missing)} is not set")
         return {"tightness": tightness}
+
+    def _default_bonus_scale(self, k: int | None = None, chi: float | None = None) -> float:
+        """
+        κ of :func:`default_bonus_scale` for this model's policy and table (a hashed table's rows × A).
+
+        :param k: K (``None``: the fixed schedule's)
+        :param chi: χ (``None``: the fixed schedule's)
+        :return: κ
+        """
+        k = self.total_steps if k is None else k
+        chi = self.chi if chi is None else chi
+        assert k is not None and chi is not None  # (a fixed schedule has both)
+        entries = int(np.sum(self.policy.agent_rows * self.policy.n_actions))
+        return default_bonus_scale(k, chi, entries, self.policy.multi_agent)
 
     def _fix_schedule(self, total_steps: int) -> None:
         """
@@ -248,9 +270,7 @@ class TripleQA(TabularAlgorithm):
                 frame_length = max(frame_length, floor)
         schedule["frame_length"] = check_integer(frame_length, "frame_length")
         if self.bonus_scale is None:
-            self.bonus_scale = default_bonus_scale(
-                k, schedule["chi"], int(np.sum(self.policy.agent_rows * self.policy.n_actions)), self.policy.multi_agent
-            )
+            self.bonus_scale = self._default_bonus_scale(k, schedule["chi"])
         if self.tightness == "theory":
             size = float(np.sum(self.policy.n_states * self.policy.n_actions))
             schedule["tightness"] = 9.0 * self.bonus_scale * math.sqrt(size * schedule["iota"]) / k ** (1 / 6)
