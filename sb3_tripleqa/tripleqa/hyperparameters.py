@@ -136,15 +136,15 @@ HYPERPARAMETERS: tuple[Hyperparameter, ...] = (
         "ε of the virtual-queue update ``Z ← max(0, Z + ρ + ε − C̄/K^β)``, in units of the normalized cost; "
         '``"auto"``: ``ε = Z · K^β / K`` over the first K steps, 0 after (see above and '
         ':func:`sb3_tripleqa.common.core.update_virtual_queue`); ``"theory"``: the paper\'s ``9κ√(SAι)/K^(1/6)`` '
-        "(far too large at practical K; 0 with the default κ = 0)",
+        "(far too large at practical K; 0 with κ = 0)",
         cli="ε: a number, 'auto' (adaptive) or 'theory' (the paper's)",
     ),
     Hyperparameter(
         "exploration",
         0.01,
         "float",
-        "probability of a uniformly random action at each step (not in the paper). With the default "
-        "``bonus_scale=0`` it is the only way actions abandoned early are tried again: ``exploration=0`` then breaks "
+        "probability of a uniformly random action at each step (not in the paper). With ``bonus_scale=0`` (the "
+        "per-agent policy's default) it is the only way actions abandoned early are tried again: ``exploration=0`` then breaks "
         "the limit on most CMDPs. Near the least achievable cost (a limit a few thousandths above it) do not lower it: "
         "the estimates go stale and the cost ends further over the limit (+0.020 at 0.002 against +0.005 at 0.01 on "
         "garnet-ergodic-a 0.005 above its least cost, 5M steps); a smaller η (``eta=1``) helps: 6 of 8 such cases end "
