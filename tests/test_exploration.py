@@ -20,7 +20,7 @@ from sb3_tripleqa import TripleQA
 from sb3_tripleqa.cmdp import TabularCMDP
 from sb3_tripleqa.envs import MULTI_GRID_CTDE_ID, TabularCMDPEnv
 from sb3_tripleqa.lab.cli import build_parser
-from sb3_tripleqa.lab.suite import case_by_name, maze_model, riverswim_model, suite_cases
+from sb3_tripleqa.lab.suite import case_by_name, frozenlake_env, maze_model, riverswim_model, suite_cases
 from sb3_tripleqa.tripleqa.hyperparameters import DEFAULT_BONUS_SCALE
 
 #: The suite's hard-exploration families.
@@ -221,3 +221,35 @@ def test_train_help_states_bonus_target_s_default_once():
     text = " ".join(build_parser()._subparsers._group_actions[0].choices["train"].format_help().split())
     entry = text.split("--bonus-target {both,reward}")[-1].split("--tightness")[0]
     assert entry.count("default") == 1, entry
+
+
+# --- FrozenLake of a map of its own
+
+
+@pytest.mark.parametrize(
+    "desc",
+    [
+        ("SX", "FG"),  # a cell that is not S, F, H or G
+        ("SFF", "FG"),  # ragged rows
+        "SFFG",  # a string, not one string per row
+        (),  # no rows
+        ("FF", "FG"),  # no start
+        ("SF", "SG"),  # two starts
+        ("SF", "FF"),  # no goal
+    ],
+)
+def test_frozenlake_env_refuses_a_map_that_is_not_rows_of_sfhg_with_one_start_and_a_goal(desc):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # gymnasium's divide by zero of a map without a start is not the message
+        with pytest.raises(ValueError, match="desc"):
+            frozenlake_env(desc=desc)
+
+
+def test_frozenlake_env_refuses_an_unknown_map_name_naming_gymnasium_s_maps():
+    with pytest.raises(ValueError, match=r"map_name.*4x4.*8x8"):
+        frozenlake_env(map_name="5x5")
+
+
+def test_frozenlake_env_of_a_valid_map_of_its_own_has_one_state_per_cell():
+    env = frozenlake_env(desc=["SF", "HG"])
+    assert env.observation_space.n == 4

@@ -121,12 +121,25 @@ def frozenlake_env(map_name: str = "4x4", desc: tuple[str, ...] | None = None) -
     (or in one), where the next slip may be a fall.
 
     :param map_name: gymnasium's map (``"4x4"`` or ``"8x8"``)
-    :param desc: a map of its own instead, one string per row (``S`` start, ``F`` frozen, ``H`` hole, ``G`` goal)
+    :param desc: a map of its own instead, one string per row (``S`` start, ``F`` frozen, ``H`` hole, ``G`` goal),
+        the rows of one length, one start and at least one goal
+    :raises ValueError: for an unknown ``map_name`` or a map that is not such rows
     """
     from gymnasium.envs.toy_text import FrozenLakeEnv
+    from gymnasium.envs.toy_text.frozen_lake import MAPS
 
     from sb3_tripleqa.envs.tabular import TabularCMDPEnv
 
+    if desc is None and map_name not in MAPS:
+        raise ValueError(f"map_name must be one of {sorted(MAPS)} (or give desc), got {map_name!r}")
+    if desc is not None:
+        rows = None if isinstance(desc, (str, bytes)) else list(desc)
+        if not rows or not all(isinstance(row, str) and row for row in rows) or len({len(row) for row in rows}) != 1:
+            raise ValueError(f"desc must be one non-empty string per row, all of one length, got {desc!r}")
+        text = "".join(rows)
+        if set(text) - set("SFHG") or text.count("S") != 1 or "G" not in text:
+            raise ValueError(f"desc must have cells S, F, H, G only, one S and at least one G, got {desc!r}")
+        desc = tuple(rows)
     base = FrozenLakeEnv(desc=None if desc is None else list(desc), map_name=map_name, is_slippery=True)
     cells = np.asarray(base.desc)  # an array of bytes (gymnasium's annotation says the constructor's list[str])
     n_rows, n_cols = cells.shape
