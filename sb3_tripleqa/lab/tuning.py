@@ -47,7 +47,7 @@ from sb3_tripleqa.common.optional import import_optional
 from sb3_tripleqa.common.options import PAPER_SETTINGS, SCHEDULES
 from sb3_tripleqa.lab.benchmark import COST_MARGIN, REWARD_SHARE, run_suite, summarize
 from sb3_tripleqa.lab.suite import SuiteCase, case_by_name, suite_cases
-from sb3_tripleqa.tripleqa.hyperparameters import learner_default
+from sb3_tripleqa.tripleqa.hyperparameters import DEFAULT_BONUS_SCALE, learner_default
 from sb3_tripleqa.version import __version__
 
 if TYPE_CHECKING:
@@ -237,7 +237,8 @@ SPACES: dict[str, Space] = {
             _exponent("frame_length", 0.35, 0.6),
             _exponent("horizon", 1 / 6, 0.3),
             _exponent("initial_value", 0.1, 0.25),
-            Dimension("bonus_scale", 0.0, 0.02, 0.0),
+            # the defaults' κ: uncut (K >= χ S A) on every tune case from K = 165,000 (Taxi's 3,000 pairs)
+            Dimension("bonus_scale", 0.0, 0.02, DEFAULT_BONUS_SCALE),
         ),
     ),
     "frame-sync": _frame_space("sync", "release 0.1's default"),
