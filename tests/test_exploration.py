@@ -5,7 +5,12 @@ Exploration that finds far rewards (issue 20, item 1): the bonus in the reward t
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import pathlib
+import signal
 import warnings
+from collections.abc import Iterator
 
 import gymnasium as gym
 import numpy as np
@@ -14,7 +19,8 @@ import pytest
 from sb3_tripleqa import TripleQA
 from sb3_tripleqa.cmdp import TabularCMDP
 from sb3_tripleqa.envs import MULTI_GRID_CTDE_ID, TabularCMDPEnv
-from sb3_tripleqa.lab.suite import case_by_name, maze_model, riverswim_model, suite_cases
+from sb3_tripleqa.lab.cli import build_parser
+from sb3_tripleqa.lab.suite import case_by_name, frozenlake_env, maze_model, riverswim_model, suite_cases
 from sb3_tripleqa.tripleqa.hyperparameters import DEFAULT_BONUS_SCALE
 
 #: The suite's hard-exploration families.
@@ -111,3 +117,139 @@ def test_maze_model_is_deterministic_and_its_goal_is_reached_from_the_start():
     for s, a in goal_moves:  # entering the goal puts the agent back at the start
         assert model.P[s, a, 0] == 1.0
     assert model.R[0, 0] == 0.02  # the distractor
+
+
+# --- bad arguments of the hard-exploration builders: a clear error before any work, never a hang
+
+#: A bound on a builder's call that used to loop forever; generous for a busy 2-core machine (a draw takes µs).
+HANG_GUARD_S = 120
+
+
+@contextlib.contextmanager
+def _hang_guard(seconds: int = HANG_GUARD_S) -> Iterator[None]:
+    """Fail (not hang) a call that does not return within ``seconds``: SIGALRM raises in the main thread."""
+
+    def _raise(signum: int, frame: object) -> None:
+        raise TimeoutError(f"no return within {seconds} s: the call loops")
+
+    previous = signal.signal(signal.SIGALRM, _raise)
+    signal.alarm(seconds)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+@pytest.mark.parametrize("n_states", [0, 1, 2.5, True, -3])
+def test_riverswim_model_refuses_a_chain_of_fewer_than_two_states_or_a_fractional_length(n_states):
+    with pytest.raises((TypeError, ValueError), match="n_states"):
+        riverswim_model(n_states)
+
+
+@pytest.mark.parametrize("probabilities", [dict(up=0.9, down=0.2), dict(up=-0.1), dict(down=float("nan"))])
+def test_riverswim_model_refuses_swim_probabilities_that_are_not_a_distribution(probabilities):
+    with pytest.raises(ValueError, match="up|down"):
+        riverswim_model(5, **probabilities)
+
+
+@pytest.mark.parametrize("walls", [1.0, 0.999, float("nan"), -0.1, 1.5])
+def test_maze_model_refuses_a_wall_share_that_cannot_be_drawn_instead_of_redrawing_forever(walls):
+    with _hang_guard(), pytest.raises(ValueError, match="walls"):
+        maze_model(0, rows=8, cols=8, walls=walls)
+
+
+def test_maze_model_gives_up_with_an_error_when_no_draw_connects_the_goal():
+    """A wall share in range but so high that no draw of a 12x12 grid connects the corners: a bounded search."""
+    with _hang_guard(), pytest.raises(ValueError, match="walls"):
+        maze_model(0, rows=12, cols=12, walls=0.9)
+
+
+@pytest.mark.parametrize(
+    "size", [dict(rows=1, cols=1), dict(rows=0, cols=3), dict(rows=3, cols=-1), dict(rows=2.5, cols=3)]
+)
+def test_maze_model_refuses_a_grid_without_room_for_a_start_and_a_goal(size):
+    with pytest.raises((TypeError, ValueError), match="rows|cols"):
+        maze_model(0, **size)
+
+
+@pytest.mark.parametrize("shares", [dict(hazards=-0.5), dict(hazards=1.5), dict(distractor=float("inf"))])
+def test_maze_model_refuses_a_hazard_share_outside_0_1_or_a_distractor_that_is_not_finite(shares):
+    with pytest.raises(ValueError, match="hazards|distractor"):
+        maze_model(0, rows=4, cols=4, **shares)
+
+
+@pytest.mark.parametrize(
+    ("size", "digest"),
+    [(dict(seed=2, rows=8, cols=8), "d4684611178d7df7"), (dict(seed=5, rows=10, cols=10), "aad41d4aa4d29c8a")],
+)
+def test_maze_model_of_the_suite_s_arguments_is_the_maze_drawn_before_the_checks(size, digest):
+    """The suite's mazes (maze-a, maze-b) are unchanged by the checks: their arrays' digest as first recorded."""
+    model = maze_model(hazards=0.2, **size)
+    assert hashlib.sha256(model.P.tobytes() + model.R.tobytes() + model.C.tobytes()).hexdigest()[:16] == digest
+
+
+# --- bonus_scale=None once the first learn() has derived κ
+
+
+def _trained(tmp_path: pathlib.Path) -> pathlib.Path:
+    model = TripleQA("TabularPolicy", _one_action_env(), seed=0)
+    model.learn(200)
+    path = tmp_path / "trained.zip"
+    model.save(path)
+    return path
+
+
+def test_load_with_bonus_scale_none_after_the_first_learn_is_refused_with_a_clear_error(tmp_path):
+    path = _trained(tmp_path)
+    with pytest.raises(ValueError, match=r"bonus_scale=None .*first learn\(\).*0\.006"):
+        TripleQA.load(path, env=_one_action_env(), bonus_scale=None)
+    loaded = TripleQA.load(path, env=_one_action_env())  # the file lost nothing
+    assert loaded.bonus_scale == DEFAULT_BONUS_SCALE
+
+
+def test_bonus_scale_set_to_none_after_the_first_learn_is_refused_by_the_next_learn_with_a_clear_error(tmp_path):
+    model = TripleQA.load(_trained(tmp_path), env=_one_action_env())
+    steps = model.num_timesteps
+    model.bonus_scale = None
+    with pytest.raises(ValueError, match=r"bonus_scale=None"):
+        model.learn(100, reset_num_timesteps=False)
+    assert model.num_timesteps == steps  # refused before any step
+
+
+def test_train_help_states_bonus_target_s_default_once():
+    text = " ".join(build_parser()._subparsers._group_actions[0].choices["train"].format_help().split())
+    entry = text.split("--bonus-target {both,reward}")[-1].split("--tightness")[0]
+    assert entry.count("default") == 1, entry
+
+
+# --- FrozenLake of a map of its own
+
+
+@pytest.mark.parametrize(
+    "desc",
+    [
+        ("SX", "FG"),  # a cell that is not S, F, H or G
+        ("SFF", "FG"),  # ragged rows
+        "SFFG",  # a string, not one string per row
+        (),  # no rows
+        ("FF", "FG"),  # no start
+        ("SF", "SG"),  # two starts
+        ("SF", "FF"),  # no goal
+    ],
+)
+def test_frozenlake_env_refuses_a_map_that_is_not_rows_of_sfhg_with_one_start_and_a_goal(desc):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # gymnasium's divide by zero of a map without a start is not the message
+        with pytest.raises(ValueError, match="desc"):
+            frozenlake_env(desc=desc)
+
+
+def test_frozenlake_env_refuses_an_unknown_map_name_naming_gymnasium_s_maps():
+    with pytest.raises(ValueError, match=r"map_name.*4x4.*8x8"):
+        frozenlake_env(map_name="5x5")
+
+
+def test_frozenlake_env_of_a_valid_map_of_its_own_has_one_state_per_cell():
+    env = frozenlake_env(desc=["SF", "HG"])
+    assert env.observation_space.n == 4
