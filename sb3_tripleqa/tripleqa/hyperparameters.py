@@ -119,7 +119,7 @@ HYPERPARAMETERS: tuple[Hyperparameter, ...] = (
         "(0.006) for the single-agent policy, times ``K / (χ S A)`` when the run is too short to give each pair χ "
         "visits, and 0 for the per-agent one (:func:`~sb3_tripleqa.tripleqa.tripleqa.default_bonus_scale`)",
         check=real(">= 0", lambda x: x >= 0),
-        cli="κ, the scale of the exploration bonus (default: 0.006 with one agent, 0 with --agents and --method ctde)",
+        cli="κ, the scale of the exploration bonus (default: 0.006 with one agent, cut on tables too large for the run, e.g. --method joint; 0 with --method ctde)",
     ),
     Hyperparameter(
         "bonus_target",
