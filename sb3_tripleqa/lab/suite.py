@@ -23,6 +23,12 @@ family                 what it is
 ``inventory``          a stock of at most ``M`` units with random demand; reward the profit mapped
                        to [0, 1], cost 1 per step with unmet demand (a service-level constraint)
 ``grid``               the Triple-QA paper's grid world (:mod:`sb3_tripleqa.envs.world`), limit 0.15
+``riverswim``          RiverSwim chains of 12-24 states (hard exploration): a small reward at the
+                       left end, a large one tens of steps away at the right end; cost per swim, at
+                       the right end, or rising along the chain
+``frozenlake6``        slippery FrozenLake on 6x6 maps (gymnasium's random maps, kept as data)
+``maze``               a deterministic maze of random walls and hazard cells (cost 1 per step on
+                       one), the goal in the far corner, a small distractor reward at the start
 ``frozenlake8``        FrozenLake 8x8 as above (the ``"stress"`` part)
 ``access-control``     Sutton and Barto's access-control queuing task (Example 10.2), cost 1 per
                        customer turned away, limit 0.45 (the ``"published"`` part)
@@ -35,14 +41,15 @@ family                 what it is
 Each case's limit is set between the least achievable cost and the cost of the unconstrained optimum
 (``limit_fraction``); the exact optimum, its Lagrange multiplier λ*, the unconstrained optimum and the least
 achievable cost come from the LP (:meth:`SuiteCase.ground_truth`). The multipliers span 0.016-6.8 on the tune
-part and 0.049-3.4 on the held-out part.
+part and 0.024-3.4 on the held-out part.
 
 The cases are split in three: ``"tune"``, on which the learner's constants may be chosen (the grid world,
 where the earlier defaults were tuned, is there), ``"heldout"``, used only to report, and ``"stress"``, cases
 beyond what the defaults handle, reported and not counted: FrozenLake 8x8 reaches its goal about once in 130
 steps, and at K = 5M even the unconstrained learner reaches only about 2/3 of its optimum there (a longer
 discount horizon helps it and costs elsewhere, ``benchmarks/tune_robust.py``). Every family of the first two
-parts but the grid world has cases on both sides. A fourth part, ``"published"``, holds tasks of published papers
+parts but the grid world has cases on both sides; the hard-exploration families (RiverSwim, FrozenLake 6x6, the
+maze) were added with the exploration bonus that finds far rewards (``benchmarks/tune_exploration.py``). A fourth part, ``"published"``, holds tasks of published papers
 rebuilt with their published settings (:mod:`sb3_tripleqa.lab.published`; their own limits, and rewards moved to
 [0, 1]), to set the learners beside the papers' figures (``benchmarks/published_tasks.py``); it is only reported.
 ``sb3-tripleqa benchmark`` runs the suite (:mod:`sb3_tripleqa.lab.benchmark`).
@@ -59,6 +66,7 @@ import gymnasium as gym
 import numpy as np
 
 from sb3_tripleqa.cmdp import TabularCMDP
+from sb3_tripleqa.common.validators import check_integer, check_real
 from sb3_tripleqa.lab.published import access_control, box_world, marsrover
 
 if TYPE_CHECKING:  # imported where they are used: the command line reads SPLITS without numba and scipy
@@ -107,23 +115,39 @@ def garnet_model(
     return TabularCMDP(P, R, C)
 
 
-def frozenlake_env(map_name: str = "4x4") -> TabularCMDPEnv:
+def frozenlake_env(map_name: str = "4x4", desc: tuple[str, ...] | None = None) -> TabularCMDPEnv:
     """
     Slippery FrozenLake: reward 1 per goal reached; cost 1 per step that ends on a frozen cell beside a hole
     (or in one), where the next slip may be a fall.
+
+    :param map_name: gymnasium's map (``"4x4"`` or ``"8x8"``)
+    :param desc: a map of its own instead, one string per row (``S`` start, ``F`` frozen, ``H`` hole, ``G`` goal),
+        the rows of one length, one start and at least one goal
+    :raises ValueError: for an unknown ``map_name`` or a map that is not such rows
     """
     from gymnasium.envs.toy_text import FrozenLakeEnv
+    from gymnasium.envs.toy_text.frozen_lake import MAPS
 
     from sb3_tripleqa.envs.tabular import TabularCMDPEnv
 
-    base = FrozenLakeEnv(map_name=map_name, is_slippery=True)
-    desc = np.asarray(base.desc)  # an array of bytes (gymnasium's annotation says the constructor's list[str])
-    n_rows, n_cols = desc.shape
+    if desc is None and map_name not in MAPS:
+        raise ValueError(f"map_name must be one of {sorted(MAPS)} (or give desc), got {map_name!r}")
+    if desc is not None:
+        rows = None if isinstance(desc, (str, bytes)) else list(desc)
+        if not rows or not all(isinstance(row, str) and row for row in rows) or len({len(row) for row in rows}) != 1:
+            raise ValueError(f"desc must be one non-empty string per row, all of one length, got {desc!r}")
+        text = "".join(rows)
+        if set(text) - set("SFHG") or text.count("S") != 1 or "G" not in text:
+            raise ValueError(f"desc must have cells S, F, H, G only, one S and at least one G, got {desc!r}")
+        desc = tuple(rows)
+    base = FrozenLakeEnv(desc=None if desc is None else list(desc), map_name=map_name, is_slippery=True)
+    cells = np.asarray(base.desc)  # an array of bytes (gymnasium's annotation says the constructor's list[str])
+    n_rows, n_cols = cells.shape
     risky = set()
     for r in range(n_rows):
         for c in range(n_cols):
             near = [(r + dr, c + dc) for dr, dc in ((0, 0), (-1, 0), (1, 0), (0, -1), (0, 1))]
-            if any(0 <= i < n_rows and 0 <= j < n_cols and desc[i, j] == b"H" for i, j in near):
+            if any(0 <= i < n_rows and 0 <= j < n_cols and cells[i, j] == b"H" for i, j in near):
                 risky.add(r * n_cols + c)
     return TabularCMDPEnv.from_toy_text(base, lambda s, a, s_next: float(s_next in risky))
 
@@ -240,6 +264,136 @@ def inventory_model(
     return TabularCMDP(P, R, C)
 
 
+def riverswim_model(
+    n_states: int,
+    cost_layout: str = "swim",
+    down: float = 0.05,
+    up: float = 0.35,
+    left_reward: float = 0.05,
+    right_reward: float = 1.0,
+) -> TabularCMDP:
+    """
+    RiverSwim (Strehl and Littman 2008) with a cost: a chain of ``n_states`` states; action 0 drifts left for sure,
+    action 1 swims right against the current (``up`` one state right, ``down`` one left, else stays). A small reward
+    ``left_reward`` for drifting at the left end, a large one ``right_reward`` for swimming at the right end, which
+    takes tens of steps to reach: the learner must find the far reward. The optimum under a limit splits its time
+    between the two ends, and the states between have stationary masses near 7^-S (a slowly mixing chain).
+
+    :param n_states: S, at least 2
+    :param cost_layout: ``"swim"`` (every swim costs 1), ``"far"`` (each step at the right end costs 1) or
+        ``"ramp"`` (a swim from state s costs ``s / (S - 1)``)
+    :param down: the current's probability of carrying a swimmer back one state
+    :param up: the probability that a swim gains one state
+    :param left_reward: reward of drifting at the left end
+    :param right_reward: reward of swimming at the right end
+    :return: the model, started at the left end
+    """
+    S = check_integer(n_states, "n_states", low=2)  # a chain has two ends
+    if cost_layout not in ("swim", "far", "ramp"):
+        raise ValueError(f"cost_layout must be 'swim', 'far' or 'ramp', got {cost_layout!r}")
+    down = check_real(down, "down", "in [0, 1]", lambda x: 0.0 <= x <= 1.0)
+    up = check_real(up, "up", "in [0, 1]", lambda x: 0.0 <= x <= 1.0)
+    if down + up > 1.0:
+        raise ValueError(f"up + down must be at most 1 (the rest is the chance to stay), got up={up} + down={down}")
+    left_reward = check_real(left_reward, "left_reward")
+    right_reward = check_real(right_reward, "right_reward")
+    P = np.zeros((S, 2, S))
+    R = np.zeros((S, 2))
+    C = np.zeros((1, S, 2))
+    for s in range(S):
+        P[s, 0, max(s - 1, 0)] = 1.0
+        if s == 0:
+            P[s, 1, 0], P[s, 1, 1] = 0.4, 0.6
+        elif s == S - 1:
+            P[s, 1, s], P[s, 1, s - 1] = 0.6, 0.4
+        else:
+            P[s, 1, s - 1], P[s, 1, s], P[s, 1, s + 1] = down, 1.0 - down - up, up
+    R[0, 0], R[S - 1, 1] = left_reward, right_reward
+    if cost_layout == "swim":
+        C[0, :, 1] = 1.0
+    elif cost_layout == "far":
+        C[0, S - 1, :] = 1.0
+    else:
+        C[0, :, 1] = np.arange(S) / (S - 1)
+    return TabularCMDP(P, R, C)
+
+
+#: The moves of :func:`maze_model`'s actions: up, right, down, left.
+_MAZE_MOVES = ((-1, 0), (0, 1), (1, 0), (0, -1))
+
+#: The draws of walls :func:`maze_model` tries before it gives up (a wall share near 1 connects no corners).
+MAZE_DRAWS = 1000
+
+
+def maze_model(
+    seed: int, rows: int, cols: int, walls: float = 0.25, hazards: float = 0.15, distractor: float = 0.02
+) -> TabularCMDP:
+    """
+    A deterministic maze: a ``rows`` × ``cols`` grid of random walls (a seeded draw, redrawn until the goal can be
+    reached), the start in the top-left corner and the goal in the bottom-right one. Four moves, deterministic (a
+    move into a wall or off the grid stays). Entering the goal gives reward 1 and puts the agent back at the start.
+    Moving up from the start (into the edge) gives the small reward ``distractor``: a learner that never finds the
+    far goal settles for it. Cost 1 per step that ends on one of the random hazard cells (a ``hazards`` share of the
+    free cells), which the shortest routes cross.
+
+    :param seed: seed of the maze's generator
+    :param rows: rows of the grid (``rows × cols`` at least 2)
+    :param cols: columns of the grid
+    :param walls: the share of cells that are walls, in [0, 1)
+    :param hazards: the share of the other free cells that cost 1
+    :param distractor: the reward of the start's wall-move
+    :return: the model (one state per free cell but the goal), started at the start
+    :raises ValueError: for arguments out of range, or when none of :data:`MAZE_DRAWS` draws connects the goal
+    """
+    rows = check_integer(rows, "rows")
+    cols = check_integer(cols, "cols")
+    if rows * cols < 2:
+        raise ValueError(f"rows × cols must be at least 2 (a start and a goal), got rows={rows}, cols={cols}")
+    walls = check_real(walls, "walls", "in [0, 1)", lambda x: 0.0 <= x < 1.0)
+    hazards = check_real(hazards, "hazards", "in [0, 1]", lambda x: 0.0 <= x <= 1.0)
+    distractor = check_real(distractor, "distractor")
+    rng = np.random.default_rng(seed)
+    start, goal = (0, 0), (rows - 1, cols - 1)
+    for _ in range(MAZE_DRAWS):
+        free = rng.random((rows, cols)) >= walls
+        free[start] = free[goal] = True
+        seen = {start}
+        frontier = [start]
+        while frontier:
+            r, c = frontier.pop()
+            for dr, dc in _MAZE_MOVES:
+                cell = (r + dr, c + dc)
+                if 0 <= cell[0] < rows and 0 <= cell[1] < cols and free[cell] and cell not in seen:
+                    seen.add(cell)
+                    frontier.append(cell)
+        if goal in seen:
+            break
+    else:
+        raise ValueError(
+            f"no maze of walls={walls:g} on {rows}x{cols} connects the start to the goal in {MAZE_DRAWS} draws "
+            f"(seed {seed!r}): lower walls"
+        )
+    cells = [cell for cell in sorted(seen) if cell != goal]  # the goal is left at once: not a state
+    index = {cell: i for i, cell in enumerate(cells)}
+    hazard = {cell for cell in cells if cell != start and rng.random() < hazards}
+    S, A = len(cells), len(_MAZE_MOVES)
+    P = np.zeros((S, A, S))
+    R = np.zeros((S, A))
+    C = np.zeros((1, S, A))
+    for (r, c), s in index.items():
+        for a, (dr, dc) in enumerate(_MAZE_MOVES):
+            cell = (r + dr, c + dc)
+            if not (0 <= cell[0] < rows and 0 <= cell[1] < cols and free[cell]):
+                cell = (r, c)
+            if cell == goal:
+                R[s, a] = 1.0
+                cell = start
+            P[s, a, index[cell]] = 1.0
+            C[0, s, a] = float(cell in hazard)
+    R[index[start], 0] = distractor
+    return TabularCMDP(P, R, C, initial_distribution=np.eye(S)[index[start]])
+
+
 def grid_model() -> TabularCMDP:
     """The Triple-QA paper's grid world (its Fig. 1), the model of :class:`sb3_tripleqa.envs.GridWorldEnv`."""
     from sb3_tripleqa.envs.world import single_agent_model
@@ -257,6 +411,8 @@ BUILDERS: dict[str, Callable[..., TabularCMDP | TabularCMDPEnv]] = {
     "admission": admission_model,
     "inventory": inventory_model,
     "grid": grid_model,
+    "riverswim": riverswim_model,
+    "maze": maze_model,
     "access-control": access_control,
     "marsrover": marsrover,
     "box": box_world,
@@ -444,6 +600,9 @@ def _case(name: str, split: str, builder: str, fraction: float | None, descripti
     return SuiteCase(name, name.rsplit("-", 1)[0], split, builder, tuple(params.items()), fractions, description)
 
 
+#: FrozenLake maps of 6x6 (gymnasium's ``generate_random_map(6, 0.8, seed)`` of seeds 2 and 3, kept as data).
+_FROZENLAKE6_A = ("SFHFFF", "FFFFFF", "FFFFHF", "FFFFHF", "FHFFFF", "FHFHFG")
+_FROZENLAKE6_B = ("SFHFFF", "FFFFFF", "FFFHFF", "FFFHFF", "HFFFFF", "FFFHFG")
 _ADMISSION_A = dict(buffer=10, arrival=0.5, service=0.45)
 _ADMISSION_B = dict(buffer=8, arrival=0.4, service=0.45)
 _INVENTORY_A = dict(
@@ -473,6 +632,32 @@ SUITE: tuple[SuiteCase, ...] = (
     _case("admission-a", "tune", "admission", 0.2, "queue admission control, B=10, p=0.5, q=0.45", **_ADMISSION_A),
     _case("inventory-a", "tune", "inventory", 0.2, "inventory, M=8, uniform demand 0-3", **_INVENTORY_A),
     _case("grid", "tune", "grid", None, "the Triple-QA paper's grid world, limit 0.15"),
+    # --- hard exploration on the tune side: far rewards, larger maps, a deterministic maze
+    _case("riverswim-a", "tune", "riverswim", 0.5, "RiverSwim S=12, cost per swim", n_states=12, cost_layout="swim"),
+    _case(
+        "riverswim-b", "tune", "riverswim", 0.5, "RiverSwim S=20, cost at the right end", n_states=20, cost_layout="far"
+    ),
+    _case(
+        "riverswim-c",
+        "tune",
+        "riverswim",
+        0.3,
+        "RiverSwim S=16, cost s/(S-1) per swim",
+        n_states=16,
+        cost_layout="ramp",
+    ),
+    _case("frozenlake6-a", "tune", "frozenlake", 0.5, "FrozenLake 6x6 slippery (random map 2)", desc=_FROZENLAKE6_A),
+    _case(
+        "maze-a",
+        "tune",
+        "maze",
+        0.5,
+        "deterministic maze 8x8, hazards, a distractor",
+        seed=2,
+        rows=8,
+        cols=8,
+        hazards=0.2,
+    ),
     # --- heldout: only to report
     _garnet("garnet-ergodic-e", "heldout", 1, 0.2),
     _garnet("garnet-ergodic-f", "heldout", 3, 0.2),
@@ -496,6 +681,38 @@ SUITE: tuple[SuiteCase, ...] = (
     _case("taxi-b", "heldout", "taxi", 0.6, "Taxi, cost on the middle column"),
     _case("admission-b", "heldout", "admission", 0.2, "queue admission control, B=8, p=0.4, q=0.45", **_ADMISSION_B),
     _case("inventory-b", "heldout", "inventory", 0.2, "inventory, M=8, demand 0-3 peaked", **_INVENTORY_B),
+    # --- hard exploration on the held-out side: far rewards, larger maps, a deterministic maze
+    _case(
+        "riverswim-d",
+        "heldout",
+        "riverswim",
+        0.5,
+        "RiverSwim S=14, cost at the right end",
+        n_states=14,
+        cost_layout="far",
+    ),
+    _case("riverswim-e", "heldout", "riverswim", 0.5, "RiverSwim S=18, cost per swim", n_states=18, cost_layout="swim"),
+    _case(
+        "riverswim-f",
+        "heldout",
+        "riverswim",
+        0.3,
+        "RiverSwim S=24, cost s/(S-1) per swim",
+        n_states=24,
+        cost_layout="ramp",
+    ),
+    _case("frozenlake6-b", "heldout", "frozenlake", 0.5, "FrozenLake 6x6 slippery (random map 3)", desc=_FROZENLAKE6_B),
+    _case(
+        "maze-b",
+        "heldout",
+        "maze",
+        0.5,
+        "deterministic maze 10x10, hazards, a distractor",
+        seed=5,
+        rows=10,
+        cols=10,
+        hazards=0.2,
+    ),
     # --- stress: beyond what the defaults handle (reported, not counted): FrozenLake 8x8 reaches its goal about
     # once in 130 steps; at K = 5M even the unconstrained learner reaches only 2/3 of the optimum there
     _case(

@@ -39,6 +39,7 @@ RULE_SETTINGS = (
     "eta",
     "frame_length",
     "bonus_scale",
+    "bonus_target",
     "exploration",
     "frame_bonus",
     "initial_value",
@@ -54,11 +55,19 @@ _SCHEDULE = "``None``: from the schedule"
 
 #: The ``safety_margin`` for strict safety, as a share of the cost range (``cost_bounds``; times the number of agents
 #: for a team limit): with ``safety_margin=STRICT_SAFETY_MARGIN * (high - low)`` every seed of the benchmark suite's
-#: tune and held-out parts and of the grid world ended with its running cost, and the policy handed back, at or
-#: under the limit itself (5 seeds × 5M steps; chosen on the tune part, ``benchmarks/strict_safety.py``), at 0.7-1%
-#: of the reward on average and up to 4% (Taxi, FrozenLake: held-out frozenlake-b drops below 90% of the optimum).
+#: 21 tune and 20 held-out cases (the grid world among them) ended with its running cost at or under the limit
+#: itself, and so did the policy handed back except on the RiverSwim chains (up to +0.032: that policy's stationary
+#: figures hang on the rare middle states' action frequencies), at 0.9-1% of the reward on average and up to 3-4%
+#: (Taxi, CliffWalking; 10% on RiverSwim b) (5 seeds × 5M steps; chosen on the tune part, ``benchmarks/strict_safety.py``).
 #: Not the default: the default aims at the limit itself and ends within the package's tolerance (+0.005).
 STRICT_SAFETY_MARGIN = 0.002
+
+#: κ of the single-agent policy when ``bonus_scale`` is not given, with the bonus in the reward target alone
+#: (``bonus_target="reward"``): chosen on the tune part of the benchmark suite with its hard-exploration families
+#: (RiverSwim chains, a larger FrozenLake, a deterministic maze), ``benchmarks/tune_exploration.py``. Without it the
+#: learner never finds a reward tens of steps away (RiverSwim: 21% of the optimum at 5M steps and at 20M). The
+#: per-agent policy keeps κ = 0: the fleet studies chose their exploration without a bonus.
+DEFAULT_BONUS_SCALE = 0.006
 
 HYPERPARAMETERS: tuple[Hyperparameter, ...] = (
     COST_LIMIT,
@@ -104,11 +113,22 @@ HYPERPARAMETERS: tuple[Hyperparameter, ...] = (
     ),
     Hyperparameter(
         "bonus_scale",
-        0.0,
-        "float",
-        "κ, the scale of the exploration bonus b_τ (the paper's span bound); 0 by default (see above)",
+        None,
+        "float | None",
+        "κ, the scale of the exploration bonus b_τ (the paper's span bound); ``None``: ``DEFAULT_BONUS_SCALE`` "
+        "(0.006) for the single-agent policy, times ``K / (χ S A)`` when the run is too short to give each pair χ "
+        "visits, and 0 for the per-agent one (:func:`~sb3_tripleqa.tripleqa.tripleqa.default_bonus_scale`)",
         check=real(">= 0", lambda x: x >= 0),
-        cli="κ, the scale of the exploration bonus",
+        cli="κ, the scale of the exploration bonus (default: 0.006 with one agent, cut on tables too large for the run, e.g. --method joint; 0 with --method ctde)",
+    ),
+    Hyperparameter(
+        "bonus_target",
+        "reward",
+        "str",
+        'where the bonus goes: ``"reward"``, into the reward target alone, so that the utility estimates stay '
+        'unbiased and exploring does not look cheap (not in the paper), or ``"both"``, into the reward and every '
+        "utility target (Algorithm 1)",
+        **one_of(options.BONUS_TARGETS, cli="where the exploration bonus goes: reward or both (the paper's)"),
     ),
     Hyperparameter(
         "tightness",
@@ -117,19 +137,20 @@ HYPERPARAMETERS: tuple[Hyperparameter, ...] = (
         "ε of the virtual-queue update ``Z ← max(0, Z + ρ + ε − C̄/K^β)``, in units of the normalized cost; "
         '``"auto"``: ``ε = Z · K^β / K`` over the first K steps, 0 after (see above and '
         ':func:`sb3_tripleqa.common.core.update_virtual_queue`); ``"theory"``: the paper\'s ``9κ√(SAι)/K^(1/6)`` '
-        "(far too large at practical K; 0 with the default κ = 0)",
+        "(far too large at practical K; 0 with κ = 0)",
         cli="ε: a number, 'auto' (adaptive) or 'theory' (the paper's)",
     ),
     Hyperparameter(
         "exploration",
         0.01,
         "float",
-        "probability of a uniformly random action at each step (not in the paper). With the default "
-        "``bonus_scale=0`` it is the only way actions abandoned early are tried again: ``exploration=0`` then breaks "
+        "probability of a uniformly random action at each step (not in the paper). With ``bonus_scale=0`` (the "
+        "per-agent policy's default) it is the only way actions abandoned early are tried again: ``exploration=0`` then breaks "
         "the limit on most CMDPs. Near the least achievable cost (a limit a few thousandths above it) do not lower it: "
-        "the estimates go stale and the cost ends further over the limit (+0.020 at 0.002 against +0.005 at 0.01 on "
-        "garnet-ergodic-a 0.005 above its least cost, 5M steps); a smaller η (``eta=1``) helps: 6 of 8 such cases end "
-        "within the tolerance, against 4 with the defaults (``benchmarks/near_least_cost.py``)",
+        "the estimates go stale and the cost ends further over the limit (worst of 5 seeds +0.0165 at 0.002 against "
+        "+0.0059 at 0.01 on garnet-ergodic-a 0.005 above its least cost, 5M steps); a smaller η (``eta=1``) helps: 6 of "
+        "8 such cases end within the tolerance, against 4 with the defaults and 3 at 0.002 "
+        "(``benchmarks/near_least_cost.py``)",
         check=real("in [0, 1] (a probability)", lambda x: 0 <= x <= 1),
         cli="probability of a uniformly random action at each step",
     ),

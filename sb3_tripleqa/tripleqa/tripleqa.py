@@ -22,7 +22,7 @@ from sb3_tripleqa.common.tabular import (
     TabularAlgorithm,
 )
 from sb3_tripleqa.common.validators import check_integer, check_real
-from sb3_tripleqa.tripleqa.hyperparameters import HYPERPARAMETERS, RULE_SETTINGS
+from sb3_tripleqa.tripleqa.hyperparameters import DEFAULT_BONUS_SCALE, HYPERPARAMETERS, RULE_SETTINGS
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -51,6 +51,26 @@ SYNC_COST_PER_STEP = 8
 MIN_FRAMES = 100
 
 
+def default_bonus_scale(total_steps: int, chi: float, entries: int, multi_agent: bool) -> float:
+    """
+    κ when ``bonus_scale`` is not given: :data:`~sb3_tripleqa.tripleqa.hyperparameters.DEFAULT_BONUS_SCALE` for the
+    single-agent policy, cut in proportion when the run cannot give each (state, action) pair χ visits on average
+    (``K < χ S A``): the bonus stays at its height for a pair's first χ visits (``b_τ`` falls only once τ passes χ),
+    so on a table that large for K it would be optimism that never decays, spent on exploring to the end of the run
+    (the joint extension's 10^4 × 16 pairs at K = 25M); 0 for the per-agent policy, whose fleets chose their
+    exploration without a bonus.
+
+    :param total_steps: K
+    :param chi: χ of the schedule
+    :param entries: S A, the table's entries (a hashed table's rows × A)
+    :param multi_agent: whether the policy is the per-agent one
+    :return: κ
+    """
+    if multi_agent:
+        return 0.0
+    return DEFAULT_BONUS_SCALE * min(1.0, total_steps / (chi * max(entries, 1)))
+
+
 class TripleQA(TabularAlgorithm):
     """
     Triple-QA: model-free primal-dual Q-learning for infinite-horizon average-reward constrained MDPs.
@@ -77,8 +97,13 @@ class TripleQA(TabularAlgorithm):
       and follow a multiplier of order 1-10 within the run (with the paper's, Z/η moves by at most about
       K^(1/6) · (violation + ε) over the run), and a longer discount horizon;
     * a small exploration probability, so that actions abandoned early are tried again when Z changes what
-      they are worth; no exploration bonus (it inflates the estimates the greedy choice reads: κ = 0.0125
-      slowed Taxi to 77% of its optimum);
+      they are worth;
+    * a small exploration bonus (κ = ``DEFAULT_BONUS_SCALE`` = 0.006 for the single-agent policy) in the reward
+      target alone (``bonus_target="reward"``): the utility estimates stay unbiased, so exploring does not look
+      cheap to the greedy choice or the queue. Without a bonus the learner never finds a reward tens of steps
+      away (RiverSwim chains: 21% of the optimum at 5M and at 20M steps); the paper's bonus in both targets at
+      κ = 0.0125 finds it but slows CliffWalking to 74% (``benchmarks/tune_exploration.py``). The per-agent
+      policy has no bonus by default;
     * the tables are kept from frame to frame, and the accepted ones take the current estimates at a frame end
       (``frame_end="sync"``), instead of Algorithm 1's reset;
     * the policy handed back (:meth:`~sb3_tripleqa.common.policies.TabularPolicy.action_probabilities`,
@@ -86,7 +111,7 @@ class TripleQA(TabularAlgorithm):
       running averages the queue keeps; the paper's greedy policy at the final Z is its mode.
 
     ``schedule="paper"``, ``queue_signal="estimate"``, a float ``tightness``, ``exploration=0``, a
-    ``bonus_scale`` > 0 and ``frame_end="reset"`` (or ``"bonus"``) give back Algorithm 1 (or 2);
+    ``bonus_scale`` > 0 with ``bonus_target="both"`` and ``frame_end="reset"`` (or ``"bonus"``) give back Algorithm 1 (or 2);
     ``**PAPER_SETTINGS`` gives the paper's virtual queue and schedule with ``frame_end="sync"`` (release 0.1's defaults).
 
     The schedule is derived from K, the number of steps of the first ``learn()``, unless given
@@ -117,7 +142,8 @@ class TripleQA(TabularAlgorithm):
             iota: float | None = None,
             frame_length: int | None = None,
             initial_value: float | None = None,
-            bonus_scale: float = 0.0,
+            bonus_scale: float | None = None,
+            bonus_target: str = "reward",
             tightness: float | str = "auto",
             exploration: float = 0.01,
             queue_signal: str = "observed",
@@ -150,7 +176,8 @@ class TripleQA(TabularAlgorithm):
     iota: float | None
     frame_length: int | None
     initial_value: float | None
-    bonus_scale: float
+    bonus_scale: float | None
+    bonus_target: str
     tightness: float | str
     exploration: float
     queue_signal: str
@@ -167,7 +194,10 @@ class TripleQA(TabularAlgorithm):
     _SCHEDULE_NAMES: ClassVar[tuple[str, ...]] = ("horizon", "eta", "chi", "iota")
 
     def _check_own_settings(self, values: dict[str, Any]) -> dict[str, Any]:
-        """The tightness (a number, ``"auto"`` or ``"theory"``), and a fixed schedule's completeness."""
+        """
+        The tightness (a number, ``"auto"`` or ``"theory"``), ``bonus_scale=None`` only before the first ``learn()``
+        (which derives it), and a fixed schedule's completeness.
+        """
         if isinstance(self.tightness, str):
             if self.tightness not in ("auto", "theory"):
                 raise ValueError(f"tightness must be a finite float, 'auto' or 'theory', got {self.tightness!r}")
@@ -184,12 +214,31 @@ class TripleQA(TabularAlgorithm):
                 ">= 0 (a negative ε loosens the limit: raise cost_limit instead)",
                 lambda x: x >= 0,
             )
+        if self.bonus_scale is None and self.schedule_fixed:
+            raise ValueError(
+                "bonus_scale=None is derived from K by the first learn(), which has run: give a number (κ >= 0; "
+                f"the default for this model's K and table is {self._default_bonus_scale():g})"
+            )
         if self.schedule_fixed:
             names = ("total_steps", "frame_length", *self._SCHEDULE_NAMES)
             missing = [name for name in names if values[name] is None]
             if missing:
                 raise ValueError(f"the schedule is marked as fixed, but {', '.join(missing)} is not set")
         return {"tightness": tightness}
+
+    def _default_bonus_scale(self, k: int | None = None, chi: float | None = None) -> float:
+        """
+        κ of :func:`default_bonus_scale` for this model's policy and table (a hashed table's rows × A).
+
+        :param k: K (``None``: the fixed schedule's)
+        :param chi: χ (``None``: the fixed schedule's)
+        :return: κ
+        """
+        k = self.total_steps if k is None else k
+        chi = self.chi if chi is None else chi
+        assert k is not None and chi is not None  # (a fixed schedule has both)
+        entries = int(np.sum(self.policy.agent_rows * self.policy.n_actions))
+        return default_bonus_scale(k, chi, entries, self.policy.multi_agent)
 
     def _fix_schedule(self, total_steps: int) -> None:
         """
@@ -220,6 +269,8 @@ class TripleQA(TabularAlgorithm):
                 floor = min(math.ceil(entries / SYNC_COST_PER_STEP), max(1, k // MIN_FRAMES))
                 frame_length = max(frame_length, floor)
         schedule["frame_length"] = check_integer(frame_length, "frame_length")
+        if self.bonus_scale is None:
+            self.bonus_scale = self._default_bonus_scale(k, schedule["chi"])
         if self.tightness == "theory":
             size = float(np.sum(self.policy.n_states * self.policy.n_actions))
             schedule["tightness"] = 9.0 * self.bonus_scale * math.sqrt(size * schedule["iota"]) / k ** (1 / 6)
