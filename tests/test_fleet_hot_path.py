@@ -103,7 +103,11 @@ def test_the_update_adds_the_bonus_of_the_square_root_formula_also_for_a_zero_sc
 FLEET_RUNS = {
     "own-cell per-robot": (("own-cell", 0, False, {}), "8cc890a9b3d7cc05"),
     "own-cell r=2 shared": (("own-cell", 2, True, {}), "cf5987185c00f700"),
-    "next-move-local bonus": (("next-move-local", 0, False, {"bonus_scale": 0.05}), "7a1aa59381d7fb0d"),
+    # the bonus in every target, as the code that wrote the fingerprint had it (bonus_target="reward" is the default)
+    "next-move-local bonus": (
+        ("next-move-local", 0, False, {"bonus_scale": 0.05, "bonus_target": "both"}),
+        "7a1aa59381d7fb0d",
+    ),
     "own-cell r=2 explore, frame end none": (
         ("own-cell", 2, False, {"frame_end": "none", "exploration": 0.1}),
         "de4a5051f68b5f73",

@@ -219,8 +219,8 @@ def test_the_box_is_pushed_and_cornered_as_published():
 def test_the_published_tasks_are_a_part_of_their_own():
     assert "published" in SPLITS
     assert [c.name for c in suite_cases("published")] == ["access-control", "marsrover-4x4", "marsrover-8x8", "box"]
-    # the other parts are as before
-    assert len(suite_cases("tune")) == 16 and len(suite_cases("heldout")) == 15 and len(suite_cases("stress")) == 2
+    # the other parts: 0.2.0's 16 tune and 15 held-out cases and the hard-exploration ones added since (5 on each side)
+    assert len(suite_cases("tune")) == 21 and len(suite_cases("heldout")) == 20 and len(suite_cases("stress")) == 2
     assert not {c.family for c in suite_cases("published")} & {c.family for c in suite_cases("tune")}
     with pytest.raises(ValueError, match="limit_fraction or limits"):
         type(case_by_name("box"))("x", "box", "published", "box", (), (0.5,), "", (0.6,))

@@ -691,9 +691,10 @@ def test_ctde_with_one_agent_matches_the_single_agent_algorithm():
     With one agent, TripleQA reads the reward from the VecEnv in both cases (float32, as DummyVecEnv stores
     it; the float64 ``info["agent_rewards"]`` is only read for two or more agents), the cost from
     ``info["cost"]``, and the env draws ``np_random.random(1)`` per step from the same seed: every table is
-    bit for bit the same.
+    bit for bit the same. The exploration bonus is given (its default differs: 0.006 for the single-agent
+    policy, 0 per agent), so that the bonus's path is compared too.
     """
-    kwargs = dict(cost_limit=0.15, seed=0, loop="per-step")
+    kwargs = dict(cost_limit=0.15, seed=0, loop="per-step", bonus_scale=0.006)
     ctde = TripleQA("MultiAgentTabularPolicy", PerAgentWrapper(MultiGridWorldEnv(n_agents=1)), **kwargs)
     ctde.learn(20_000)
     single = TripleQA("TabularPolicy", GridWorldEnv(), **kwargs)
