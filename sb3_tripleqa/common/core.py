@@ -490,8 +490,8 @@ def update_priced(
     alpha = (chi + 1.0) / (chi + tau)  # α_τ = (χ+1)/(χ+τ)
     bonus_square = alpha * rule.iota
     if rule.bonus_scale == 0.0 and 0.0 < bonus_square < math.inf:
-        # κ = 0 (the per-agent policy's default): κ √x is a zero of κ's sign for any finite x > 0, so the square root (on the path of
-        # every value below) is left out; the same number
+        # κ = 0 (the per-agent policy's default): κ √x is a zero of κ's sign for any finite x > 0, so the square root
+        # (on the path of every value below) is left out; the same number
         bonus = rule.bonus_scale * 0.0
     else:
         bonus = rule.bonus_scale * math.sqrt(bonus_square)  # b_τ = κ √((χ+1) ι / (χ+τ))

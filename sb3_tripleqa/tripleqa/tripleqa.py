@@ -237,8 +237,11 @@ class TripleQA(TabularAlgorithm):
         k = self.total_steps if k is None else k
         chi = self.chi if chi is None else chi
         assert k is not None and chi is not None  # (a fixed schedule has both)
-        entries = int(np.sum(self.policy.agent_rows * self.policy.n_actions))
-        return default_bonus_scale(k, chi, entries, self.policy.multi_agent)
+        return default_bonus_scale(k, chi, self._table_entries(), self.policy.multi_agent)
+
+    def _table_entries(self) -> int:
+        """The entries of the reward tables, ``Σ_i rows_i × A_i`` (a hashed table's rows), which a frame end touches."""
+        return int(np.sum(self.policy.agent_rows * self.policy.n_actions))
 
     def _fix_schedule(self, total_steps: int) -> None:
         """
@@ -265,8 +268,7 @@ class TripleQA(TabularAlgorithm):
         else:
             frame_length = max(1, round(k ** float(powers["frame_length"] or 0.0)))
             if self.schedule == "robust":  # a frame end touches every table entry: bound its cost per step
-                entries = int(np.sum(self.policy.agent_rows * self.policy.n_actions))  # a hashed table's rows
-                floor = min(math.ceil(entries / SYNC_COST_PER_STEP), max(1, k // MIN_FRAMES))
+                floor = min(math.ceil(self._table_entries() / SYNC_COST_PER_STEP), max(1, k // MIN_FRAMES))
                 frame_length = max(frame_length, floor)
         schedule["frame_length"] = check_integer(frame_length, "frame_length")
         if self.bonus_scale is None:
